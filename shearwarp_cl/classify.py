@@ -1,0 +1,117 @@
+"""Classification: a volume and a transfer function become per-voxel opacity, colour and normals.
+
+This is the view-independent preprocessing every method shares (the kernels and the golden
+oracle alike): it defines what a voxel *is*, not how it is resampled. Only what the scene needs
+is computed: no gradients when nothing is shaded and opacity does not depend on them, no normal
+codes without shading, one colour channel when the transfer function is gray.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .shading import Shading, gradient_magnitude, gradients, quantize_normals
+from .transfer import TransferFunction
+from .errors import InputError
+from .volume import Volume
+
+__all__ = ["ClassifiedVolume", "classify_volume", "validate_thresholds"]
+
+
+def validate_thresholds(min_voxel_opacity, max_ray_opacity) -> tuple[float, float]:
+    """Check the two classification thresholds and return them as floats."""
+    values = []
+    for name, value in (("min_voxel_opacity", min_voxel_opacity), ("max_ray_opacity", max_ray_opacity)):
+        try:
+            value = float(value)
+        except (TypeError, ValueError):
+            raise InputError(f"{name}={value!r} must be a number in [0, 1]") from None
+        if not (math.isfinite(value) and 0.0 <= value <= 1.0):
+            raise InputError(f"{name}={value!r} must be in [0, 1]")
+        values.append(value)
+    if values[0] >= 1.0:
+        raise InputError(f"min_voxel_opacity={values[0]} would make every voxel transparent; use < 1")
+    if values[1] <= 0.0:
+        raise InputError("max_ray_opacity=0 would stop every ray before it starts; use > 0")
+    return values[0], values[1]
+
+
+@dataclass
+class ClassifiedVolume:
+    """Classified voxels, indexed ``[z, y, x]`` like the volume.
+
+    Attributes
+    ----------
+    voxels : ndarray, float32, shape (nz, ny, nx, C + 1)
+        Premultiplied colour then opacity per voxel: ``(alpha * gray, alpha)`` for a gray
+        transfer function (C = 1) or ``(alpha * r, alpha * g, alpha * b, alpha)`` (C = 3).
+        Opacity is per unit length in voxel-index space, before any threshold.
+    normals : ndarray of uint16, shape (nz, ny, nx), or None
+        Quantised normal codes (see :mod:`shearwarp_cl.shading`); None when unshaded.
+    normal_bits : int or None
+    spacing : tuple of float
+    timings : dict of str to float
+        Seconds spent on ``gradients``, ``normals`` and ``classification``.
+    """
+
+    voxels: np.ndarray
+    normals: np.ndarray | None
+    normal_bits: int | None
+    spacing: tuple
+    timings: dict = field(default_factory=dict)
+
+    @property
+    def channels(self) -> int:
+        return self.voxels.shape[-1] - 1
+
+    @property
+    def shape(self) -> tuple:
+        return self.voxels.shape[:3]
+
+    @property
+    def opacity(self) -> np.ndarray:
+        return self.voxels[..., -1]
+
+
+def classify_volume(volume: Volume, transfer_function: TransferFunction,
+                    shading: Shading | None = None) -> ClassifiedVolume:
+    """Classify ``volume`` with ``transfer_function`` and, when ``shading`` is given, quantise
+    its normals. See :class:`ClassifiedVolume` for the result's layout."""
+    timings = {}
+    grads = None
+    if shading is not None or transfer_function.needs_gradient:
+        start = time.perf_counter()
+        grads = gradients(volume.data, volume.spacing)
+        timings["gradients"] = time.perf_counter() - start
+
+    start = time.perf_counter()
+    magnitude = gradient_magnitude(grads) if transfer_function.needs_gradient else None
+    alpha, color = transfer_function.classify(volume.data, magnitude)
+    del magnitude
+    channels = 1 if color.ndim == 3 else 3
+    voxels = np.empty(volume.shape + (channels + 1,), dtype=np.float32)
+    if channels == 1:
+        np.multiply(color, alpha, out=voxels[..., 0])
+    else:
+        np.multiply(color, alpha[..., None], out=voxels[..., :3])
+    voxels[..., -1] = alpha
+    del alpha, color
+    timings["classification"] = time.perf_counter() - start
+
+    normals = None
+    if shading is not None:
+        start = time.perf_counter()
+        normals = quantize_normals(grads, shading.normal_bits)
+        timings["normals"] = time.perf_counter() - start
+    del grads
+    return ClassifiedVolume(
+        voxels=voxels,
+        normals=normals,
+        normal_bits=None if shading is None else shading.normal_bits,
+        spacing=tuple(volume.spacing),
+        timings=timings,
+    )

@@ -1,0 +1,140 @@
+"""Host side of the compositing stage: one run-length encoding on the device, one launch a frame.
+
+The kernel (``kernels/composite_parallel.cl``) gives each intermediate-image scanline to its
+own work-item; this module owns the device copy of an encoding and the per-frame tables
+(slice shifts and weights, the shading table, the opacity-correction table).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .factor import ViewFactorization
+from .rle import RunLengthVolume
+
+__all__ = ["Compositor", "CompositeResult", "correction_table", "CORRECTION_SIZE"]
+
+#: Intervals of the opacity-correction table; linear interpolation in it is exact to ~1e-7.
+CORRECTION_SIZE = 1024
+
+
+def correction_table(path_length: float, size: int = CORRECTION_SIZE) -> np.ndarray:
+    """``alpha' / alpha`` at ``alpha = 0, 1/size, ..., 1`` for a ray crossing ``path_length``
+    voxel-index units per slice, where ``alpha' = 1 - (1 - alpha) ** path_length``.
+
+    Tabulating the ratio instead of ``alpha'`` keeps colour and opacity scaled alike and is
+    smooth at 0, where the ratio tends to ``path_length``.
+    """
+    alpha = np.linspace(0.0, 1.0, size + 1)
+    ratio = np.empty_like(alpha)
+    ratio[0] = path_length
+    # -expm1(p * log1p(-a)) is 1 - (1 - a) ** p without cancellation for small a.
+    with np.errstate(divide="ignore"):
+        ratio[1:] = -np.expm1(path_length * np.log1p(-alpha[1:])) / alpha[1:]
+    return ratio.astype(np.float32)
+
+
+@dataclass
+class CompositeResult:
+    """The device intermediate image of one frame and the event that produced it."""
+
+    image: object          # cl.Buffer of width * height pixels (float2 or float4)
+    size: tuple            # (width, height)
+    channels: int
+    event: object
+
+
+class Compositor:
+    """Composites frames from one :class:`~shearwarp_cl.rle.RunLengthVolume` on one device.
+
+    Parameters
+    ----------
+    runtime : shearwarp_cl.device.Runtime
+    encoding : RunLengthVolume
+    skip_runs, skip_opaque : bool
+        Step over transparent voxel runs / opaque intermediate pixels. Turning them off gives
+        the same image more slowly; benchmarks measure what each buys.
+    """
+
+    def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True):
+        import pyopencl as cl
+
+        self.runtime = runtime
+        self.encoding = encoding
+        self.channels = encoding.channels
+        self.shaded = encoding.normals is not None
+        ctx = runtime.context
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+
+        def upload(array, what):
+            array = np.ascontiguousarray(array)
+            if array.size == 0:  # OpenCL has no empty buffers
+                array = np.zeros(1, dtype=array.dtype)
+            runtime.check_allocation(array.nbytes, what)
+            return cl.Buffer(ctx, flags, hostbuf=array)
+
+        self._runs = upload(encoding.run_lengths, "the run lengths")
+        self._run_offsets = upload(encoding.run_offsets, "the run offsets")
+        self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
+        self._voxels = upload(encoding.voxels, "the classified voxels")
+        normals = encoding.normals if self.shaded else np.zeros(1, np.uint16)
+        self._normals = upload(normals, "the normal codes")
+        self._kernel = runtime.kernel(
+            "composite_parallel.cl", "composite", CHANNELS=self.channels, SHADED=self.shaded,
+            SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE)
+        self._image = None
+        self._image_size = None
+
+    def _image_buffers(self, width, height):
+        import pyopencl as cl
+
+        if self._image_size != (width, height):
+            pixel_bytes = 4 * (self.channels + 1)
+            self.runtime.check_allocation(width * height * pixel_bytes, "the intermediate image")
+            self._image = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE,
+                                    width * height * pixel_bytes)
+            self._skip = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE,
+                                   (width + 1) * height * 4)
+            self._image_size = (width, height)
+        return self._image, self._skip
+
+    def composite(self, view: ViewFactorization, shade_table=None, *,
+                  max_ray_opacity: float) -> CompositeResult:
+        """Enqueue one frame's compositing; returns without waiting for it."""
+        import pyopencl as cl
+
+        if view.axis != self.encoding.axis:
+            raise ValueError("the view's principal axis does not match this encoding")
+        ctx, queue = self.runtime.context, self.runtime.queue
+        width, height = view.intermediate_size
+        image, skip = self._image_buffers(width, height)
+        shift, frac = view.slice_tables()
+        if self.shaded:
+            shade = np.ascontiguousarray(np.stack(shade_table, axis=1), dtype=np.float32)
+        else:
+            shade = np.zeros((1, 2), np.float32)
+        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
+        per_frame = [cl.Buffer(ctx, flags, hostbuf=a) for a in (
+            shade, np.ascontiguousarray(shift), np.ascontiguousarray(frac),
+            correction_table(view.path_length))]
+        ni, nj, nk = view.counts
+        event = self._kernel(
+            queue, (height,), None,
+            self._runs, self._run_offsets, self._voxel_offsets, self._voxels, self._normals,
+            *per_frame,
+            np.int32(ni), np.int32(nj), np.int32(nk),
+            np.int32(view.k_first), np.int32(view.k_step),
+            np.int32(width), np.int32(height), np.float32(max_ray_opacity),
+            image, skip)
+        return CompositeResult(image=image, size=(width, height), channels=self.channels, event=event)
+
+    def read_intermediate(self, result: CompositeResult) -> np.ndarray:
+        """The intermediate image as a ``[height, width, C + 1]`` float32 array (for tests)."""
+        import pyopencl as cl
+
+        width, height = result.size
+        out = np.empty((height, width, result.channels + 1), dtype=np.float32)
+        cl.enqueue_copy(self.runtime.queue, out, result.image, wait_for=[result.event])
+        return out

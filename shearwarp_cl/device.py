@@ -1,0 +1,165 @@
+"""OpenCL contexts, queues and programs: chosen once, built once per process.
+
+Device choice follows PyOpenCL's convention: an explicit ``device`` argument wins, else the
+``PYOPENCL_CTX`` environment variable (``"0"``, ``"0:1"``, ...), else the first device of the
+first platform. A device can also be named by a case-insensitive substring of its name
+(``"pthread"``, ``"nvidia"``).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+from dataclasses import dataclass
+from importlib import resources
+
+import numpy as np
+
+from .errors import DeviceError, InputError
+
+__all__ = ["Runtime", "get_runtime", "list_devices", "kernel_source"]
+
+INSTALL_HINT = (
+    "install an OpenCL driver: `pip install pocl-binary-distribution` (or this package's "
+    "`[pocl]` extra) gives a CPU device through PoCL; GPU vendors ship their own ICD"
+)
+
+_RUNTIMES: dict = {}
+
+
+def _cl():
+    try:
+        import pyopencl as cl
+    except ImportError as exc:  # pragma: no cover - pyopencl is a hard dependency
+        raise DeviceError(f"pyopencl is not importable ({exc}); `pip install pyopencl`") from exc
+    return cl
+
+
+def _platforms():
+    cl = _cl()
+    try:
+        platforms = cl.get_platforms()
+    except cl.Error as exc:
+        raise DeviceError(f"no OpenCL platform found ({exc}); {INSTALL_HINT}") from None
+    if not platforms:
+        raise DeviceError(f"no OpenCL platform found; {INSTALL_HINT}")
+    return platforms
+
+
+def list_devices() -> list[dict]:
+    """Every OpenCL device: its ``"platform:device"`` index, name, platform and memory."""
+    rows = []
+    for p_index, platform in enumerate(_platforms()):
+        try:
+            devices = platform.get_devices()
+        except Exception:  # a platform with no devices raises on some ICDs
+            devices = []
+        for d_index, device in enumerate(devices):
+            rows.append({
+                "spec": f"{p_index}:{d_index}",
+                "name": device.name.strip(),
+                "platform": platform.name.strip(),
+                "version": device.version.strip(),
+                "compute_units": int(device.max_compute_units),
+                "global_memory_bytes": int(device.global_mem_size),
+                "max_allocation_bytes": int(device.max_mem_alloc_size),
+            })
+    return rows
+
+
+def _pick_device(spec):
+    cl = _cl()
+    if isinstance(spec, cl.Device):
+        return spec
+    if spec is None:
+        spec = os.environ.get("PYOPENCL_CTX") or "0:0"
+    spec = str(spec).strip()
+    platforms = _platforms()
+    parts = spec.split(":")
+    if all(p.strip().isdigit() for p in parts if p.strip()) and 1 <= len(parts) <= 2:
+        p_index = int(parts[0]) if parts[0].strip() else 0
+        d_index = int(parts[1]) if len(parts) == 2 and parts[1].strip() else 0
+        if p_index >= len(platforms):
+            raise InputError(f"device {spec!r}: there is no platform {p_index}; "
+                             f"`shearwarp-cl devices` lists {len(platforms)} platform(s)")
+        devices = platforms[p_index].get_devices()
+        if d_index >= len(devices):
+            raise InputError(f"device {spec!r}: platform {p_index} has {len(devices)} device(s); "
+                             "`shearwarp-cl devices` lists them")
+        return devices[d_index]
+    wanted = spec.lower()
+    for platform in platforms:
+        for device in platform.get_devices():
+            if wanted in device.name.lower() or wanted in platform.name.lower():
+                return device
+    raise InputError(f"device {spec!r} matches no OpenCL device; `shearwarp-cl devices` lists them")
+
+
+def kernel_source(name: str) -> str:
+    """The text of ``kernels/<name>`` (shipped as package data ``shearwarp_cl.kernels``)."""
+    return resources.files("shearwarp_cl.kernels").joinpath(name).read_text()
+
+
+@dataclass
+class Runtime:
+    """One device's context and profiling queue, and the programs built for it."""
+
+    context: object
+    queue: object
+    device: object
+
+    def __post_init__(self):
+        self._programs = {}
+        self._kernels = {}
+
+    @property
+    def description(self) -> str:
+        return f"{self.device.name.strip()} ({self.device.platform.name.strip()})"
+
+    def program(self, name: str, **defines):
+        """``kernels/<name>`` built with ``-D KEY=VALUE`` for each define, once per process."""
+        key = (name, tuple(sorted(defines.items())))
+        if key not in self._programs:
+            cl = _cl()
+            options = [f"-D{k}={int(v) if isinstance(v, (bool, np.bool_)) else v}"
+                       for k, v in sorted(defines.items())]
+            with warnings.catch_warnings():
+                # PyOpenCL warns with the full build log when the compiler says anything.
+                warnings.simplefilter("ignore", cl.CompilerWarning)
+                try:
+                    self._programs[key] = cl.Program(self.context, kernel_source(name)).build(options)
+                except cl.RuntimeError as exc:
+                    raise DeviceError(f"building kernels/{name} with {' '.join(options)} failed "
+                                      f"on {self.description}: {exc}") from exc
+        return self._programs[key]
+
+    def kernel(self, name: str, function: str, **defines):
+        """The kernel ``function`` of :meth:`program`, one object per process (retrieving a
+        kernel creates a new one each time in PyOpenCL)."""
+        key = (name, function, tuple(sorted(defines.items())))
+        if key not in self._kernels:
+            self._kernels[key] = getattr(self.program(name, **defines), function)
+        return self._kernels[key]
+
+    def check_allocation(self, nbytes: int, what: str) -> None:
+        """Refuse an allocation the device cannot make, before it fails deep inside OpenCL."""
+        limit = int(self.device.max_mem_alloc_size)
+        if nbytes > limit:
+            raise DeviceError(f"{what} needs {nbytes / 2**20:.0f} MiB in one buffer but "
+                              f"{self.description} allows {limit / 2**20:.0f} MiB; raise "
+                              "min_voxel_opacity, crop the volume or use a larger device")
+
+
+def get_runtime(device=None) -> Runtime:
+    """The shared :class:`Runtime` of ``device`` (see the module for how it is chosen)."""
+    cl = _cl()
+    chosen = _pick_device(device)
+    key = chosen.int_ptr
+    if key not in _RUNTIMES:
+        try:
+            context = cl.Context([chosen])
+            queue = cl.CommandQueue(context, properties=cl.command_queue_properties.PROFILING_ENABLE)
+        except cl.Error as exc:
+            raise DeviceError(f"cannot open OpenCL device {chosen.name.strip()!r}: {exc}") from exc
+        _RUNTIMES[key] = Runtime(context=context, queue=queue, device=chosen)
+    return _RUNTIMES[key]

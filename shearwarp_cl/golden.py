@@ -1,0 +1,122 @@
+"""The float64 oracle: shear-warp written from the math, for tests to hold the kernels to.
+
+Dense slices, no run-length encoding, no skip links, no lookup table for the opacity
+correction. It shares with the renderer only the stages that *define* the result: the camera
+and factorization, the classification (transfer-function tables, quantised normals) and the
+shading table. Resampling, correction and compositing are written again, plainly:
+
+* slice ``k`` is a continuous field: the zero-padded bilinear interpolant of its voxels;
+* intermediate pixel ``(x, y)`` samples it at ``(x - t_i(k), y - t_j(k))``;
+* the sample's opacity is corrected for the ray's path ``p`` through one slice,
+  ``alpha' = 1 - (1 - alpha) ** p``, colour scaled by ``alpha' / alpha``;
+* samples are composited front to back with "over", skipping a pixel once its opacity has
+  reached ``max_ray_opacity``;
+* the final pixel ``(u, v)`` samples the intermediate image (zero-padded bilinear) at the
+  inverse warp of ``(u, v)`` and is composited over the background.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .camera import Camera, validate_size
+from .classify import classify_volume, validate_thresholds
+from .errors import InputError
+from .factor import factorize_view, permuted_order
+from .shading import Shading, shade_table
+from .warp import inverse_affine, validate_background
+
+__all__ = ["render", "resample_linear", "warp_image"]
+
+
+def resample_linear(values: np.ndarray, positions: np.ndarray, axis: int) -> np.ndarray:
+    """Sample ``values`` along ``axis`` at fractional ``positions`` with linear interpolation
+    of the zero-padded sequence (zero from one sample beyond either end)."""
+    values = np.moveaxis(values, axis, 0)
+    n = values.shape[0]
+    padded = np.concatenate([np.zeros_like(values[:1]), values, np.zeros_like(values[:1])])
+    base = np.floor(positions)
+    weight = positions - base
+    # Indices into the padded array; anything beyond the pads reads a pad (zero).
+    lower = np.clip(base.astype(np.int64) + 1, 0, n + 1)
+    upper = np.clip(base.astype(np.int64) + 2, 0, n + 1)
+    shape = (-1,) + (1,) * (values.ndim - 1)
+    out = padded[lower] * (1.0 - weight).reshape(shape) + padded[upper] * weight.reshape(shape)
+    return np.moveaxis(out, 0, axis)
+
+
+def warp_image(intermediate: np.ndarray, warp, size) -> np.ndarray:
+    """Sample ``intermediate`` ``[h, w, C]`` at the inverse ``warp`` of every pixel of an image
+    of ``size`` ``(W, H)``: zero-padded bilinear, float64."""
+    width, height = size
+    inv = inverse_affine(warp)
+    v, u = np.mgrid[0:height, 0:width].astype(np.float64)
+    x = inv[0, 0] * u + inv[0, 1] * v + inv[0, 2]
+    y = inv[1, 0] * u + inv[1, 1] * v + inv[1, 2]
+    h, w = intermediate.shape[:2]
+    padded = np.zeros((h + 2, w + 2) + intermediate.shape[2:])
+    padded[1:-1, 1:-1] = intermediate
+    x0, y0 = np.floor(x), np.floor(y)
+    fx, fy = (x - x0)[..., None], (y - y0)[..., None]
+
+    def at(yy, xx):
+        inside = (yy >= -1) & (yy <= h) & (xx >= -1) & (xx <= w)
+        vals = padded[np.clip(yy + 1, 0, h + 1).astype(np.int64), np.clip(xx + 1, 0, w + 1).astype(np.int64)]
+        return vals * inside[..., None]
+
+    return ((1 - fy) * ((1 - fx) * at(y0, x0) + fx * at(y0, x0 + 1))
+            + fy * ((1 - fx) * at(y0 + 1, x0) + fx * at(y0 + 1, x0 + 1)))
+
+
+def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=Shading(),
+           min_voxel_opacity=0.05, max_ray_opacity=0.95, background=(0.0, 0.0, 0.0, 0.0),
+           return_ambiguous=False):
+    """Render like :meth:`shearwarp_cl.Renderer.render`, in float64 NumPy.
+
+    Returns float32 ``[H, W, 4]`` premultiplied RGBA. With ``return_ambiguous``, also a boolean
+    ``[H, W]`` mask of final pixels fed by an intermediate pixel whose early-termination test
+    came within 1e-5 of ``max_ray_opacity``: there a float32 implementation may legitimately
+    stop one slice earlier or later.
+    """
+    size = validate_size(size)
+    min_voxel_opacity, max_ray_opacity = validate_thresholds(min_voxel_opacity, max_ray_opacity)
+    bg = validate_background(background).astype(np.float64)
+    matrix = camera.matrix(volume.shape, volume.spacing, size)
+    view = factorize_view(matrix, volume.shape, volume.spacing)
+    classified = classify_volume(volume, transfer_function, shading)
+
+    voxels = classified.voxels.astype(np.float64)
+    if shading is not None:
+        diffuse, specular = (t.astype(np.float64) for t in shade_table(shading, view.normal_to_eye))
+        codes = classified.normals
+        voxels[..., :-1] = voxels[..., :-1] * diffuse[codes][..., None] \
+            + voxels[..., -1:] * specular[codes][..., None]
+    voxels[voxels[..., -1] <= min_voxel_opacity] = 0.0
+    slices = voxels.transpose(permuted_order(view.axis) + (3,))  # [k, j, i, C+1]
+
+    width, height = view.intermediate_size
+    image = np.zeros((height, width, slices.shape[-1]))
+    margin = np.full((height, width), np.inf)
+    xs, ys = np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)
+    p = view.path_length
+    for k in view.slice_order:
+        t_i, t_j = view.slice_translation(k)
+        sample = resample_linear(resample_linear(slices[k], xs - t_i, axis=1), ys - t_j, axis=0)
+        alpha = sample[..., -1]
+        corrected = 1.0 - (1.0 - np.clip(alpha, 0.0, 1.0)) ** p
+        ratio = np.divide(corrected, alpha, out=np.zeros_like(alpha), where=alpha > 0)
+        acc = image[..., -1]
+        touched = alpha > 0
+        margin = np.where(touched, np.minimum(margin, np.abs(acc - max_ray_opacity)), margin)
+        live = (touched & (acc < max_ray_opacity))[..., None]
+        image += np.where(live, (1.0 - acc)[..., None] * ratio[..., None] * sample, 0.0)
+
+    final = warp_image(image, view.warp, size)
+    if final.shape[-1] == 2:
+        final = np.concatenate([np.repeat(final[..., :1], 3, axis=-1), final[..., 1:]], axis=-1)
+    final = final + (1.0 - final[..., 3:]) * bg
+    final = final.astype(np.float32)
+    if not return_ambiguous:
+        return final
+    ambiguous = warp_image((margin < 1e-5).astype(np.float64)[..., None], view.warp, size)[..., 0] > 0
+    return final, ambiguous

@@ -1,0 +1,158 @@
+"""The renderer: one frame = factorize -> composite -> warp.
+
+Per volume and transfer function, the classification and (per principal axis, on first use)
+the run-length encoding are built once and kept on the device; per frame the host does only
+the factorization and the small tables, then launches one compositing and one warp kernel.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .camera import Camera, validate_size
+from .classify import ClassifiedVolume, classify_volume, validate_thresholds
+from .composite import Compositor
+from .device import get_runtime
+from .errors import InputError
+from .factor import factorize_view
+from .rle import RunLengthVolume, encode_axis
+from .shading import Shading, shade_table
+from .transfer import TransferFunction
+from .volume import Volume
+from .warp import Warper, validate_background
+
+__all__ = ["Renderer"]
+
+
+def _check_types(volume, transfer_function, shading):
+    if not isinstance(volume, Volume):
+        raise InputError(f"volume must be a shearwarp_cl.Volume, not {type(volume).__name__}; "
+                         "wrap an array as Volume(data, spacing=(dz, dy, dx))")
+    if not isinstance(transfer_function, TransferFunction):
+        raise InputError(f"transfer_function must be a TransferFunction, not "
+                         f"{type(transfer_function).__name__}")
+    if shading is not None and not isinstance(shading, Shading):
+        raise InputError(f"shading must be a Shading or None, not {type(shading).__name__}")
+
+
+class Renderer:
+    """Shear-warp renderer of one volume with one transfer function.
+
+    Parameters
+    ----------
+    volume : Volume
+    transfer_function : TransferFunction
+    shading : Shading or None
+        Phong shading through a per-frame lookup table over quantised normals; None renders
+        emission-absorption only and computes no normals.
+    min_voxel_opacity : float
+        Voxels with opacity at or below this are transparent: not stored, never touched.
+    max_ray_opacity : float
+        A ray stops once its accumulated opacity reaches this (early ray termination).
+    device : str, pyopencl.Device or None
+        See :mod:`shearwarp_cl.device`.
+    background : sequence of float
+        Straight RGBA (or gray, or RGB) composited behind the volume; default transparent.
+    skip_runs, skip_opaque : bool
+        The two skips of the compositing kernel; switch off only to measure what they buy.
+    """
+
+    def __init__(self, volume: Volume, transfer_function: TransferFunction, shading=Shading(),
+                 min_voxel_opacity=0.05, max_ray_opacity=0.95, device=None,
+                 background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True):
+        _check_types(volume, transfer_function, shading)
+        self.volume = volume
+        self.transfer_function = transfer_function
+        self.shading = shading
+        self.min_voxel_opacity, self.max_ray_opacity = validate_thresholds(
+            min_voxel_opacity, max_ray_opacity)
+        self.background = validate_background(background)
+        self.skip_runs = bool(skip_runs)
+        self.skip_opaque = bool(skip_opaque)
+        self.runtime = get_runtime(device)
+        self._classified: ClassifiedVolume | None = None
+        self._encodings: dict[int, RunLengthVolume] = {}
+        self._compositors: dict[int, Compositor] = {}
+        self._warper = None
+        self.preprocessing: dict[str, float] = {}
+        self.timings: dict[str, float] = {}
+
+    @property
+    def device_name(self) -> str:
+        return self.runtime.description
+
+    @property
+    def classified(self) -> ClassifiedVolume:
+        """The classified volume, built on first use."""
+        if self._classified is None:
+            self._classified = classify_volume(self.volume, self.transfer_function, self.shading)
+            self.preprocessing.update(self._classified.timings)
+        return self._classified
+
+    def encoding(self, axis: int) -> RunLengthVolume:
+        """The run-length encoding for principal ``axis``, built on first use."""
+        if axis not in self._encodings:
+            encoding = encode_axis(self.classified, axis, self.min_voxel_opacity)
+            self._encodings[axis] = encoding
+            self.preprocessing[f"encoding_{'xyz'[axis]}"] = encoding.build_seconds
+        return self._encodings[axis]
+
+    @property
+    def encoding_bytes(self) -> dict[str, int]:
+        """Bytes of each encoding built so far, by axis name."""
+        return {"xyz"[a]: e.nbytes for a, e in self._encodings.items()}
+
+    def _compositor(self, axis: int) -> Compositor:
+        if axis not in self._compositors:
+            start = time.perf_counter()
+            self._compositors[axis] = Compositor(self.runtime, self.encoding(axis),
+                                                 skip_runs=self.skip_runs, skip_opaque=self.skip_opaque)
+            self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
+        return self._compositors[axis]
+
+    def factorize(self, camera: Camera, size):
+        """The view factorization this renderer would use for ``camera`` at ``size``."""
+        if not isinstance(camera, Camera):
+            raise InputError(f"camera must be a shearwarp_cl.Camera, not {type(camera).__name__}; "
+                             "use Camera.orbit(...) or Camera.from_matrix(M)")
+        size = validate_size(size)
+        matrix = camera.matrix(self.volume.shape, self.volume.spacing, size)
+        return factorize_view(matrix, self.volume.shape, self.volume.spacing), size
+
+    def render(self, camera: Camera, size=(512, 512)) -> np.ndarray:
+        """Render one frame: float32 ``[H, W, 4]`` premultiplied RGBA.
+
+        ``self.timings`` then holds this frame's ``composite_ms`` and ``warp_ms`` (OpenCL
+        profiling events), ``host_ms`` (factorization and tables) and ``frame_ms`` (wall clock,
+        including any preprocessing the frame triggered).
+        """
+        start = time.perf_counter()
+        view, size = self.factorize(camera, size)
+        compositor = self._compositor(view.axis)
+        host_start = time.perf_counter()
+        shade = None
+        if self.shading is not None:
+            shade = shade_table(self.shading, view.normal_to_eye)
+        result = compositor.composite(view, shade, max_ray_opacity=self.max_ray_opacity)
+        if self._warper is None:
+            self._warper = Warper(self.runtime, compositor.channels)
+        host_ms = (time.perf_counter() - host_start) * 1e3
+        out, warp_event = self._warper.warp(result, view.warp, size, self.background,
+                                            wait_for=[result.event])
+        image = self._warper.read(out, size, warp_event)
+        self.timings = {
+            "composite_ms": _event_ms(result.event),
+            "warp_ms": _event_ms(warp_event),
+            "host_ms": host_ms,
+            "frame_ms": (time.perf_counter() - start) * 1e3,
+            "axis": "xyz"[view.axis],
+            "intermediate_size": view.intermediate_size,
+        }
+        self.last_view = view
+        return image
+
+
+def _event_ms(event) -> float:
+    return (event.profile.end - event.profile.start) * 1e-6

@@ -1,0 +1,152 @@
+"""Run-length encoding of a classified volume along one principal axis.
+
+The voxels are reordered to ``[k][j][i]`` (slices, rows, scanlines) for the axis, and each
+voxel scanline becomes alternating run lengths -- transparent, non-transparent, transparent,
+... always starting with a (possibly empty) transparent run -- plus the non-transparent voxels
+packed one after the other. Transparent voxels (opacity at or below ``min_voxel_opacity``) are
+not stored at all: the compositing kernel steps over a whole transparent run at once.
+
+Built with whole-array NumPy operations: no Python loop per scanline or voxel.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from .classify import ClassifiedVolume
+from .errors import InputError
+from .factor import AXIS_NAMES, PERMUTATIONS, permuted_order
+
+__all__ = ["RunLengthVolume", "encode_axis", "describe"]
+
+
+@dataclass
+class RunLengthVolume:
+    """A classified volume run-length encoded along one principal axis.
+
+    Attributes
+    ----------
+    axis : int
+        Principal axis (0 = x, 1 = y, 2 = z) the slices are perpendicular to.
+    counts : tuple of int
+        ``(ni, nj, nk)``.
+    run_lengths : ndarray of uint16
+        All scanlines' run lengths, scanline after scanline (scanline ``s = k * nj + j``).
+    run_offsets : ndarray of int32, shape (nk * nj + 1,)
+        Index of each scanline's first run in ``run_lengths``.
+    voxel_offsets : ndarray of int32, shape (nk * nj + 1,)
+        Index of each scanline's first stored voxel in ``voxels``.
+    voxels : ndarray of float32, shape (n, C + 1)
+        The non-transparent voxels, premultiplied colour then opacity.
+    normals : ndarray of uint16, shape (n,), or None
+    min_voxel_opacity : float
+    build_seconds : float
+    """
+
+    axis: int
+    counts: tuple
+    run_lengths: np.ndarray
+    run_offsets: np.ndarray
+    voxel_offsets: np.ndarray
+    voxels: np.ndarray
+    normals: np.ndarray | None
+    min_voxel_opacity: float
+    build_seconds: float = 0.0
+
+    @property
+    def channels(self) -> int:
+        return self.voxels.shape[1] - 1
+
+    @property
+    def voxel_count(self) -> int:
+        return self.voxels.shape[0]
+
+    @property
+    def nbytes(self) -> int:
+        """Bytes of the encoding (runs, offsets, voxels and normals)."""
+        parts = [self.run_lengths, self.run_offsets, self.voxel_offsets, self.voxels]
+        if self.normals is not None:
+            parts.append(self.normals)
+        return int(sum(p.nbytes for p in parts))
+
+    def decode(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """Dense ``[k, j, i]`` voxels (and normal codes) with transparent voxels zeroed."""
+        ni, nj, nk = self.counts
+        scanlines = nk * nj
+        runs_per_line = np.diff(self.run_offsets)
+        rank = np.arange(self.run_lengths.size) - np.repeat(self.run_offsets[:-1], runs_per_line)
+        stored = np.repeat(rank % 2 == 1, self.run_lengths).reshape(scanlines, ni)
+        voxels = np.zeros((scanlines, ni, self.channels + 1), dtype=np.float32)
+        voxels[stored] = self.voxels
+        normals = None
+        if self.normals is not None:
+            normals = np.zeros((scanlines, ni), dtype=np.uint16)
+            normals[stored] = self.normals
+            normals = normals.reshape(nk, nj, ni)
+        return voxels.reshape(nk, nj, ni, -1), normals
+
+
+def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: float) -> RunLengthVolume:
+    """Run-length encode ``classified`` for slices perpendicular to ``axis`` (0 = x, 1 = y, 2 = z).
+
+    Voxels whose opacity is at or below ``min_voxel_opacity`` are not stored.
+    """
+    if axis not in PERMUTATIONS:
+        raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
+    start = time.perf_counter()
+    order = permuted_order(axis)
+    voxels = classified.voxels.transpose(order + (3,))
+    nk, nj, ni = voxels.shape[:3]
+    scanlines = nk * nj
+    stored = (voxels[..., -1] > min_voxel_opacity).reshape(scanlines, ni)
+
+    # A run boundary is wherever storedness changes along a scanline padded with transparent
+    # voxels at both ends, so every scanline has an even number of changes and starts and ends
+    # with a transparent run (possibly empty).
+    padded = np.zeros((scanlines, ni + 2), dtype=bool)
+    padded[:, 1:-1] = stored
+    line, position = np.nonzero(padded[:, 1:] != padded[:, :-1])
+    changes = np.bincount(line, minlength=scanlines)
+    boundary_start = np.zeros(scanlines + 1, dtype=np.int64)
+    np.cumsum(changes + 2, out=boundary_start[1:])
+    boundaries = np.empty(boundary_start[-1], dtype=np.int64)
+    boundaries[boundary_start[:-1]] = 0
+    boundaries[boundary_start[1:] - 1] = ni
+    # The e-th change overall sits after its scanline's leading 0 and the 2 bounds of each
+    # earlier scanline.
+    boundaries[np.arange(line.size) + 2 * line + 1] = position
+    lengths = np.diff(boundaries)
+    lengths = np.delete(lengths, boundary_start[1:-1] - 1)  # the jumps between scanlines
+
+    run_offsets = np.zeros(scanlines + 1, dtype=np.int32)
+    np.cumsum(changes + 1, out=run_offsets[1:])
+    voxel_offsets = np.zeros(scanlines + 1, dtype=np.int32)
+    np.cumsum(stored.sum(axis=1), out=voxel_offsets[1:])
+
+    flat_stored = stored.reshape(nk, nj, ni)
+    packed = np.ascontiguousarray(voxels[flat_stored])
+    normals = None
+    if classified.normals is not None:
+        normals = np.ascontiguousarray(classified.normals.transpose(order)[flat_stored])
+    return RunLengthVolume(
+        axis=axis,
+        counts=(ni, nj, nk),
+        run_lengths=lengths.astype(np.uint16),
+        run_offsets=run_offsets,
+        voxel_offsets=voxel_offsets,
+        voxels=packed,
+        normals=normals,
+        min_voxel_opacity=float(min_voxel_opacity),
+        build_seconds=time.perf_counter() - start,
+    )
+
+
+def describe(encoding: RunLengthVolume) -> str:
+    """One line for logs: axis, runs, stored voxels and bytes."""
+    ni, nj, nk = encoding.counts
+    total = ni * nj * nk
+    return (f"axis {AXIS_NAMES[encoding.axis]}: {encoding.run_lengths.size} runs, "
+            f"{encoding.voxel_count} of {total} voxels stored, {encoding.nbytes / 1e6:.1f} MB")
