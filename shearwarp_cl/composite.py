@@ -14,7 +14,7 @@ import numpy as np
 from .factor import ViewFactorization
 from .rle import RunLengthVolume
 
-__all__ = ["Compositor", "CompositeResult", "correction_table", "CORRECTION_SIZE"]
+__all__ = ["Compositor", "CompositeResult", "correction_table", "padded_global_size", "CORRECTION_SIZE"]
 
 #: Intervals of the opacity-correction table; linear interpolation in it is exact to ~1e-7.
 CORRECTION_SIZE = 1024
@@ -34,6 +34,13 @@ def correction_table(path_length: float, size: int = CORRECTION_SIZE) -> np.ndar
     with np.errstate(divide="ignore"):
         ratio[1:] = -np.expm1(path_length * np.log1p(-alpha[1:])) / alpha[1:]
     return ratio.astype(np.float32)
+
+
+def padded_global_size(global_size, local_size):
+    """``global_size`` rounded up to whole work-groups (OpenCL 1.2 requires it)."""
+    if local_size is None:
+        return global_size
+    return tuple(-(-g // l) * l for g, l in zip(global_size, local_size))
 
 
 @dataclass
@@ -120,8 +127,9 @@ class Compositor:
             shade, np.ascontiguousarray(shift), np.ascontiguousarray(frac),
             correction_table(view.path_length))]
         ni, nj, nk = view.counts
+        local = self.runtime.local_size("composite")
         event = self._kernel(
-            queue, (height,), None,
+            queue, padded_global_size((height,), local), local,
             self._runs, self._run_offsets, self._voxel_offsets, self._voxels, self._normals,
             *per_frame,
             np.int32(ni), np.int32(nj), np.int32(nk),

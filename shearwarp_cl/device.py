@@ -133,6 +133,23 @@ class Runtime:
                                       f"on {self.description}: {exc}") from exc
         return self._programs[key]
 
+    @property
+    def is_cpu(self) -> bool:
+        cl = _cl()
+        return bool(self.device.type & cl.device_type.CPU)
+
+    def local_size(self, stage: str):
+        """Work-group size for a stage's kernel, or None to let the driver choose.
+
+        Measured on PoCL 3.0 (2-core pthread device, ct_head, 512x512): compositing runs
+        2.3 ms with one work-item per group against 5-6 ms with PoCL's choice, because PoCL
+        packs the divergent scanline loops of a group together; the warp is fastest at 8x1
+        (0.9 ms against 1.5 ms). GPUs keep the driver's choice.
+        """
+        if not self.is_cpu:
+            return None
+        return {"composite": (1,), "warp": (8, 1)}.get(stage)
+
     def kernel(self, name: str, function: str, **defines):
         """The kernel ``function`` of :meth:`program`, one object per process (retrieving a
         kernel creates a new one each time in PyOpenCL)."""

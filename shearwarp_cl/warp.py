@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from .composite import padded_global_size
 from .errors import InputError
 
 __all__ = ["Warper", "inverse_affine", "validate_background"]
@@ -62,8 +63,9 @@ class Warper:
         inverse = cltypes.make_float8(*inv, 0.0, 0.0)
         bg = cltypes.make_float4(*[float(b) for b in background])
         iw, ih = intermediate.size
+        local = self.runtime.local_size("warp")
         event = self._kernel(
-            self.runtime.queue, (width, height), None,
+            self.runtime.queue, padded_global_size((width, height), local), local,
             intermediate.image, np.int32(iw), np.int32(ih), inverse, bg,
             np.int32(width), np.int32(height), self._out,
             wait_for=wait_for)
