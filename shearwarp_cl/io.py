@@ -24,7 +24,7 @@ import numpy as np
 from .errors import InputError
 from .volume import SUPPORTED_DTYPES, Volume
 
-__all__ = ["load_volume", "save_image", "read_image", "atomic_write_bytes",
+__all__ = ["load_volume", "save_image", "check_output_path", "read_image", "atomic_write_bytes",
            "atomic_write_text", "VOLUME_EXTENSIONS", "IMAGE_EXTENSIONS"]
 
 VOLUME_EXTENSIONS = (".npy", ".nrrd", ".nhdr", ".nii", ".nii.gz", ".raw", ".bin", ".dat")
@@ -526,6 +526,32 @@ def _quantise(x: np.ndarray, bits: int) -> np.ndarray:
     return q.astype(np.uint8 if bits == 8 else np.uint16)
 
 
+def _image_target(path, bit_depth):
+    """Validate an output image path and bit depth: ``(path, extension, bits)``."""
+    p = _as_path(path)
+    ext = _extension(p)
+    if ext not in _IMAGE_FORMATS:
+        raise InputError(f"{p}: unknown image extension {ext or '(none)'!r}; supported are "
+                         f"{' '.join(IMAGE_EXTENSIONS)}")
+    depths = _IMAGE_FORMATS[ext]
+    if bit_depth is None:
+        bits = depths[0]
+    elif (isinstance(bit_depth, Integral) and not isinstance(bit_depth, bool)
+          and int(bit_depth) in depths):
+        bits = int(bit_depth)
+    else:
+        raise InputError(f"{p}: bit_depth={bit_depth!r} is not available for {ext}; use one of "
+                         f"{', '.join(str(d) for d in sorted(depths))} (default {depths[0]})")
+    _check_writable_target(p)
+    return p, ext, bits
+
+
+def check_output_path(path, bit_depth=None) -> None:
+    """Raise :class:`InputError` now if :func:`save_image` could not write ``path`` -- so a
+    long render does not end in an unwritable destination."""
+    _image_target(path, bit_depth)
+
+
 def save_image(path, rgba, *, bit_depth=None) -> None:
     """Write an image with OpenImageIO, atomically.
 
@@ -557,22 +583,8 @@ def save_image(path, rgba, *, bit_depth=None) -> None:
         NaN or Inf, the directory is missing or not writable, or the write fails. An existing
         file at `path` is then left unchanged and no temporary file remains.
     """
-    p = _as_path(path)
-    ext = _extension(p)
-    if ext not in _IMAGE_FORMATS:
-        raise InputError(f"{p}: unknown image extension {ext or '(none)'!r}; supported are "
-                         f"{' '.join(IMAGE_EXTENSIONS)}")
-    depths = _IMAGE_FORMATS[ext]
-    if bit_depth is None:
-        bits = depths[0]
-    elif (isinstance(bit_depth, Integral) and not isinstance(bit_depth, bool)
-          and int(bit_depth) in depths):
-        bits = int(bit_depth)
-    else:
-        raise InputError(f"{p}: bit_depth={bit_depth!r} is not available for {ext}; use one of "
-                         f"{', '.join(str(d) for d in sorted(depths))} (default {depths[0]})")
+    p, ext, bits = _image_target(path, bit_depth)
     img = _check_image(p, rgba)
-    _check_writable_target(p)
 
     has_alpha = img.shape[2] == 4
     unassociated = False

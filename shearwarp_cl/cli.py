@@ -1,0 +1,224 @@
+"""``shearwarp-cl``: render a volume to an image file, list OpenCL devices.
+
+Every error a user can cause ends in one line on stderr and exit status 2 (3 for device
+trouble), never a traceback; the output file is written atomically or not at all.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .errors import DeviceError, InputError, ShearWarpError
+
+__all__ = ["main"]
+
+
+def _parse_points(text: str, option: str):
+    """``"V:A,V:A"`` -> [(V, A), ...]; colours may be ``V:g`` or ``V:r/g/b``."""
+    points = []
+    for item in text.split(","):
+        value, sep, rest = item.strip().partition(":")
+        if not sep:
+            raise InputError(f"{option} {text!r}: each point must be VALUE:NUMBER, e.g. 300:0,1000:0.9")
+        try:
+            parts = [float(p) for p in rest.split("/")]
+            points.append((float(value), parts[0] if len(parts) == 1 else tuple(parts)))
+        except ValueError:
+            raise InputError(f"{option} {text!r}: {item.strip()!r} is not VALUE:NUMBER") from None
+    return points
+
+
+def _build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="shearwarp-cl",
+        description="Shear-warp volume rendering with OpenCL kernels (CPU through PoCL, or GPU).")
+    sub = parser.add_subparsers(dest="command", required=True)
+
+    render = sub.add_parser("render", help="render a volume (the built-in demo when none is given)")
+    render.add_argument("volume", nargs="?", help=".npy, .nrrd/.nhdr, .nii/.nii.gz or raw "
+                        "(with --raw-shape); omit for the built-in demo head phantom")
+    render.add_argument("-o", "--output", required=True, help="image file: .png, .tif/.tiff or .exr")
+    render.add_argument("--azimuth", type=float, default=30.0, help="degrees (default 30)")
+    render.add_argument("--elevation", type=float, default=20.0, help="degrees (default 20)")
+    render.add_argument("--roll", type=float, default=0.0, help="degrees (default 0)")
+    render.add_argument("--zoom", type=float, default=1.0, help="1 fits the volume (default)")
+    render.add_argument("--matrix", help="16 comma-separated numbers, row by row: an explicit 4x4 "
+                        "voxel-index-to-pixel matrix instead of the orbit angles")
+    render.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=(512, 512))
+    tf = render.add_mutually_exclusive_group()
+    tf.add_argument("--preset", help="transfer-function preset (see `shearwarp-cl presets`)")
+    tf.add_argument("--opacity", help="opacity points VALUE:ALPHA,... in data units")
+    render.add_argument("--color", help="with --opacity: colour points VALUE:GRAY or VALUE:R/G/B,...")
+    render.add_argument("--no-shading", action="store_true", help="no lighting, no normals computed")
+    render.add_argument("--min-voxel-opacity", type=float, default=0.05)
+    render.add_argument("--max-ray-opacity", type=float, default=0.95)
+    render.add_argument("--background", type=float, nargs="+", default=[0.0, 0.0, 0.0, 0.0],
+                        help="gray, R G B or R G B A in [0, 1] (default transparent)")
+    render.add_argument("--bit-depth", type=int, help="8 or 16 (PNG, TIFF), 16 or 32 (EXR, TIFF)")
+    render.add_argument("--device", help="OpenCL device: 'P:D' index or a name substring "
+                        "(default: PYOPENCL_CTX, else the first device)")
+    render.add_argument("--spacing", type=float, nargs=3, metavar=("DZ", "DY", "DX"),
+                        help="voxel spacing in mm, overriding the file's")
+    render.add_argument("--raw-shape", type=int, nargs=3, metavar=("NZ", "NY", "NX"))
+    render.add_argument("--raw-dtype", help="uint8, uint16, int16 or float32")
+    render.add_argument("--raw-byte-order", choices=("little", "big"), default="little")
+    render.add_argument("--raw-offset", type=int, default=0, help="header bytes to skip")
+    render.add_argument("--json", action="store_true",
+                        help="print device, timings and encoding sizes as JSON on stdout")
+
+    devices = sub.add_parser("devices", help="list the OpenCL devices")
+    devices.add_argument("--json", action="store_true")
+    sub.add_parser("presets", help="list the transfer-function presets")
+    return parser
+
+
+def _load(args):
+    from .io import load_volume
+    from .volume import Volume, demo_volume
+
+    if args.volume is None:
+        volume = demo_volume(128)
+    else:
+        raw = dict(raw_shape=args.raw_shape, raw_dtype=args.raw_dtype,
+                   raw_byte_order=args.raw_byte_order, raw_offset=args.raw_offset)
+        if args.raw_shape is None:
+            raw = {}
+        volume = load_volume(args.volume, **raw)
+    if args.spacing is not None:
+        volume = Volume(volume.data, spacing=tuple(args.spacing), name=volume.name)
+    return volume
+
+
+def _transfer_function(args, volume):
+    from .transfer import TransferFunction, auto_transfer_function, preset
+
+    if args.color and not args.opacity:
+        raise InputError("--color needs --opacity (a preset brings its own colours)")
+    if args.opacity:
+        color = _parse_points(args.color, "--color") if args.color else None
+        return TransferFunction(_parse_points(args.opacity, "--opacity"), color=color), "custom"
+    if args.preset:
+        return preset(args.preset), args.preset
+    if args.volume is None:
+        return preset("ct-bone"), "ct-bone"
+    return auto_transfer_function(volume.data), "auto"
+
+
+def _camera(args):
+    from .camera import Camera
+
+    if args.matrix is None:
+        return Camera.orbit(args.azimuth, args.elevation, args.roll, args.zoom)
+    try:
+        values = [float(v) for v in args.matrix.replace(" ", "").split(",")]
+    except ValueError:
+        raise InputError(f"--matrix {args.matrix!r} must be 16 comma-separated numbers") from None
+    if len(values) != 16:
+        raise InputError(f"--matrix has {len(values)} numbers; it needs 16 (a 4x4 matrix, row by row)")
+    return Camera.from_matrix([values[0:4], values[4:8], values[8:12], values[12:16]])
+
+
+def _render(args) -> int:
+    import time
+
+    from .io import check_output_path, save_image
+    from .render import Renderer
+    from .shading import Shading
+
+    check_output_path(args.output, args.bit_depth)
+    start = time.perf_counter()
+    volume = _load(args)
+    load_s = time.perf_counter() - start
+    transfer_function, tf_name = _transfer_function(args, volume)
+    camera = _camera(args)
+    renderer = Renderer(volume, transfer_function, shading=None if args.no_shading else Shading(),
+                        min_voxel_opacity=args.min_voxel_opacity,
+                        max_ray_opacity=args.max_ray_opacity, device=args.device,
+                        background=args.background)
+    image = renderer.render(camera, size=tuple(args.size))
+    first = dict(renderer.timings)
+    save_image(args.output, image, bit_depth=args.bit_depth)
+    if args.json:
+        # The first frame paid for classification, encoding and kernel builds; a second
+        # render of the same view gives the steady frame time.
+        renderer.render(camera, size=tuple(args.size))
+        steady = renderer.timings
+        report = {
+            "device": renderer.device_name,
+            "volume": {"name": volume.name, "shape_zyx": list(volume.shape),
+                       "dtype": str(volume.dtype), "spacing_zyx_mm": list(volume.spacing)},
+            "transfer_function": tf_name,
+            "shading": not args.no_shading,
+            "view": {"camera": repr(camera), "principal_axis": steady["axis"],
+                     "intermediate_size": list(steady["intermediate_size"])},
+            "size": list(args.size),
+            "min_voxel_opacity": renderer.min_voxel_opacity,
+            "max_ray_opacity": renderer.max_ray_opacity,
+            "timings": {
+                "load_s": load_s,
+                "preprocessing_s": renderer.preprocessing,
+                "first_frame_ms": first["frame_ms"],
+                "composite_ms": steady["composite_ms"],
+                "warp_ms": steady["warp_ms"],
+                "host_ms": steady["host_ms"],
+                "frame_ms": steady["frame_ms"],
+            },
+            "encoding_bytes": renderer.encoding_bytes,
+            "output": str(args.output),
+        }
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"wrote {args.output} ({args.size[0]}x{args.size[1]}, {tf_name}, "
+              f"{first['frame_ms']:.0f} ms first frame on {renderer.device_name})")
+    return 0
+
+
+def _devices(args) -> int:
+    from .device import list_devices
+
+    rows = list_devices()
+    if args.json:
+        print(json.dumps(rows, indent=2))
+        return 0
+    for row in rows:
+        print(f"{row['spec']}  {row['name']}  [{row['platform']}, {row['version']}, "
+              f"{row['compute_units']} compute units, {row['global_memory_bytes'] / 2**30:.1f} GiB]")
+    return 0
+
+
+def _presets() -> int:
+    from .transfer import PRESETS
+
+    for name in PRESETS:
+        print(name)
+    return 0
+
+
+def main(argv=None) -> int:
+    parser = _build_parser()
+    args = parser.parse_args(argv)
+    try:
+        if args.command == "render":
+            return _render(args)
+        if args.command == "devices":
+            return _devices(args)
+        return _presets()
+    except DeviceError as exc:
+        print(f"shearwarp-cl: device error: {exc}", file=sys.stderr)
+        return 3
+    except ShearWarpError as exc:
+        print(f"shearwarp-cl: error: {exc}", file=sys.stderr)
+        return 2
+    except MemoryError:
+        print("shearwarp-cl: error: out of host memory; try a smaller volume or image size",
+              file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("shearwarp-cl: interrupted; no output was written unless reported above", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(main())
