@@ -76,6 +76,14 @@ class ClassifiedVolume:
     def opacity(self) -> np.ndarray:
         return self.voxels[..., -1]
 
+    def stored(self, min_voxel_opacity: float) -> np.ndarray:
+        """Boolean ``[z, y, x]`` mask of the voxels above ``min_voxel_opacity``.
+
+        Compared in float32, the opacities' own precision, so that every consumer (the
+        encoding, the golden oracle) draws the line through the same voxels.
+        """
+        return self.opacity > np.float32(min_voxel_opacity)
+
 
 def classify_volume(volume: Volume, transfer_function: TransferFunction,
                     shading: Shading | None = None) -> ClassifiedVolume:

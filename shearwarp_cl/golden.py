@@ -75,8 +75,8 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
 
     Returns float32 ``[H, W, 4]`` premultiplied RGBA. With ``return_ambiguous``, also a boolean
     ``[H, W]`` mask of final pixels fed by an intermediate pixel whose early-termination test
-    came within 1e-5 of ``max_ray_opacity``: there a float32 implementation may legitimately
-    stop one slice earlier or later.
+    came within 1e-5 of ``max_ray_opacity`` while the slice still added over 1e-4 to it: there a float32
+    implementation may legitimately stop one slice earlier or later.
     """
     size = validate_size(size)
     min_voxel_opacity, max_ray_opacity = validate_thresholds(min_voxel_opacity, max_ray_opacity)
@@ -91,12 +91,12 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
         codes = classified.normals
         voxels[..., :-1] = voxels[..., :-1] * diffuse[codes][..., None] \
             + voxels[..., -1:] * specular[codes][..., None]
-    voxels[voxels[..., -1] <= min_voxel_opacity] = 0.0
+    voxels[~classified.stored(min_voxel_opacity)] = 0.0
     slices = voxels.transpose(permuted_order(view.axis) + (3,))  # [k, j, i, C+1]
 
     width, height = view.intermediate_size
     image = np.zeros((height, width, slices.shape[-1]))
-    margin = np.full((height, width), np.inf)
+    ambiguous = np.zeros((height, width), dtype=bool)
     xs, ys = np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)
     p = view.path_length
     for k in view.slice_order:
@@ -106,9 +106,9 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
         corrected = 1.0 - (1.0 - np.clip(alpha, 0.0, 1.0)) ** p
         ratio = np.divide(corrected, alpha, out=np.zeros_like(alpha), where=alpha > 0)
         acc = image[..., -1]
-        touched = alpha > 0
-        margin = np.where(touched, np.minimum(margin, np.abs(acc - max_ray_opacity)), margin)
-        live = (touched & (acc < max_ray_opacity))[..., None]
+        weight = (1.0 - acc) * corrected  # what this slice adds to the pixel's opacity
+        ambiguous |= (np.abs(acc - max_ray_opacity) < 1e-5) & (weight > 1e-4)
+        live = ((alpha > 0) & (acc < max_ray_opacity))[..., None]
         image += np.where(live, (1.0 - acc)[..., None] * ratio[..., None] * sample, 0.0)
 
     final = warp_image(image, view.warp, size)
@@ -118,5 +118,4 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
     final = final.astype(np.float32)
     if not return_ambiguous:
         return final
-    ambiguous = warp_image((margin < 1e-5).astype(np.float64)[..., None], view.warp, size)[..., 0] > 0
-    return final, ambiguous
+    return final, warp_image(ambiguous.astype(np.float64)[..., None], view.warp, size)[..., 0] > 0

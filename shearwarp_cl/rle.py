@@ -101,7 +101,7 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     voxels = classified.voxels.transpose(order + (3,))
     nk, nj, ni = voxels.shape[:3]
     scanlines = nk * nj
-    stored = (voxels[..., -1] > min_voxel_opacity).reshape(scanlines, ni)
+    stored = classified.stored(min_voxel_opacity).transpose(order).reshape(scanlines, ni)
 
     # A run boundary is wherever storedness changes along a scanline padded with transparent
     # voxels at both ends, so every scanline has an even number of changes and starts and ends

@@ -1,0 +1,126 @@
+"""The OpenCL kernels against the float64 golden implementation (shearwarp_cl.golden)."""
+
+import numpy as np
+import pytest
+
+from conftest import data_file
+from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume, golden, load_volume, preset
+from shearwarp_cl.composite import Compositor, correction_table
+from shearwarp_cl.transfer import auto_transfer_function
+
+TOLERANCE = 1e-3  # max abs difference per premultiplied channel, as the issue asks
+
+RGB = TransferFunction([(-200, 0.0), (300, 0.3), (1000, 0.95)],
+                       color=[(-200, (0.9, 0.6, 0.5)), (400, (1.0, 1.0, 0.9)), (1300, (0.5, 0.7, 1.0))])
+GRAY = preset("ct-bone")
+VIEWS = [(30, 20), (45, 0), (130, -60), (0, 90), (-100, 35)]
+
+
+def assert_matches_golden(volume, tf, camera, size, shading, vmin, rmax, device=None, **renderer_args):
+    renderer = Renderer(volume, tf, shading=shading, min_voxel_opacity=vmin, max_ray_opacity=rmax,
+                        device=device, **renderer_args)
+    image = renderer.render(camera, size)
+    reference, ambiguous = golden.render(volume, tf, camera, size, shading=shading,
+                                         min_voxel_opacity=vmin, max_ray_opacity=rmax,
+                                         background=renderer_args.get("background", (0, 0, 0, 0)),
+                                         return_ambiguous=True)
+    assert image.shape == reference.shape == (size[1], size[0], 4)
+    assert image.dtype == np.float32
+    assert np.isfinite(image).all()
+    difference = np.abs(image - reference)
+    # At a pixel whose opacity lands within 1e-5 of max_ray_opacity float32 may stop one slice
+    # apart from float64; those few pixels are left out (and counted, so it cannot hide much).
+    assert ambiguous.mean() < 0.002
+    assert difference[~ambiguous].max() <= TOLERANCE, (
+        f"max difference {difference.max():.2e} at {np.unravel_index(difference.argmax(), difference.shape)}")
+    assert reference[..., 3].max() > 0.2, "the scene should not be empty"
+    return image, renderer
+
+
+@pytest.mark.parametrize("view", VIEWS)
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+@pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
+def test_demo_volume_matches_golden(demo, view, tf, shading):
+    assert_matches_golden(demo, tf, Camera.orbit(*view), (96, 80), shading, 0.05, 0.95)
+
+
+@pytest.mark.parametrize("vmin, rmax", [(0.0, 1.0), (0.0, 0.95), (0.2, 0.8), (0.5, 0.99), (0.01, 0.5)])
+def test_thresholds_match_golden(demo, vmin, rmax):
+    assert_matches_golden(demo, RGB, Camera.orbit(37, 28), (90, 90), Shading(), vmin, rmax)
+
+
+@pytest.mark.parametrize("spacing", [(1.5, 0.8, 1.0), (0.5, 2.0, 1.0)])
+@pytest.mark.parametrize("view", [(30, 20), (60, -40)])
+def test_anisotropic_spacing_matches_golden(demo, spacing, view):
+    volume = Volume(demo.data, spacing=spacing)
+    assert_matches_golden(volume, GRAY, Camera.orbit(*view), (80, 96), Shading(), 0.05, 0.95)
+
+
+def test_background_and_general_matrix_match_golden(demo):
+    m = np.array([[1.1, 0.3, -0.2, 10.0], [0.1, -0.9, 0.4, 60.0], [0.5, 0.2, 1.3, 0.0], [0, 0, 0, 1.0]])
+    assert_matches_golden(demo, RGB, Camera.from_matrix(m), (100, 90), Shading(two_sided=True),
+                          0.05, 0.95, background=(0.2, 0.3, 0.4, 1.0))
+
+
+def test_skips_change_speed_not_the_image(demo):
+    camera = Camera.orbit(30, 20)
+    images = [Renderer(demo, RGB, skip_runs=runs, skip_opaque=opaque).render(camera, (96, 96))
+              for runs in (True, False) for opaque in (True, False)]
+    for image in images[1:]:
+        np.testing.assert_array_equal(image, images[0])
+
+
+def test_intermediate_image_matches_golden_compositing(demo, runtime):
+    """The compositing kernel alone, before the warp, against dense float64 compositing."""
+    renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95)
+    view, _ = renderer.factorize(Camera.orbit(20, -35), (64, 64))
+    compositor = Compositor(runtime, renderer.encoding(view.axis))
+    got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=0.95))
+    # golden compositing of the same slices, no termination ambiguity at this threshold
+    from shearwarp_cl.factor import permuted_order
+    from shearwarp_cl.golden import resample_linear
+    voxels = renderer.classified.voxels.astype(np.float64)
+    voxels[~renderer.classified.stored(0.05)] = 0
+    slices = voxels.transpose(permuted_order(view.axis) + (3,))
+    width, height = view.intermediate_size
+    acc = np.zeros((height, width, 4))
+    for k in view.slice_order:
+        ti, tj = view.slice_translation(k)
+        s = resample_linear(resample_linear(slices[k], np.arange(width) - ti, 1), np.arange(height) - tj, 0)
+        a = s[..., 3]
+        ratio = np.divide(1 - (1 - a) ** view.path_length, a, out=np.zeros_like(a), where=a > 0)
+        live = (acc[..., 3] < 0.95)[..., None]
+        acc += np.where(live, (1 - acc[..., 3:]) * ratio[..., None] * s, 0)
+    assert np.abs(got - acc).max() <= 1e-4
+
+
+def test_correction_table_is_exact_and_monotone():
+    for p in (1.0, 1.2, np.sqrt(3)):
+        ratio = correction_table(p).astype(np.float64)
+        alpha = np.linspace(0, 1, ratio.size)
+        corrected = alpha * ratio
+        assert corrected[0] == 0 and corrected[-1] == pytest.approx(1.0)
+        assert np.all(np.diff(corrected) > 0)
+        fine = np.linspace(0, 1, 100001)
+        interpolated = fine * np.interp(fine, alpha, ratio)
+        # float32 storage and linear interpolation over 1024 intervals: a few 1e-5 at most,
+        # far inside the 1e-3 image tolerance
+        assert np.abs(interpolated - (1 - (1 - fine) ** p)).max() < 5e-5
+
+
+REAL = [
+    ("ct_head.nrrd", "ct-bone", (30, 20), Shading()),
+    ("ct_head.nrrd", "ct-skin", (45, 0), None),
+    ("mri_head_colin27.nii.gz", "mri-skin-color", (30, 20), Shading()),
+    ("mri_head_colin27.nii.gz", "mri-brain-gray", (45, 0), None),
+    ("ct_stent.nrrd", "auto", (60, 10), Shading()),
+    ("hydrogen.nrrd", "auto", (45, 45), Shading()),
+    ("neghip.nrrd", "auto", (-30, 60), None),
+]
+
+
+@pytest.mark.parametrize("name, tf_name, view, shading", REAL, ids=[f"{r[0]}-{r[1]}" for r in REAL])
+def test_real_volumes_match_golden(name, tf_name, view, shading):
+    volume = load_volume(data_file(name))
+    tf = auto_transfer_function(volume.data) if tf_name == "auto" else preset(tf_name)
+    assert_matches_golden(volume, tf, Camera.orbit(*view), (160, 128), shading, 0.05, 0.95)
