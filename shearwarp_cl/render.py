@@ -139,9 +139,8 @@ class Renderer:
         if self._warper is None:
             self._warper = Warper(self.runtime, compositor.channels)
         host_ms = (time.perf_counter() - host_start) * 1e3
-        out, warp_event = self._warper.warp(result, view.warp, size, self.background,
-                                            wait_for=[result.event])
-        image = self._warper.read(out, size, warp_event)
+        image, warp_event = self._warper.warp(result, view.warp, size, self.background,
+                                              wait_for=[result.event])
         self.timings = {
             "composite_ms": _event_ms(result.event),
             "warp_ms": _event_ms(warp_event),

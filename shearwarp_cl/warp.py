@@ -45,20 +45,22 @@ class Warper:
         self.runtime = runtime
         self.channels = channels
         self._kernel = runtime.kernel("warp.cl", "warp", CHANNELS=channels)
-        self._out = None
-        self._out_size = None
 
     def warp(self, intermediate, warp_matrix, size, background, wait_for=None):
-        """Enqueue the warp of ``intermediate`` (a CompositeResult) to an image of ``size``
-        ``(W, H)``; returns ``(device buffer, event)``."""
+        """Warp ``intermediate`` (a CompositeResult) to a new float32 ``[H, W, 4]`` image of
+        ``size`` ``(W, H)``, waiting for ``wait_for`` events first; returns ``(image, event)``.
+
+        The kernel writes straight into the returned array's memory (a USE_HOST_PTR buffer):
+        zero-copy on CPU devices, and one transfer back on the final map elsewhere.
+        """
         import pyopencl as cl
         from pyopencl import cltypes
 
         width, height = size
-        if self._out_size != (width, height):
-            self.runtime.check_allocation(width * height * 16, "the output image")
-            self._out = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, width * height * 16)
-            self._out_size = (width, height)
+        self.runtime.check_allocation(width * height * 16, "the output image")
+        image = np.empty((height, width, 4), dtype=np.float32)
+        out = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
+                        hostbuf=image)
         inv = inverse_affine(warp_matrix).ravel()
         inverse = cltypes.make_float8(*inv, 0.0, 0.0)
         bg = cltypes.make_float4(*[float(b) for b in background])
@@ -67,14 +69,10 @@ class Warper:
         event = self._kernel(
             self.runtime.queue, padded_global_size((width, height), local), local,
             intermediate.image, np.int32(iw), np.int32(ih), inverse, bg,
-            np.int32(width), np.int32(height), self._out,
+            np.int32(width), np.int32(height), out,
             wait_for=wait_for)
-        return self._out, event
-
-    def read(self, buffer, size, event) -> np.ndarray:
-        import pyopencl as cl
-
-        width, height = size
-        out = np.empty((height, width, 4), dtype=np.float32)
-        cl.enqueue_copy(self.runtime.queue, out, buffer, wait_for=[event])
-        return out
+        # Mapping synchronises the host copy with what the kernel wrote.
+        mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, out, cl.map_flags.READ, 0,
+                                          image.shape, image.dtype, wait_for=[event], is_blocking=True)
+        mapped.base.release()
+        return image, event
