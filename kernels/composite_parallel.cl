@@ -1,6 +1,6 @@
 /* Shear-warp compositing for parallel projection (Lacroute & Levoy '94).
  *
- * One work-item owns one intermediate-image scanline and composites every slice into it,
+ * A work-item owns whole intermediate-image scanlines and composites every slice into them,
  * front to back, so no two work-items ever touch the same pixel. For slice k, intermediate
  * row y is the bilinear blend of voxel rows j1 = y - shift_j (weight 1 - frac_j) and
  * j0 = j1 - 1 (weight frac_j); pixel x blends voxels i = x - shift_i (weight 1 - frac_i) and
@@ -12,6 +12,7 @@
  *   SKIP_RUNS          0/1: step over transparent voxel runs of both rows at once
  *   SKIP_OPAQUE        0/1: follow skip links over opaque intermediate pixels
  *   CORRECTION_SIZE    entries - 1 of the opacity-correction ratio table
+ *   ROWS               intermediate scanlines per work-item
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -126,20 +127,29 @@ __kernel void composite(
     __global sample_t *image,             /* width * height intermediate pixels */
     __global int *skip)                   /* (width + 1) * height skip links, 0 = not opaque */
 {
-    const int y = get_global_id(0);
-    if (y >= height)
+    /* A work-item owns ROWS consecutive scanlines and, slice by slice, composites them one
+     * after the other: the voxel row shared by two neighbouring scanlines is then read once
+     * from memory and once more from cache, instead of twice from memory. */
+    const int y_first = get_global_id(0) * ROWS;
+    if (y_first >= height)
         return;
-    __global sample_t *row = image + (size_t)y * width;
-    __global int *links = skip + (size_t)y * (width + 1);
-    for (int x = 0; x < width; ++x)
-        row[x] = ZERO_SAMPLE;
-    for (int x = 0; x <= width; ++x)
-        links[x] = 0;
+    const int y_end = y_first + ROWS < height ? y_first + ROWS : height;
+    for (int y = y_first; y < y_end; ++y) {
+        __global sample_t *row = image + (size_t)y * width;
+        __global int *links = skip + (size_t)y * (width + 1);
+        for (int x = 0; x < width; ++x)
+            row[x] = ZERO_SAMPLE;
+        for (int x = 0; x <= width; ++x)
+            links[x] = 0;
+    }
 
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
         const int2 shift = slice_shift[s];
         const float2 frac = slice_frac[s];
+      for (int y = y_first; y < y_end; ++y) {
+        __global sample_t *row = image + (size_t)y * width;
+        __global int *links = skip + (size_t)y * (width + 1);
         const int j1 = y - shift.y;
         const int j0 = j1 - 1;
         const int has0 = j0 >= 0 && j0 < nj;
@@ -156,10 +166,16 @@ __kernel void composite(
             int x = shift.x + i;
 #if SKIP_OPAQUE
             if (links[x] != 0) {
+                /* Find the first non-opaque pixel, then point every link on the way at it
+                 * (path compression), so a run of opaque pixels costs one step next slice. */
                 int next = links[x];
                 while (links[next] != 0)
                     next = links[next];
-                links[x] = next;
+                for (int p = x; p != next;) {
+                    const int q = links[p];
+                    links[p] = next;
+                    p = q;
+                }
                 i = next - shift.x;
                 if (i > ni)
                     break;
@@ -210,5 +226,6 @@ __kernel void composite(
                 links[x] = x + 1;
 #endif
         }
+      }
     }
 }

@@ -72,6 +72,7 @@ class Compositor:
         self.encoding = encoding
         self.channels = encoding.channels
         self.shaded = encoding.normals is not None
+        self.rows = runtime.rows_per_item()
         ctx = runtime.context
         flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
 
@@ -90,7 +91,8 @@ class Compositor:
         self._normals = upload(normals, "the normal codes")
         self._kernel = runtime.kernel(
             "composite_parallel.cl", "composite", CHANNELS=self.channels, SHADED=self.shaded,
-            SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE)
+            SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE,
+            ROWS=self.rows)
         self._image = None
         self._image_size = None
 
@@ -129,7 +131,7 @@ class Compositor:
         ni, nj, nk = view.counts
         local = self.runtime.local_size("composite")
         event = self._kernel(
-            queue, padded_global_size((height,), local), local,
+            queue, padded_global_size((-(-height // self.rows),), local), local,
             self._runs, self._run_offsets, self._voxel_offsets, self._voxels, self._normals,
             *per_frame,
             np.int32(ni), np.int32(nj), np.int32(nk),

@@ -26,6 +26,8 @@ INSTALL_HINT = (
 
 _RUNTIMES: dict = {}
 
+ROWS_PER_ITEM_CPU = 4
+
 
 def _cl():
     try:
@@ -149,6 +151,12 @@ class Runtime:
         if not self.is_cpu:
             return None
         return {"composite": (1,), "warp": (8, 1)}.get(stage)
+
+    def rows_per_item(self) -> int:
+        """Intermediate scanlines per compositing work-item: several on a CPU, where
+        neighbouring scanlines then share voxel rows in cache; one on a GPU, which needs the
+        parallelism more."""
+        return ROWS_PER_ITEM_CPU if self.is_cpu else 1
 
     def kernel(self, name: str, function: str, **defines):
         """The kernel ``function`` of :meth:`program`, one object per process (retrieving a
