@@ -121,8 +121,11 @@ class Renderer:
         matrix = camera.matrix(self.volume.shape, self.volume.spacing, size)
         return factorize_view(matrix, self.volume.shape, self.volume.spacing), size
 
-    def render(self, camera: Camera, size=(512, 512)) -> np.ndarray:
+    def render(self, camera: Camera, size=(512, 512), out=None) -> np.ndarray:
         """Render one frame: float32 ``[H, W, 4]`` premultiplied RGBA.
+
+        ``out``, a C-contiguous float32 ``[H, W, 4]`` array, receives the frame instead of a new
+        array (saves allocating and faulting in fresh pages every frame of a sweep).
 
         ``self.timings`` then holds this frame's ``composite_ms`` and ``warp_ms`` (OpenCL
         profiling events), ``host_ms`` (factorization and tables) and ``frame_ms`` (wall clock,
@@ -130,6 +133,8 @@ class Renderer:
         """
         start = time.perf_counter()
         view, size = self.factorize(camera, size)
+        if out is not None:
+            _check_out(out, size)
         compositor = self._compositor(view.axis)
         host_start = time.perf_counter()
         shade = None
@@ -140,7 +145,7 @@ class Renderer:
             self._warper = Warper(self.runtime, compositor.channels)
         host_ms = (time.perf_counter() - host_start) * 1e3
         image, warp_event = self._warper.warp(result, view.warp, size, self.background,
-                                              wait_for=[result.event])
+                                              wait_for=[result.event], out=out)
         self.timings = {
             "composite_ms": _event_ms(result.event),
             "warp_ms": _event_ms(warp_event),
@@ -151,6 +156,16 @@ class Renderer:
         }
         self.last_view = view
         return image
+
+
+def _check_out(out, size) -> None:
+    width, height = size
+    if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.shape == (height, width, 4)
+            and out.flags.c_contiguous and out.flags.writeable):
+        shape = getattr(out, "shape", None)
+        raise InputError(f"out must be a writable C-contiguous float32 array of shape "
+                         f"({height}, {width}, 4), not {type(out).__name__} {shape}; "
+                         "np.empty((H, W, 4), np.float32) makes one")
 
 
 def _event_ms(event) -> float:

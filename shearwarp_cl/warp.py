@@ -46,9 +46,10 @@ class Warper:
         self.channels = channels
         self._kernel = runtime.kernel("warp.cl", "warp", CHANNELS=channels)
 
-    def warp(self, intermediate, warp_matrix, size, background, wait_for=None):
-        """Warp ``intermediate`` (a CompositeResult) to a new float32 ``[H, W, 4]`` image of
+    def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None):
+        """Warp ``intermediate`` (a CompositeResult) to a float32 ``[H, W, 4]`` image of
         ``size`` ``(W, H)``, waiting for ``wait_for`` events first; returns ``(image, event)``.
+        ``out``, when given, is the array to fill (validated by the caller).
 
         The kernel writes straight into the returned array's memory (a USE_HOST_PTR buffer):
         zero-copy on CPU devices, and one transfer back on the final map elsewhere.
@@ -58,7 +59,7 @@ class Warper:
 
         width, height = size
         self.runtime.check_allocation(width * height * 16, "the output image")
-        image = np.empty((height, width, 4), dtype=np.float32)
+        image = np.empty((height, width, 4), dtype=np.float32) if out is None else out
         out = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
                         hostbuf=image)
         inv = inverse_affine(warp_matrix).ravel()

@@ -1,0 +1,102 @@
+"""The Renderer as a user meets it: what it builds, what it refuses, how views join up."""
+
+import numpy as np
+import pytest
+
+from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume, golden, preset
+from shearwarp_cl.factor import factorize_view
+
+GRAY = preset("ct-bone")
+RGB = preset("ct-bone-color")
+
+
+def test_builds_only_what_the_scene_needs(demo):
+    renderer = Renderer(demo, GRAY, shading=None)
+    renderer.render(Camera.orbit(10, 5), (64, 64))
+    assert list(renderer.encoding_bytes) == ["z"]  # one encoding, for the axis in use
+    assert renderer.classified.normals is None  # no normals when nothing is shaded
+    assert "gradients" not in renderer.preprocessing
+    assert renderer.classified.channels == 1  # gray transfer function, gray voxels
+    renderer.render(Camera.orbit(80, 5), (64, 64))
+    assert sorted(renderer.encoding_bytes) == ["x", "z"]
+    shaded = Renderer(demo, RGB, shading=Shading())
+    shaded.render(Camera.orbit(10, 5), (64, 64))
+    assert shaded.classified.normals is not None and shaded.classified.channels == 3
+
+
+def test_timings_are_reported(demo):
+    renderer = Renderer(demo, GRAY)
+    renderer.render(Camera.orbit(30, 20), (64, 48))
+    for key in ("composite_ms", "warp_ms", "host_ms", "frame_ms"):
+        assert renderer.timings[key] > 0
+    assert renderer.timings["frame_ms"] >= renderer.timings["composite_ms"]
+    assert {"classification", "gradients", "normals", "encoding_z"} <= set(renderer.preprocessing)
+
+
+def test_out_receives_the_frame(demo):
+    renderer = Renderer(demo, GRAY)
+    out = np.full((48, 64, 4), -1, np.float32)
+    image = renderer.render(Camera.orbit(30, 20), (64, 48), out=out)
+    assert image is out
+    np.testing.assert_array_equal(out, renderer.render(Camera.orbit(30, 20), (64, 48)))
+    with pytest.raises(InputError, match="out must be"):
+        renderer.render(Camera.orbit(30, 20), (64, 48), out=np.zeros((48, 64, 4)))
+
+
+def test_empty_scene_renders_background(demo):
+    renderer = Renderer(demo, TransferFunction([(5000, 0.0), (6000, 1.0)]), background=(0.2, 0.4, 0.6))
+    image = renderer.render(Camera.orbit(30, 20), (32, 32))
+    np.testing.assert_allclose(image, np.broadcast_to([0.2, 0.4, 0.6, 1.0], image.shape), atol=1e-7)
+
+
+def switch_views(volume, el=0.0):
+    """Azimuths just either side of where the principal axis flips from z to x."""
+    dz, _, dx = volume.spacing
+    a = np.degrees(np.arctan2(dx, dz))
+    return Camera.orbit(a - 1e-6, el), Camera.orbit(a + 1e-6, el)
+
+
+@pytest.mark.parametrize("spacing", [(1.0, 1.0, 1.0), (1.4, 1.0, 0.8)])
+def test_image_is_continuous_across_the_principal_axis_switch(demo, spacing):
+    volume = Volume(demo.data, spacing=spacing)
+    before, after = switch_views(volume)
+    size = (96, 96)
+    axes = {factorize_view(c.matrix(volume.shape, volume.spacing, size), volume.shape, volume.spacing).axis
+            for c in (before, after)}
+    assert axes == {0, 2}
+    renderer = Renderer(volume, GRAY)
+    a, b = renderer.render(before, size), renderer.render(after, size)
+    # Two different slicings of the same field: they agree closely, as two neighbouring views
+    # on one side of the switch do (the reference step below), not exactly.
+    step = np.abs(renderer.render(Camera.orbit(np.degrees(np.arctan2(spacing[2], spacing[0])) - 1.0, 0), size) - a)
+    jump = np.abs(a - b)
+    assert jump[..., 3].mean() < 0.01
+    assert jump.mean() <= 2 * step.mean() + 1e-3
+
+
+def test_renderer_rejects_bad_arguments(demo):
+    with pytest.raises(InputError, match="Volume"):
+        Renderer(np.zeros((4, 4, 4)), GRAY)
+    with pytest.raises(InputError, match="TransferFunction"):
+        Renderer(demo, "ct-bone")
+    with pytest.raises(InputError, match="min_voxel_opacity"):
+        Renderer(demo, GRAY, min_voxel_opacity=1.5)
+    with pytest.raises(InputError, match="max_ray_opacity"):
+        Renderer(demo, GRAY, max_ray_opacity=0)
+    with pytest.raises(InputError, match="shading"):
+        Renderer(demo, GRAY, shading="phong")
+    renderer = Renderer(demo, GRAY)
+    with pytest.raises(InputError, match="Camera"):
+        renderer.render(np.eye(4), (10, 10))
+    with pytest.raises(InputError, match="size"):
+        renderer.render(Camera.orbit(), (0, 10))
+    with pytest.raises(InputError, match="size"):
+        renderer.render(Camera.orbit(), (10, 10**6))
+
+
+def test_tiny_volume_and_image(rng):
+    volume = Volume(np.full((1, 1, 1), 1000, np.int16))
+    image = Renderer(volume, GRAY, shading=None).render(Camera.orbit(20, 10), (1, 1))
+    reference = golden.render(volume, GRAY, Camera.orbit(20, 10), (1, 1), shading=None)
+    np.testing.assert_allclose(image, reference, atol=1e-6)
+    assert image[0, 0, 3] > 0

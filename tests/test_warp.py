@@ -1,0 +1,71 @@
+"""The warp kernel against scikit-image's warp with the same affine map."""
+
+import numpy as np
+import pyopencl as cl
+import pytest
+from skimage.transform import AffineTransform, warp
+
+from shearwarp_cl.composite import CompositeResult
+from shearwarp_cl.errors import InputError
+from shearwarp_cl.golden import warp_image
+from shearwarp_cl.warp import Warper, inverse_affine, validate_background
+
+
+def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0)):
+    height, width, channels = intermediate.shape
+    buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                       hostbuf=np.ascontiguousarray(intermediate, dtype=np.float32))
+    result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1, event=None)
+    image, event = Warper(runtime, channels - 1).warp(result, matrix, size, validate_background(background))
+    return image
+
+
+def skimage_reference(intermediate, matrix, size):
+    """skimage.transform.warp per channel: bilinear, zero outside, no clipping."""
+    width, height = size
+    inverse = np.vstack([inverse_affine(matrix), [0, 0, 1]])  # output (u, v) -> input (x, y)
+    transform = AffineTransform(matrix=inverse)
+    channels = [warp(intermediate[..., c].astype(np.float64), transform, output_shape=(height, width),
+                     order=1, mode="constant", cval=0.0, clip=False, preserve_range=True)
+                for c in range(intermediate.shape[-1])]
+    return np.stack(channels, axis=-1)
+
+
+MATRICES = [
+    np.array([[1.0, 0.0, 0.0], [0.0, 1.0, 0.0]]),
+    np.array([[1.7, 0.3, 20.0], [-0.4, 1.5, 35.5]]),
+    np.array([[0.6, -0.9, 70.0], [0.8, 0.45, 3.25]]),
+    np.array([[-1.2, 0.1, 90.0], [0.2, -1.1, 80.0]]),  # a mirrored view
+]
+
+
+@pytest.mark.parametrize("matrix", MATRICES)
+@pytest.mark.parametrize("channels", [2, 4])
+def test_warp_kernel_matches_skimage(runtime, rng, matrix, channels):
+    intermediate = rng.random((37, 53, channels)).astype(np.float32)
+    intermediate[..., :-1] *= intermediate[..., -1:]
+    size = (101, 87)
+    got = device_warp(runtime, intermediate, matrix, size)
+    reference = skimage_reference(intermediate, matrix, size)
+    if channels == 2:  # gray comes out as (c, c, c, a)
+        reference = np.concatenate([np.repeat(reference[..., :1], 3, -1), reference[..., 1:]], -1)
+    np.testing.assert_allclose(got, reference, atol=2e-5)
+    # and the oracle's own warp agrees with both
+    oracle = warp_image(intermediate.astype(np.float64), matrix, size)
+    if channels == 2:
+        oracle = np.concatenate([np.repeat(oracle[..., :1], 3, -1), oracle[..., 1:]], -1)
+    np.testing.assert_allclose(oracle, reference, atol=1e-9)
+
+
+def test_warp_composites_over_background(runtime, rng):
+    intermediate = np.zeros((8, 8, 4), np.float32)
+    intermediate[2:6, 2:6] = (0.25, 0.1, 0.0, 0.5)
+    got = device_warp(runtime, intermediate, MATRICES[0], (8, 8), background=(0.0, 0.0, 1.0, 1.0))
+    np.testing.assert_allclose(got[4, 4], (0.25, 0.1, 0.5, 1.0), atol=1e-6)
+    np.testing.assert_allclose(got[0, 0], (0.0, 0.0, 1.0, 1.0), atol=1e-6)
+
+
+@pytest.mark.parametrize("background", [(2.0,), (0, 0), "blue", (0, 0, 0, float("nan"))])
+def test_bad_background(background):
+    with pytest.raises(InputError, match="background"):
+        validate_background(background)
