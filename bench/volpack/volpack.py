@@ -63,6 +63,7 @@ __all__ = [
     "volpack_status",
     "quantize",
     "table_for_shift",
+    "table_for_codes",
     "ramp",
     "measure_volpack",
     "make_shell_phantom",
@@ -220,6 +221,24 @@ def table_for_shift(
     (``data.min()`` for integer data) and, for floats, scaled by ``step``."""
     values = float(shift) + float(step) * np.arange(int(size), dtype=np.float64)
     return np.clip(np.asarray(func(values), dtype=np.float64), 0.0, 1.0).astype(np.float32)
+
+
+def table_for_codes(table, first_value: float, quant: Quantization) -> np.ndarray:
+    """Re-index a lookup table over *data values* onto the harness's codes.
+
+    ``table[i]`` holds the entry for data value ``first_value + i`` -- the layout of
+    ``shearwarp_cl``'s ``TransferFunction.opacity_table(dtype)`` / ``color_table(dtype)``
+    (``first_value`` 0 for uint8 and uint16, -32768 for int16).  Returns the float32 table of
+    ``quant.size`` entries whose entry ``c`` is the one for value ``quant.offset + quant.step*c``
+    (nearest table entry, clamped to the table's ends: codes beyond the data range never
+    occur).  A 1-channel table only (gray or opacity).
+    """
+    t = np.asarray(table, dtype=np.float32)
+    if t.ndim != 1 or t.size == 0:
+        raise ValueError(f"table must be 1-D and non-empty (one gray/opacity per value); got shape {t.shape}")
+    values = quant.values()
+    index = np.clip(np.rint(values - float(first_value)), 0, t.size - 1).astype(np.int64)
+    return np.ascontiguousarray(t[index])
 
 
 def ramp(points: Sequence[tuple[float, float]]) -> Callable[[np.ndarray], np.ndarray]:
