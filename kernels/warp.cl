@@ -4,12 +4,17 @@
  * result over the background. Output is premultiplied RGBA.
  *
  *   CHANNELS   1 (intermediate pixels are (c, a)) or 3 ((r, g, b, a))
+ *   ROW_LOOP   1: a work-item warps a whole output row, spending the sampling work only on
+ *              the stretch of the row that the intermediate image covers (CPUs, where
+ *              per-work-item overhead dominates a per-pixel launch); 0: one pixel each (GPUs)
  */
 
 #if CHANNELS == 1
 typedef float2 sample_t;
+#define ZERO_SAMPLE ((float2)(0.0f, 0.0f))
 #else
 typedef float4 sample_t;
+#define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
 #endif
 
 static float4 as_rgba(sample_t p)
@@ -21,11 +26,55 @@ static float4 as_rgba(sample_t p)
 #endif
 }
 
-static float4 fetch(__global const sample_t *image, int x, int y, int width, int height)
+static float4 warp_pixel(__global const sample_t *image, int width, int height,
+                         float8 inverse, float4 background, int u, int v)
 {
-    if (x < 0 || y < 0 || x >= width || y >= height)
-        return (float4)(0.0f, 0.0f, 0.0f, 0.0f);
-    return as_rgba(image[(size_t)y * width + x]);
+    const float x = inverse.s0 * (float)u + inverse.s1 * (float)v + inverse.s2;
+    const float y = inverse.s3 * (float)u + inverse.s4 * (float)v + inverse.s5;
+    /* Compare before converting: x may be far outside the int range. */
+    if (!(x > -1.0f && y > -1.0f && x < (float)width && y < (float)height))
+        return background;
+    const float fx0 = (float)(int)(x + 1.0f) - 1.0f;  /* floor, for x > -1 */
+    const float fy0 = (float)(int)(y + 1.0f) - 1.0f;
+    const int x0 = (int)fx0, y0 = (int)fy0;
+    const float fx = x - fx0, fy = y - fy0;
+    const int x1 = x0 + 1, y1 = y0 + 1;
+    const int in_x0 = x0 >= 0, in_x1 = x1 < width, in_y0 = y0 >= 0, in_y1 = y1 < height;
+    __global const sample_t *row0 = image + y0 * width;
+    __global const sample_t *row1 = row0 + width;
+    const sample_t p00 = (in_y0 && in_x0) ? row0[x0] : ZERO_SAMPLE;
+    const sample_t p01 = (in_y0 && in_x1) ? row0[x1] : ZERO_SAMPLE;
+    const sample_t p10 = (in_y1 && in_x0) ? row1[x0] : ZERO_SAMPLE;
+    const sample_t p11 = (in_y1 && in_x1) ? row1[x1] : ZERO_SAMPLE;
+    const float4 colour = as_rgba((1.0f - fy) * ((1.0f - fx) * p00 + fx * p01)
+                                  + fy * ((1.0f - fx) * p10 + fx * p11));
+    return colour + (1.0f - colour.w) * background;
+}
+
+/* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
+ * intermediate image, widened by a pixel on each side against rounding (warp_pixel still tests
+ * every pixel exactly). */
+static int2 covered_span(float8 inverse, int width, int height, int v, int out_width)
+{
+    float lo = -1.0f, hi = (float)out_width + 1.0f;
+    const float bx = inverse.s1 * (float)v + inverse.s2;
+    const float by = inverse.s4 * (float)v + inverse.s5;
+    const float a[2] = {inverse.s0, inverse.s3};
+    const float b[2] = {bx, by};
+    const float extent[2] = {(float)width, (float)height};
+    for (int c = 0; c < 2; ++c) {
+        if (a[c] != 0.0f) {
+            const float t0 = (-1.0f - b[c]) / a[c], t1 = (extent[c] - b[c]) / a[c];
+            lo = fmax(lo, fmin(t0, t1));
+            hi = fmin(hi, fmax(t0, t1));
+        } else if (!(b[c] > -1.0f && b[c] < extent[c])) {
+            hi = lo;
+        }
+    }
+    int first = (int)floor(lo) - 1, last = (int)ceil(hi) + 1;
+    first = first < 0 ? 0 : (first > out_width ? out_width : first);
+    last = last < first ? first : (last > out_width ? out_width : last);
+    return (int2)(first, last);
 }
 
 __kernel void warp(
@@ -36,23 +85,23 @@ __kernel void warp(
     const int out_width, const int out_height,
     __global float4 *out)
 {
+#if ROW_LOOP
+    const int v = get_global_id(0);
+    if (v >= out_height)
+        return;
+    __global float4 *row = out + (size_t)v * out_width;
+    const int2 span = covered_span(inverse, width, height, v, out_width);
+    for (int u = 0; u < span.x; ++u)
+        row[u] = background;
+    for (int u = span.x; u < span.y; ++u)
+        row[u] = warp_pixel(image, width, height, inverse, background, u, v);
+    for (int u = span.y; u < out_width; ++u)
+        row[u] = background;
+#else
     const int u = get_global_id(0);
     const int v = get_global_id(1);
     if (u >= out_width || v >= out_height)
         return;
-    const float x = inverse.s0 * (float)u + inverse.s1 * (float)v + inverse.s2;
-    const float y = inverse.s3 * (float)u + inverse.s4 * (float)v + inverse.s5;
-    /* floor() of a float that may be far outside the image: compare before converting. */
-    float4 colour = (float4)(0.0f, 0.0f, 0.0f, 0.0f);
-    if (x > -1.0f && y > -1.0f && x < (float)width && y < (float)height) {
-        const float fx0 = (float)(int)(x + 1.0f) - 1.0f;  /* floor for x > -1 */
-        const float fy0 = (float)(int)(y + 1.0f) - 1.0f;
-        const int x0 = (int)fx0, y0 = (int)fy0;
-        const float fx = x - fx0, fy = y - fy0;
-        colour = (1.0f - fy) * ((1.0f - fx) * fetch(image, x0, y0, width, height)
-                                + fx * fetch(image, x0 + 1, y0, width, height))
-               + fy * ((1.0f - fx) * fetch(image, x0, y0 + 1, width, height)
-                       + fx * fetch(image, x0 + 1, y0 + 1, width, height));
-    }
-    out[(size_t)v * out_width + u] = colour + (1.0f - colour.w) * background;
+    out[(size_t)v * out_width + u] = warp_pixel(image, width, height, inverse, background, u, v);
+#endif
 }

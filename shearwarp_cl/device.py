@@ -145,12 +145,11 @@ class Runtime:
 
         Measured on PoCL 3.0 (2-core pthread device, ct_head, 512x512): compositing runs
         2.3 ms with one work-item per group against 5-6 ms with PoCL's choice, because PoCL
-        packs the divergent scanline loops of a group together; the warp is fastest at 8x1
-        (0.9 ms against 1.5 ms). GPUs keep the driver's choice.
+        packs the divergent scanline loops of a group together. GPUs keep the driver's choice.
         """
-        if not self.is_cpu:
-            return None
-        return {"composite": (1,), "warp": (8, 1)}.get(stage)
+        if stage == "composite" and self.is_cpu:
+            return (1,)
+        return None
 
     def rows_per_item(self) -> int:
         """Intermediate scanlines per compositing work-item: several on a CPU, where

@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import numpy as np
 
-from .composite import padded_global_size
 from .errors import InputError
 
 __all__ = ["Warper", "inverse_affine", "validate_background"]
@@ -44,7 +43,8 @@ class Warper:
     def __init__(self, runtime, channels: int):
         self.runtime = runtime
         self.channels = channels
-        self._kernel = runtime.kernel("warp.cl", "warp", CHANNELS=channels)
+        self.row_loop = runtime.is_cpu
+        self._kernel = runtime.kernel("warp.cl", "warp", CHANNELS=channels, ROW_LOOP=self.row_loop)
 
     def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None):
         """Warp ``intermediate`` (a CompositeResult) to a float32 ``[H, W, 4]`` image of
@@ -66,9 +66,9 @@ class Warper:
         inverse = cltypes.make_float8(*inv, 0.0, 0.0)
         bg = cltypes.make_float4(*[float(b) for b in background])
         iw, ih = intermediate.size
-        local = self.runtime.local_size("warp")
+        global_size = (height,) if self.row_loop else (width, height)
         event = self._kernel(
-            self.runtime.queue, padded_global_size((width, height), local), local,
+            self.runtime.queue, global_size, None,
             intermediate.image, np.int32(iw), np.int32(ih), inverse, bg,
             np.int32(width), np.int32(height), out,
             wait_for=wait_for)
