@@ -27,7 +27,7 @@ What is measured
   frame per principal axis the sweep will use (so no timed frame builds an encoding); each
   sweep is one untimed warm-up frame at the case view and then ``--frames`` frames at azimuth
   ``az + f * 1 deg``.  Per sweep the median of the wall-clock ``frame_ms`` (factorization,
-  tables, both kernels, reading the 512x512 RGBA float image back) and of ``composite_ms`` /
+  tables, both kernels, the 512x512 RGBA float image written into one reused array, as VolPack reuses its image) and of ``composite_ms`` /
   ``warp_ms`` (OpenCL profiling events) and ``host_ms``; reported: the median over the
   ``--repeats`` sweeps of those medians, and min / p10 / p90 / max over all timed frames pooled.
 * Variants: both skips on (the default), neither ("dense"), and each skip alone, so the gain
@@ -327,11 +327,13 @@ def prepare_axes(renderer, cameras) -> list[str]:
 
 def sweep_ours(renderer, cameras) -> dict:
     gc.collect()
-    renderer.render(cameras[0], SIZE)  # warm-up at the case view
+    # One image buffer for the sweep, as VolPack renders into the one buffer vpSetImage gave it.
+    out = np.empty((SIZE[1], SIZE[0], 4), dtype=np.float32)
+    renderer.render(cameras[0], SIZE, out=out)  # warm-up at the case view
     warmup = dict(renderer.timings)
     rows = []
     for cam in cameras:
-        renderer.render(cam, SIZE)
+        renderer.render(cam, SIZE, out=out)
         t = renderer.timings
         rows.append({k: t[k] for k in ("frame_ms", "composite_ms", "warp_ms", "host_ms", "axis")})
     return {
