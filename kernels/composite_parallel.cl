@@ -13,6 +13,7 @@
  *   SKIP_OPAQUE        0/1: follow skip links over opaque intermediate pixels
  *   CORRECTION_SIZE    entries - 1 of the opacity-correction ratio table
  *   ROWS               intermediate scanlines per work-item
+ *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -23,10 +24,28 @@
 typedef float2 sample_t;
 #define ALPHA(v) ((v).y)
 #define ZERO_SAMPLE ((float2)(0.0f, 0.0f))
+#define VLOAD_HALF vload_half2
+typedef uchar2 unorm8_t;
+#define CONVERT_UNORM8 convert_float2
 #else
 typedef float4 sample_t;
 #define ALPHA(v) ((v).w)
 #define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
+#define VLOAD_HALF vload_half4
+typedef uchar4 unorm8_t;
+#define CONVERT_UNORM8 convert_float4
+#endif
+
+/* The stored voxel record, as the host packed it. */
+#if VOXEL_FORMAT == 0
+typedef sample_t voxel_t;
+#define DECODE_VOXEL(voxels, index) ((voxels)[index])
+#elif VOXEL_FORMAT == 1
+typedef half voxel_t;
+#define DECODE_VOXEL(voxels, index) VLOAD_HALF((index), (voxels))
+#else
+typedef unorm8_t voxel_t;
+#define DECODE_VOXEL(voxels, index) (CONVERT_UNORM8((voxels)[index]) * (1.0f / 255.0f))
 #endif
 
 /* Where one voxel scanline's run walk stands. Runs alternate transparent / stored, starting
@@ -72,7 +91,7 @@ static void cursor_seek(cursor_t *c, __global const ushort *run_lengths, int i, 
     }
 }
 
-static sample_t cursor_sample(const cursor_t *c, int i, __global const sample_t *voxels
+static sample_t cursor_sample(const cursor_t *c, int i, __global const voxel_t *voxels
 #if SHADED
                               , __global const ushort *normals, __global const float2 *shade
 #endif
@@ -81,7 +100,7 @@ static sample_t cursor_sample(const cursor_t *c, int i, __global const sample_t 
     if (!(c->stored && i < c->end && i >= c->start))
         return ZERO_SAMPLE;
     int index = c->voxel + (i - c->start);
-    sample_t v = voxels[index];
+    sample_t v = DECODE_VOXEL(voxels, index);
 #if SHADED
     float2 ds = shade[normals[index]];
     float a = ALPHA(v);
@@ -114,7 +133,7 @@ __kernel void composite(
     __global const ushort *run_lengths,   /* all scanlines' runs */
     __global const int *run_offsets,      /* per voxel scanline k * nj + j */
     __global const int *voxel_offsets,    /* per voxel scanline */
-    __global const sample_t *voxels,      /* stored voxels, premultiplied colour then opacity */
+    __global const voxel_t *voxels,      /* stored voxels, premultiplied colour then opacity */
     __global const ushort *normals,       /* per stored voxel (unused when unshaded) */
     __global const float2 *shade,         /* per normal code: (diffuse factor, specular) */
     __global const int2 *slice_shift,     /* per slice, in compositing order: floor(t_i), floor(t_j) */

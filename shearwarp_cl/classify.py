@@ -19,7 +19,37 @@ from .transfer import TransferFunction
 from .errors import InputError
 from .volume import Volume
 
-__all__ = ["ClassifiedVolume", "classify_volume", "validate_thresholds"]
+__all__ = ["ClassifiedVolume", "classify_volume", "validate_thresholds", "VOXEL_PRECISIONS",
+           "validate_precision", "pack_voxels", "stored_voxel_values"]
+
+#: Storage of classified voxels on the device, and the kernels' VOXEL_FORMAT code for each.
+#: float16 halves and unorm8 quarters the bytes the compositing kernel streams, at a
+#: quantisation error of about 2**-11 relative and 1/510 absolute.
+VOXEL_PRECISIONS = {"float32": 0, "float16": 1, "unorm8": 2}
+
+
+def validate_precision(precision) -> str:
+    if precision not in VOXEL_PRECISIONS:
+        raise InputError(f"voxel_precision={precision!r} is not a storage precision; use one of "
+                         f"{', '.join(VOXEL_PRECISIONS)}")
+    return precision
+
+
+def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
+    """Classified voxels ``(..., C + 1)`` in float32 as stored at ``precision``."""
+    if precision == "float32":
+        return np.ascontiguousarray(voxels, dtype=np.float32)
+    if precision == "float16":
+        return np.ascontiguousarray(voxels, dtype=np.float16)
+    return np.ascontiguousarray(np.rint(np.clip(voxels, 0.0, 1.0) * 255.0), dtype=np.uint8)
+
+
+def stored_voxel_values(voxels: np.ndarray, precision: str) -> np.ndarray:
+    """What a kernel reads back from ``pack_voxels(voxels, precision)``, as float32."""
+    packed = pack_voxels(voxels, precision)
+    if precision == "unorm8":
+        return packed.astype(np.float32) * np.float32(1.0 / 255.0)
+    return packed.astype(np.float32)
 
 
 def validate_thresholds(min_voxel_opacity, max_ray_opacity) -> tuple[float, float]:

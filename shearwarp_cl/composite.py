@@ -11,6 +11,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .factor import ViewFactorization
 from .rle import RunLengthVolume
 
@@ -63,9 +64,13 @@ class Compositor:
     skip_runs, skip_opaque : bool
         Step over transparent voxel runs / opaque intermediate pixels. Turning them off gives
         the same image more slowly; benchmarks measure what each buys.
+    voxel_precision : {"float32", "float16", "unorm8"}
+        How the classified voxels are stored on the device (see
+        :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`).
     """
 
-    def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True):
+    def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True,
+                 voxel_precision="float32"):
         import pyopencl as cl
 
         self.runtime = runtime
@@ -86,13 +91,17 @@ class Compositor:
         self._runs = upload(encoding.run_lengths, "the run lengths")
         self._run_offsets = upload(encoding.run_offsets, "the run offsets")
         self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
-        self._voxels = upload(encoding.voxels, "the classified voxels")
+        self.voxel_precision = validate_precision(voxel_precision)
+        self._voxels = upload(pack_voxels(encoding.voxels, voxel_precision), "the classified voxels")
         normals = encoding.normals if self.shaded else np.zeros(1, np.uint16)
         self._normals = upload(normals, "the normal codes")
+        #: Bytes of the encoding as stored on the device (voxels at their storage precision).
+        self.device_bytes = int(sum(b.size for b in (self._runs, self._run_offsets,
+                                                     self._voxel_offsets, self._voxels, self._normals)))
         self._kernel = runtime.kernel(
             "composite_parallel.cl", "composite", CHANNELS=self.channels, SHADED=self.shaded,
             SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE,
-            ROWS=self.rows)
+            ROWS=self.rows, VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision])
         self._image = None
         self._image_size = None
 

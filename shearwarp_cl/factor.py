@@ -126,7 +126,7 @@ class ViewFactorization:
         return xy @ self.warp[:, :2].T + self.warp[:, 2]
 
 
-def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0)) -> ViewFactorization:
+def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None) -> ViewFactorization:
     """Factor a parallel view matrix for a volume of ``shape`` ``(nz, ny, nx)``.
 
     Parameters
@@ -138,6 +138,9 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0)) -> ViewFactorization:
     spacing : tuple of float
         Voxel spacing ``(dz, dy, dx)`` in mm; only the shading frame depends on it, since the
         matrix already carries the voxels' proportions.
+    axis : int, optional
+        Slice along this object axis instead of the principal one (for a volume resampled
+        per axis, whose own principal axis must not change under the resampling).
     """
     m = np.asarray(matrix, dtype=np.float64)
     if m.shape != (4, 4) or not np.all(np.isfinite(m)):
@@ -153,7 +156,12 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0)) -> ViewFactorization:
     counts_xyz = tuple(int(n) for n in shape[::-1])
     # Direction, in voxel-index space, along which depth grows and u, v stay fixed: the ray.
     direction = inverse[:, 2]
-    axis = int(np.argmax(np.abs(direction)))
+    if axis is None:
+        axis = int(np.argmax(np.abs(direction)))
+    elif axis not in PERMUTATIONS:
+        raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
+    if direction[axis] == 0.0:
+        raise InputError(f"the view runs parallel to the slices of axis {AXIS_NAMES[axis]}")
     perm = PERMUTATIONS[axis]
     d = direction[list(perm)]
     ni, nj, nk = (counts_xyz[a] for a in perm)

@@ -20,9 +20,10 @@ from __future__ import annotations
 import numpy as np
 
 from .camera import Camera, validate_size
-from .classify import classify_volume, validate_thresholds
+from .classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
 from .errors import InputError
 from .factor import factorize_view, permuted_order
+from .resample import resampled_view, upsample_classified, upsampling_factors
 from .shading import Shading, shade_table
 from .warp import inverse_affine, validate_background
 
@@ -70,9 +71,13 @@ def warp_image(intermediate: np.ndarray, warp, size) -> np.ndarray:
 
 def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=Shading(),
            min_voxel_opacity=0.05, max_ray_opacity=0.95, background=(0.0, 0.0, 0.0, 0.0),
+           voxel_precision="float32", slice_interpolation=1, intermediate_scale=1,
            return_ambiguous=False):
     """Render like :meth:`shearwarp_cl.Renderer.render`, in float64 NumPy.
 
+    ``voxel_precision`` rounds the classified voxels as the renderer stores them;
+    ``slice_interpolation`` and ``intermediate_scale`` resample them first
+    (:mod:`shearwarp_cl.resample`).
     Returns float32 ``[H, W, 4]`` premultiplied RGBA. With ``return_ambiguous``, also a boolean
     ``[H, W]`` mask of final pixels fed by an intermediate pixel whose early-termination test
     came within 1e-5 of ``max_ray_opacity`` while the slice still added over 1e-4 to it: there a float32
@@ -84,8 +89,12 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
     matrix = camera.matrix(volume.shape, volume.spacing, size)
     view = factorize_view(matrix, volume.shape, volume.spacing)
     classified = classify_volume(volume, transfer_function, shading)
+    factors = upsampling_factors(view.axis, slice_interpolation, intermediate_scale)
+    if factors != (1, 1, 1):
+        classified = upsample_classified(classified, factors)
+        view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
 
-    voxels = classified.voxels.astype(np.float64)
+    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision)).astype(np.float64)
     if shading is not None:
         diffuse, specular = (t.astype(np.float64) for t in shade_table(shading, view.normal_to_eye))
         codes = classified.normals
