@@ -17,13 +17,17 @@ from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
 from .factor import factorize_view
+from .raycast import RayCaster, validate_raycast_options
 from .rle import RunLengthVolume, encode_axis
 from .shading import Shading, shade_table
 from .transfer import TransferFunction
 from .volume import Volume
 from .warp import Warper, validate_background
 
-__all__ = ["Renderer"]
+__all__ = ["Renderer", "METHODS"]
+
+#: Rendering methods: the shear-warp factorization, or the reference ray caster.
+METHODS = ("shear-warp", "raycast")
 
 
 def _check_types(volume, transfer_function, shading):
@@ -57,12 +61,25 @@ class Renderer:
         Straight RGBA (or gray, or RGB) composited behind the volume; default transparent.
     skip_runs, skip_opaque : bool
         The two skips of the compositing kernel; switch off only to measure what they buy.
+    method : {"shear-warp", "raycast"}
+        "raycast" renders with the reference ray caster (:mod:`shearwarp_cl.raycast`) instead.
+    raycast_step, raycast_classification
+        The ray caster's step (voxel-index units, >= 1/64) and classification ("pre": the
+        shear-warp path's classified voxels, "post": classify each sample).
     """
 
     def __init__(self, volume: Volume, transfer_function: TransferFunction, shading=Shading(),
                  min_voxel_opacity=0.05, max_ray_opacity=0.95, device=None,
-                 background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True):
+                 background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True,
+                 method="shear-warp", raycast_step=0.5, raycast_classification="pre"):
         _check_types(volume, transfer_function, shading)
+        if not isinstance(method, str) or method not in METHODS:
+            raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
+                             "(the default) or 'raycast' (the reference ray caster)")
+        self.method = method
+        self.raycast_step, self.raycast_classification = validate_raycast_options(
+            raycast_step, raycast_classification)
+        self._raycaster = None
         self.volume = volume
         self.transfer_function = transfer_function
         self.shading = shading
@@ -129,12 +146,26 @@ class Renderer:
 
         ``self.timings`` then holds this frame's ``composite_ms`` and ``warp_ms`` (OpenCL
         profiling events), ``host_ms`` (factorization and tables) and ``frame_ms`` (wall clock,
-        including any preprocessing the frame triggered).
+        including any preprocessing the frame triggered). With ``method="raycast"`` it holds
+        ``raycast_ms`` (profiling event) and ``frame_ms``.
         """
         start = time.perf_counter()
         view, size = self.factorize(camera, size)
         if out is not None:
             _check_out(out, size)
+        if self.method == "raycast":
+            if self._raycaster is None:
+                self._raycaster = RayCaster(
+                    self.runtime, self.volume, self.transfer_function, self.shading,
+                    self.min_voxel_opacity, self.max_ray_opacity, step=self.raycast_step,
+                    classification=self.raycast_classification,
+                    classified=self.classified if self.raycast_classification == "pre" else None)
+            image = self._raycaster.render(view.matrix, size, self.background,
+                                           background_premultiplied=True, out=out)
+            self.timings = {"raycast_ms": self._raycaster.timings["raycast_ms"],
+                            "frame_ms": (time.perf_counter() - start) * 1e3}
+            self.last_view = view
+            return image
         compositor = self._compositor(view.axis)
         host_start = time.perf_counter()
         shade = None
