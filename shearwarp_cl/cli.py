@@ -54,6 +54,18 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--no-shading", action="store_true", help="no lighting, no normals computed")
     render.add_argument("--min-voxel-opacity", type=float, default=0.05)
     render.add_argument("--max-ray-opacity", type=float, default=0.95)
+    render.add_argument("--method", default="shear-warp", help="shear-warp (default) or raycast "
+                        "(the reference ray caster, several times slower)")
+    render.add_argument("--raycast-step", type=float, default=0.5,
+                        help="ray-cast sample spacing in voxels (default 0.5)")
+    render.add_argument("--raycast-classification", default="pre",
+                        help="pre (interpolate classified voxels, like shear-warp) or post")
+    render.add_argument("--voxel-precision", default="float32",
+                        help="storage of classified voxels: float32 (default), float16, unorm8")
+    render.add_argument("--slice-interpolation", type=int, default=1,
+                        help="samples per slice along the ray: 1 (default), 2 or 4")
+    render.add_argument("--intermediate-scale", type=int, default=1,
+                        help="intermediate-image pixels per voxel: 1 (default) or 2")
     render.add_argument("--background", type=float, nargs="+", default=[0.0, 0.0, 0.0, 0.0],
                         help="gray, R G B or R G B A in [0, 1] (default transparent)")
     render.add_argument("--bit-depth", type=int, help="8 or 16 (PNG, TIFF), 16 or 32 (EXR, TIFF)")
@@ -136,7 +148,12 @@ def _render(args) -> int:
     renderer = Renderer(volume, transfer_function, shading=None if args.no_shading else Shading(),
                         min_voxel_opacity=args.min_voxel_opacity,
                         max_ray_opacity=args.max_ray_opacity, device=args.device,
-                        background=args.background)
+                        background=args.background, method=args.method,
+                        raycast_step=args.raycast_step,
+                        raycast_classification=args.raycast_classification,
+                        voxel_precision=args.voxel_precision,
+                        slice_interpolation=args.slice_interpolation,
+                        intermediate_scale=args.intermediate_scale)
     image = renderer.render(camera, size=tuple(args.size))
     first = dict(renderer.timings)
     save_image(args.output, image, bit_depth=args.bit_depth)
@@ -151,8 +168,9 @@ def _render(args) -> int:
                        "dtype": str(volume.dtype), "spacing_zyx_mm": list(volume.spacing)},
             "transfer_function": tf_name,
             "shading": not args.no_shading,
-            "view": {"camera": repr(camera), "principal_axis": steady["axis"],
-                     "intermediate_size": list(steady["intermediate_size"])},
+            "method": renderer.method,
+            "view": {"camera": repr(camera), "principal_axis": "xyz"[renderer.last_view.axis],
+                     "intermediate_size": list(renderer.last_view.intermediate_size)},
             "size": list(args.size),
             "min_voxel_opacity": renderer.min_voxel_opacity,
             "max_ray_opacity": renderer.max_ray_opacity,
@@ -160,10 +178,7 @@ def _render(args) -> int:
                 "load_s": load_s,
                 "preprocessing_s": renderer.preprocessing,
                 "first_frame_ms": first["frame_ms"],
-                "composite_ms": steady["composite_ms"],
-                "warp_ms": steady["warp_ms"],
-                "host_ms": steady["host_ms"],
-                "frame_ms": steady["frame_ms"],
+                **{k: v for k, v in steady.items() if k.endswith("_ms")},
             },
             "encoding_bytes": renderer.encoding_bytes,
             "output": str(args.output),

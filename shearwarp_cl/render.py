@@ -12,12 +12,13 @@ import time
 import numpy as np
 
 from .camera import Camera, validate_size
-from .classify import ClassifiedVolume, classify_volume, validate_thresholds
+from .classify import ClassifiedVolume, classify_volume, validate_precision, validate_thresholds
 from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
 from .factor import factorize_view
 from .raycast import RayCaster, validate_raycast_options
+from .resample import resampled_view, upsample_classified, upsampling_factors
 from .rle import RunLengthVolume, encode_axis
 from .shading import Shading, shade_table
 from .transfer import TransferFunction
@@ -66,12 +67,22 @@ class Renderer:
     raycast_step, raycast_classification
         The ray caster's step (voxel-index units, >= 1/64) and classification ("pre": the
         shear-warp path's classified voxels, "post": classify each sample).
+    voxel_precision : {"float32", "float16", "unorm8"}
+        Storage of the classified voxels on the device: less memory traffic for a
+        quantisation error.
+    slice_interpolation : {1, 2, 4}
+        Samples per slice along each ray: 2 and 4 insert slices interpolated between
+        neighbours (first order between slices instead of zeroth), at that factor in encoding
+        size and compositing time.
+    intermediate_scale : {1, 2}
+        Intermediate-image pixels per voxel along each slice axis (for zoomed views).
     """
 
     def __init__(self, volume: Volume, transfer_function: TransferFunction, shading=Shading(),
                  min_voxel_opacity=0.05, max_ray_opacity=0.95, device=None,
                  background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True,
-                 method="shear-warp", raycast_step=0.5, raycast_classification="pre"):
+                 method="shear-warp", raycast_step=0.5, raycast_classification="pre",
+                 voxel_precision="float32", slice_interpolation=1, intermediate_scale=1):
         _check_types(volume, transfer_function, shading)
         if not isinstance(method, str) or method not in METHODS:
             raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
@@ -88,6 +99,11 @@ class Renderer:
         self.background = validate_background(background)
         self.skip_runs = bool(skip_runs)
         self.skip_opaque = bool(skip_opaque)
+        self.voxel_precision = validate_precision(voxel_precision)
+        upsampling_factors(2, slice_interpolation, intermediate_scale)  # validates both
+        self.slice_interpolation = int(slice_interpolation)
+        self.intermediate_scale = int(intermediate_scale)
+        self._fine_grid: dict[int, tuple] = {}
         self.runtime = get_runtime(device)
         self._classified: ClassifiedVolume | None = None
         self._encodings: dict[int, RunLengthVolume] = {}
@@ -108,10 +124,21 @@ class Renderer:
             self.preprocessing.update(self._classified.timings)
         return self._classified
 
+    def _factors(self, axis: int) -> tuple:
+        return upsampling_factors(axis, self.slice_interpolation, self.intermediate_scale)
+
     def encoding(self, axis: int) -> RunLengthVolume:
-        """The run-length encoding for principal ``axis``, built on first use."""
+        """The run-length encoding for principal ``axis``, built on first use (of the
+        resampled volume when ``slice_interpolation`` or ``intermediate_scale`` ask for it)."""
         if axis not in self._encodings:
-            encoding = encode_axis(self.classified, axis, self.min_voxel_opacity)
+            classified = self.classified
+            factors = self._factors(axis)
+            if factors != (1, 1, 1):
+                start = time.perf_counter()
+                classified = upsample_classified(classified, factors)
+                self.preprocessing[f"resample_{'xyz'[axis]}"] = time.perf_counter() - start
+            self._fine_grid[axis] = (classified.shape, classified.spacing)
+            encoding = encode_axis(classified, axis, self.min_voxel_opacity)
             self._encodings[axis] = encoding
             self.preprocessing[f"encoding_{'xyz'[axis]}"] = encoding.build_seconds
         return self._encodings[axis]
@@ -124,8 +151,9 @@ class Renderer:
     def _compositor(self, axis: int) -> Compositor:
         if axis not in self._compositors:
             start = time.perf_counter()
-            self._compositors[axis] = Compositor(self.runtime, self.encoding(axis),
-                                                 skip_runs=self.skip_runs, skip_opaque=self.skip_opaque)
+            self._compositors[axis] = Compositor(
+                self.runtime, self.encoding(axis), skip_runs=self.skip_runs,
+                skip_opaque=self.skip_opaque, voxel_precision=self.voxel_precision)
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]
 
@@ -168,6 +196,9 @@ class Renderer:
             return image
         compositor = self._compositor(view.axis)
         host_start = time.perf_counter()
+        factors = self._factors(view.axis)
+        if factors != (1, 1, 1):
+            view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
         shade = None
         if self.shading is not None:
             shade = shade_table(self.shading, view.normal_to_eye)

@@ -124,3 +124,26 @@ def test_real_volumes_match_golden(name, tf_name, view, shading):
     volume = load_volume(data_file(name))
     tf = auto_transfer_function(volume.data) if tf_name == "auto" else preset(tf_name)
     assert_matches_golden(volume, tf, Camera.orbit(*view), (160, 128), shading, 0.05, 0.95)
+
+
+@pytest.mark.parametrize("precision", ["float16", "unorm8"])
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_voxel_precisions_match_golden(demo, precision, tf):
+    camera, size = Camera.orbit(30, 20), (80, 80)
+    renderer = Renderer(demo, tf, voxel_precision=precision)
+    image = renderer.render(camera, size)
+    reference, ambiguous = golden.render(demo, tf, camera, size, voxel_precision=precision,
+                                         return_ambiguous=True)
+    assert np.abs(image - reference)[~ambiguous].max() <= TOLERANCE
+
+
+@pytest.mark.parametrize("slices, scale", [(2, 1), (4, 1), (1, 2), (2, 2)])
+@pytest.mark.parametrize("view", [(45, 0), (30, 40)])
+def test_resampled_encodings_match_golden(demo, slices, scale, view):
+    camera, size = Camera.orbit(*view), (80, 72)
+    renderer = Renderer(demo, RGB, slice_interpolation=slices, intermediate_scale=scale)
+    image = renderer.render(camera, size)
+    reference, ambiguous = golden.render(demo, RGB, camera, size, slice_interpolation=slices,
+                                         intermediate_scale=scale, return_ambiguous=True)
+    assert np.abs(image - reference)[~ambiguous].max() <= TOLERANCE
+    assert f"resample_{renderer.timings['axis']}" in renderer.preprocessing
