@@ -36,6 +36,8 @@ typedef uchar4 unorm8_t;
 #define CONVERT_UNORM8 convert_float4
 #endif
 
+#include "shade_voxel.h"
+
 /* The stored voxel record, as the host packed it. */
 #if VOXEL_FORMAT == 0
 typedef sample_t voxel_t;
@@ -102,13 +104,7 @@ static sample_t cursor_sample(const cursor_t *c, int i, __global const voxel_t *
     int index = c->voxel + (i - c->start);
     sample_t v = DECODE_VOXEL(voxels, index);
 #if SHADED
-    float2 ds = shade[normals[index]];
-    float a = ALPHA(v);
-#if CHANNELS == 1
-    v.x = v.x * ds.x + a * ds.y;
-#else
-    v.xyz = v.xyz * ds.x + a * ds.y;
-#endif
+    v = shade_voxel(v, shade[normals[index]]);
 #endif
     return v;
 }

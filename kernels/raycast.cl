@@ -70,6 +70,8 @@ typedef float4 sample_t;
 #define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
 #endif
 
+#include "shade_voxel.h"
+
 /* log2(x) for normal x > 0: exponent bits plus 2 atanh(z) / ln 2, z = (m - 1) / (m + 1) with the
  * mantissa m in [sqrt(1/2), sqrt(2)), |z| <= 0.1716; series error < 1e-9. */
 static float log2_poly(float x)
@@ -168,13 +170,7 @@ static sample_t voxel_at(int i, __global const sample_t *voxels
 {
     sample_t v = voxels[i];
 #if SHADED
-    const float2 ds = shade[normals[i]];
-    const float a = ALPHA(v);
-#if CHANNELS == 1
-    v.x = v.x * ds.x + a * ds.y;
-#else
-    v.xyz = v.xyz * ds.x + a * ds.y;
-#endif
+    v = shade_voxel(v, shade[normals[i]]);
 #endif
     return v;
 }

@@ -97,6 +97,11 @@ def _pick_device(spec):
     raise InputError(f"device {spec!r} matches no OpenCL device; `shearwarp-cl devices` lists them")
 
 
+def kernel_directory() -> str:
+    """The folder of the kernel sources, for the compiler's include path."""
+    return str(resources.files("shearwarp_cl.kernels"))
+
+
 def kernel_source(name: str) -> str:
     """The text of ``kernels/<name>`` (shipped as package data ``shearwarp_cl.kernels``)."""
     return resources.files("shearwarp_cl.kernels").joinpath(name).read_text()
@@ -125,6 +130,8 @@ class Runtime:
             cl = _cl()
             options = [f"-D{k}={int(v) if isinstance(v, (bool, np.bool_)) else v}"
                        for k, v in sorted(defines.items())]
+            # Shared headers (#include "...") sit beside the kernels.
+            options.append(f"-I{kernel_directory()}")
             with warnings.catch_warnings():
                 # PyOpenCL warns with the full build log when the compiler says anything.
                 warnings.simplefilter("ignore", cl.CompilerWarning)
