@@ -215,7 +215,7 @@ def gradients(data, spacing):
     Parameters
     ----------
     data : (nz, ny, nx) ndarray, real
-        The volume, indexed [z, y, x]; at least 2 voxels along every axis.
+        The volume, indexed [z, y, x]. Along an axis of a single voxel the gradient is 0.
     spacing : (3,) sequence of float
         Voxel spacing (dz, dy, dx) in mm.
 
@@ -237,11 +237,6 @@ def gradients(data, spacing):
         raise InputError(
             f"data: dtype {data.dtype} is not real-valued; convert it, e.g. data.astype(np.float32)"
         )
-    if min(data.shape) < 2:
-        raise InputError(
-            f"data: shape {data.shape} has an axis shorter than 2 voxels; a gradient needs at "
-            f"least 2 along every axis"
-        )
     s = _check_spacing(spacing)
     f = data.astype(np.float32, copy=False)
     if np.issubdtype(data.dtype, np.floating) and not np.all(np.isfinite(f)):
@@ -250,7 +245,10 @@ def gradients(data, spacing):
     # One axis at a time: (component, array axis, spacing). np.gradient keeps float32 for float32
     # input, so the peak temporary is a single float32 volume.
     for comp, axis, h in ((0, 2, s[2]), (1, 1, s[1]), (2, 0, s[0])):
-        g[comp] = np.gradient(f, float(h), axis=axis)
+        if data.shape[axis] < 2:
+            g[comp] = 0.0  # a single voxel along this axis: no change along it to measure
+        else:
+            g[comp] = np.gradient(f, float(h), axis=axis)
     return g
 
 
@@ -376,7 +374,8 @@ def quantize_normals(g, normal_bits=14, *, magnitude=None, precise=True):
 
     Notes
     -----
-    Works in float32, in chunks of 16384 voxels, so memory beyond the output is a few MB.
+    Works in chunks of 16384 voxels scaled by the largest gradient, so memory beyond the output
+    is a few MB and the codes do not depend on the data's units.
     """
     g = _check_g(g)
     bits = _check_bits(normal_bits)
@@ -412,12 +411,17 @@ def quantize_normals(g, normal_bits=14, *, magnitude=None, precise=True):
 
     codes = np.empty(n, np.uint16)
     tx, ty, tz = _normal_components(bits)
+    # Gradients are divided by the volume's largest one (in float64) before anything is
+    # squared or summed, so neither overflow nor underflow can depend on the data's units.
+    # A power of two, so the scaling is exact and leaves every code as it would be unscaled.
+    unit = 2.0 ** -np.floor(np.log2(gmax)) if gmax > 0 else 1.0
     for a, b in chunks:
-        c = flat_g[:, a:b].astype(np.float32, copy=False)
+        c64 = flat_g[:, a:b].astype(np.float32, copy=False).astype(np.float64) * unit
         if flat_m is not None:
             none = flat_m[a:b] <= thresh
         else:
-            none = c[0] * c[0] + c[1] * c[1] + c[2] * c[2] <= thresh * thresh
+            none = np.einsum("ij,ij->j", c64, c64) <= (thresh * unit) ** 2
+        c = c64.astype(np.float32)
         l1 = np.abs(c[0]) + np.abs(c[1]) + np.abs(c[2])
         none |= l1 == 0
         l1[none] = 1.0

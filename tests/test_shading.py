@@ -145,11 +145,18 @@ def test_gradient_matches_numpy_on_integer_data():
     assert gradient_magnitude(g).dtype == np.float32
 
 
+def test_gradient_along_a_single_voxel_axis_is_zero():
+    data = np.arange(16, dtype=np.float32).reshape(4, 1, 4)
+    g = gradients(data, (1.0, 1.0, 2.0))
+    np.testing.assert_array_equal(g[1], 0.0)
+    np.testing.assert_allclose(g[0], 0.5)   # 1 per voxel along x, 2 mm apart
+    np.testing.assert_allclose(g[2], 4.0)
+
+
 @pytest.mark.parametrize(
     "data, spacing, match",
     [
         (np.zeros((4, 4)), (1, 1, 1), "3-D"),
-        (np.zeros((4, 1, 4)), (1, 1, 1), "shorter than 2"),
         (np.zeros((3, 3, 3)), (1, 1), "spacing"),
         (np.zeros((3, 3, 3)), (1, 0, 1), "spacing"),
         (np.zeros((3, 3, 3)), (1, np.nan, 1), "spacing"),
