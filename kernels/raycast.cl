@@ -1,10 +1,14 @@
 /* Reference ray caster for parallel projection: one work-item per output pixel.
  *
  * Geometry. The camera matrix M maps voxel-index points p = (x, y, z) to (u, v, w). The ray of
- * pixel (u, v) is p(s) = p0 + s * dir, where p0 = origin + u * du + v * dv is the point of depth
- * w = 0 on the ray and dir the unit ray direction in voxel-index space; s is path length in
- * voxel-index units, growing away from the viewer. The classified field is supported on the
- * padded box (-1, n) per axis (zero-padded trilinear), so the ray is clipped to that box.
+ * pixel (u, v) is p(s) = p0 + s * dir, where p0 = origin + (u - uc) * du + (v - vc) * dv is the
+ * point of depth w = 0 on the ray and dir the unit ray direction in voxel-index space; s is path
+ * length in voxel-index units, growing away from the viewer. (uc, vc) is the image pixel nearest
+ * the projected volume centre and origin its depth-0 point (computed in float64 on the host), so
+ * the float32 p0 is accurate near the volume however far pixel (0, 0) lies from it (zoomed far
+ * out a pixel spans thousands of voxels, and origin(0, 0) + u * du would cancel). The classified
+ * field is supported on the padded box (-1, n) per axis (zero-padded trilinear), so the ray is
+ * clipped to that box.
  *
  * Sampling rule (reproduced exactly by shearwarp_cl.raycast.raycast_golden). Samples lie on the
  * fixed lattice s_m = (m + 0.5) * step, m integer, anchored at the depth-0 plane (the volume
@@ -30,6 +34,10 @@
  *   NUM_LIGHTS         1..4 (POST and SHADED only)
  *   SKIP_EMPTY         0/1: jump over blocks of 8^3 cells flagged empty (whose samples are all
  *                      exactly transparent); the same samples are composited either way
+ * POST gradients are in units of the data range R = vmax - vmin (the magnitude for a constant
+ * volume) per mm (inv_2h, normal_eps and gradient_scale come scaled so), so they and the normals
+ * do not depend on the data's scale: in data units per mm their float32 squares overflow beyond
+ * |grad| ~ 1.8e19 and underflow below ~1e-19.
  * Early ray termination is a runtime threshold: pass max_ray_opacity > 1 for the pure integral.
  *
  * Inner loops use plain arithmetic and ?: only (no fma/mix/clamp/floor/pow/sqrt builtins, which
@@ -103,13 +111,42 @@ static float exp2_poly(float y)
     return below ? 0.0f : p * scale;
 }
 
-/* Opacity of a segment of length `step` whose opacity per unit length is a in (0, 1]. */
+/* Opacity of a segment of length `step` whose opacity per unit length is a in (0, 1]:
+ * 1 - (1 - a)^step = 1 - 2^y, y = step log2(1 - a), without cancellation for small a.
+ * log2(1 - a) is log2_poly's exponent plus 2 atanh(z) / ln 2; for a < 0.29 (1 - a in
+ * (0.71, 1]: exponent 0) z = ((1 - a) - 1) / ((1 - a) + 1) = -a / (2 - a) is formed from a
+ * itself, since the float32 1 - a keeps only a few bits of a small a (6 % of a = 1e-6).
+ * 2^y = 2^n e^t, n = round(y), t = (y - n) ln 2, with e^t = 1 + q, q = expm1(t) by Taylor to
+ * degree 7 (relative error < 2e-8 for |t| <= 0.347); for n = 0 (y > -1/2) the result is -q,
+ * not 1 - (1 + q), which would cancel again. Both pieces meet continuously (to rounding) at
+ * a = 0.29 and y = -1/2, so the result is monotone in a up to rounding and lies in [0, 1]. */
 static float corrected_opacity(float a, float step)
 {
     const float clear = 1.0f - a;
-    const float safe = clear > 1e-30f ? clear : 1.0f;
-    const float c = 1.0f - exp2_poly(step * log2_poly(safe));
-    return clear > 1e-30f ? c : 1.0f;
+    const int opaque = !(clear > 1e-30f);
+    const float safe = opaque ? 1.0f : clear;
+    const int bits = as_int(safe);
+    int e = ((bits >> 23) & 0xff) - 127;
+    float m = as_float((bits & 0x007fffff) | 0x3f800000);
+    const int big = m > 1.41421356f;
+    m = big ? m * 0.5f : m;
+    e = big ? e + 1 : e;
+    const int small = a < 0.29f;
+    e = small ? 0 : e;
+    const float z = small ? -a / (2.0f - a) : (m - 1.0f) / (m + 1.0f);
+    const float z2 = z * z;
+    const float series = z * (2.88539008f + z2 * (0.961796694f + z2 * (0.577078016f
+                        + z2 * (0.412198583f + z2 * 0.320598898f))));
+    float y = step * ((float)e + series);           /* log2 of the transmittance, <= 0 */
+    const int below = y < -125.0f;
+    y = below ? -125.0f : y;
+    const int n = (int)(y - 0.5f);                  /* round half down, for y <= 0 */
+    const float t = (y - (float)n) * 0.693147181f;
+    const float q = t * (1.0f + t * (0.5f + t * (0.166666667f + t * (0.0416666667f
+                  + t * (0.00833333333f + t * (0.00138888889f + t * 0.000198412698f))))));
+    const float scale = as_float((n + 127) << 23);
+    const float c = n == 0 ? -q : 1.0f - scale * (1.0f + q);
+    return (opaque || below) ? 1.0f : c;
 }
 
 #if POST_CLASSIFIED
@@ -192,8 +229,9 @@ __kernel void raycast(
     __global const uchar *occupancy,      /* SKIP_EMPTY: per block of 8^3 padded cells, 0 = empty */
     const int4 blocks,                    /* SKIP_EMPTY: blocks per axis (x, y, z) */
     const int4 cell_max,                  /* largest cell base index per axis, padded volume */
-    const float4 origin,                  /* voxel-index point of pixel (0, 0) at depth 0 */
-    const float4 du, const float4 dv,     /* its change per pixel column / row */
+    const float4 origin,                  /* voxel-index point of pixel (uc, vc) at depth 0 */
+    const int uc, const int vc,           /* the pixel nearest the projected volume centre */
+    const float4 du, const float4 dv,     /* change of the point per pixel column / row */
     const float4 dir,                     /* unit ray direction, voxel-index space */
     const float4 inv_dir,                 /* 1 / dir per axis (unused where parallel) */
     const int4 parallel,                  /* 1 where dir's component is (numerically) zero */
@@ -201,11 +239,11 @@ __kernel void raycast(
     const float step,
     const float max_ray_opacity,          /* > 1: no early termination */
     const float value_min, const float value_scale, const int table_last,
-    const float gradient_scale, const int gradient_last,
-    const float4 inv_2h,                  /* 1 / (2 dx), 1 / (2 dy), 1 / (2 dz): per-mm gradient */
+    const float gradient_scale, const int gradient_last, /* scale: per (range unit / mm) */
+    const float4 inv_2h,                  /* 1 / (2 dx R), ...: gradient in range units per mm */
     const float4 n0, const float4 n1, const float4 n2,  /* rows of the normal-to-eye matrix */
     const float4 phong,                   /* ambient, diffuse, specular, shininess */
-    const float normal_eps, const int two_sided,
+    const float normal_eps, const int two_sided,  /* eps: range units per mm, like inv_2h */
     const int width, const int height,
     const float4 background,              /* premultiplied RGBA */
     __global float4 *out)
@@ -214,9 +252,10 @@ __kernel void raycast(
     const int v = get_global_id(1);
     if (u >= width || v >= height)
         return;
-    const float px = origin.x + (float)u * du.x + (float)v * dv.x;
-    const float py = origin.y + (float)u * du.y + (float)v * dv.y;
-    const float pz = origin.z + (float)u * du.z + (float)v * dv.z;
+    const float ou = (float)(u - uc), ov = (float)(v - vc);
+    const float px = origin.x + ou * du.x + ov * dv.x;
+    const float py = origin.y + ou * du.y + ov * dv.y;
+    const float pz = origin.z + ou * du.z + ov * dv.z;
 
     /* Slab intersection with the padded box (-1, n). */
     float lo = -1e30f, hi = 1e30f;
@@ -335,7 +374,8 @@ __kernel void raycast(
 #if SHADED
             {
                 /* n = -grad, to eye space, normalised; shorter than unit where |grad| is
-                 * below normal_eps, so flat regions fade to ambient instead of speckling. */
+                 * below normal_eps, so flat regions fade to ambient instead of speckling.
+                 * grad is in range units per mm: e2 neither overflows nor underflows. */
                 const float ex = -(n0.x * grx + n0.y * gry + n0.z * grz);
                 const float ey = -(n1.x * grx + n1.y * gry + n1.z * grz);
                 const float ez = -(n2.x * grx + n2.y * gry + n2.z * grz);

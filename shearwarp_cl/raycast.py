@@ -38,9 +38,16 @@ classified sample is multiplied by the zero-padded trilinear weight of the volum
 as for ``"pre"``. Shading is Phong, per sample, from the gradient of the interpolated field by
 central differences one voxel apart (per mm: divided by twice the spacing), ``n = -∇f`` mapped to
 eye space by the view's ``normal_to_eye`` (scaled to unit norm) and normalised; where ``|n|`` is
-below ``NORMAL_EPS * (vmax - vmin) / min(spacing)`` it is divided by that floor instead, so
-flat regions fade to ambient rather than speckle. ``min_voxel_opacity`` does not apply: samples
-are what the transfer function says. Up to :data:`MAX_POST_LIGHTS` lights.
+below ``max(NORMAL_EPS * (vmax - vmin), 2**-20 * max(|vmin|, |vmax|)) / min(spacing)`` it is
+divided by that floor instead, so flat regions fade to ambient rather than speckle (the second
+term, some 16 float32 ulps of the data, keeps rounding noise from becoming a normal where the
+range is tiny next to the values, or zero). The gradient is computed in units of the data range
+``R = vmax - vmin`` per mm (of the data's magnitude for a constant volume, see
+:func:`gradient_unit`), and the floor with it, so that the normals do not depend on the data's
+scale: in data units per mm, float32 squares of the gradient overflow beyond about 1.8e19 and
+underflow below about 1e-19. Gradient opacity looks up ``R * |∇f / R|``.
+``min_voxel_opacity`` does not apply: samples are what the transfer function says. Up to
+:data:`MAX_POST_LIGHTS` lights.
 
 Speed
 -----
@@ -184,9 +191,41 @@ def classification_tables(transfer_function: TransferFunction, value_range,
     return out
 
 
+#: Relative floor of the post-classified normals against the data's magnitude: some 16 float32
+#: ulps, above the rounding noise of the interpolated field (see the module notes).
+MAGNITUDE_EPS = 2.0 ** -20
+
+
+def gradient_unit(value_range) -> float:
+    """The value unit R of the post-classified gradients: ``vmax - vmin``; for a constant volume
+    ``max(|vmin|, |vmax|)`` (1 for zeros), where any gradient is zero anyway."""
+    vmin, vmax = (float(v) for v in value_range)
+    if vmax > vmin:
+        return vmax - vmin
+    magnitude = max(abs(vmin), abs(vmax))
+    return magnitude if magnitude > 0.0 else 1.0
+
+
 def _normal_floor(volume) -> float:
+    """The normals' floor in range units per mm (see the module notes)."""
     vmin, vmax = volume.value_range
-    return NORMAL_EPS * max(vmax - vmin, 1e-30) / min(volume.spacing)
+    unit = gradient_unit(volume.value_range)
+    relative = max(NORMAL_EPS * (vmax - vmin), MAGNITUDE_EPS * max(abs(vmin), abs(vmax))) / unit
+    # >= NORMAL_EPS unless the volume is constant (2**-20 then; NORMAL_EPS for all zeros)
+    return (relative if relative > 0.0 else NORMAL_EPS) / min(volume.spacing)
+
+
+def _centre_pixel(matrix, shape, size, geometry) -> tuple[int, int, np.ndarray]:
+    """``(uc, vc, origin)``: the image pixel nearest the projection of the volume centre and its
+    depth-0 point, float64. The kernel's rays start from it, ``origin + (u - uc) du + (v - vc) dv``,
+    so that their float32 positions do not cancel where pixel (0, 0) lies far from the volume."""
+    nz, ny, nx = shape
+    width, height = size
+    centre = np.array([(nx - 1) / 2.0, (ny - 1) / 2.0, (nz - 1) / 2.0, 1.0])
+    u, v = (np.asarray(matrix, dtype=np.float64) @ centre)[:2]
+    uc = int(np.clip(np.rint(u), 0, width - 1))
+    vc = int(np.clip(np.rint(v), 0, height - 1))
+    return uc, vc, geometry["origin"] + uc * geometry["du"] + vc * geometry["dv"]
 
 
 def _unit_normal_matrix(normal_to_eye) -> np.ndarray:
@@ -428,7 +467,10 @@ class RayCaster:
         tables = self._tables or {"value_min": 0.0, "scale": 0.0, "table": np.zeros((2, 4)),
                                   "gradient_table": None, "gradient_scale": 0.0}
         gradient_last = GRADIENT_TABLE_SIZE - 1 if tables["gradient_table"] is not None else 1
+        # Post-classified gradients in range units per mm (module notes), float64 to float32.
+        unit = gradient_unit(self.volume.value_range)
         sz, sy, sx = self.volume.spacing
+        uc, vc, origin = _centre_pixel(m, self.volume.shape, (width, height), geometry)
         max_ray = self.max_ray_opacity if self.early_termination else NO_TERMINATION
         local = _local_size(self.runtime)
         global_size = (width, height) if local is None else tuple(
@@ -438,14 +480,15 @@ class RayCaster:
             queue, global_size, local,
             self._voxels, self._normals, shade_buf, self._scalar, self._tf_table,
             self._gradient_table, self._lights, self._occupancy, self._blocks, self._cell_max,
-            f4(geometry["origin"]), f4(geometry["du"]), f4(geometry["dv"]), f4(d), f4(inv_dir),
+            f4(origin), np.int32(uc), np.int32(vc),
+            f4(geometry["du"]), f4(geometry["dv"]), f4(d), f4(inv_dir),
             cltypes.make_int4(*[int(p) for p in parallel], 0),
             np.int32(nx), np.int32(ny), np.int32(nz),
             np.float32(self.step), np.float32(max_ray),
             np.float32(tables["value_min"]), np.float32(tables["scale"]),
             np.int32(tables["table"].shape[0] - 1),
-            np.float32(tables["gradient_scale"]), np.int32(gradient_last),
-            f4((0.5 / sx, 0.5 / sy, 0.5 / sz)),
+            np.float32(tables["gradient_scale"] * unit), np.int32(gradient_last),
+            f4((0.5 / (sx * unit), 0.5 / (sy * unit), 0.5 / (sz * unit))),
             f4(rows[0]), f4(rows[1]), f4(rows[2]),
             cltypes.make_float4(*[float(p) for p in phong]),
             np.float32(_normal_floor(self.volume)), np.int32(two_sided),
@@ -494,9 +537,11 @@ def _local_size(runtime):
 
 
 def _trilinear(padded, x, y, z):
-    """Trilinear interpolation of an array ``[z, y, x, ...]`` at array coordinates."""
+    """Trilinear interpolation of an array ``[z, y, x, ...]`` at array coordinates, as nested
+    lerps ``a + w (b - a)`` along x, then y, then z, like the kernel: equal corners give their
+    value exactly (a weighted sum of the eight would leave rounding noise, which the
+    post-classified gradient of a constant region would turn into a random normal)."""
     shape = np.array(padded.shape[:3])[::-1] - 2  # largest base index per axis (x, y, z)
-    out = 0.0
     bases, weights = [], []
     for c, top in zip((x, y, z), shape):
         b = np.clip(np.floor(c), 0, top).astype(np.int64)
@@ -504,13 +549,17 @@ def _trilinear(padded, x, y, z):
         weights.append(c - b)
     (bx, by, bz), (wx, wy, wz) = bases, weights
     extra = (slice(None),) + (None,) * (padded.ndim - 3)
-    for dz in (0, 1):
-        for dy in (0, 1):
-            for dx in (0, 1):
-                w = ((wx if dx else 1.0 - wx) * (wy if dy else 1.0 - wy)
-                     * (wz if dz else 1.0 - wz))
-                out = out + w[extra] * padded[bz + dz, by + dy, bx + dx]
-    return out
+    wx, wy, wz = wx[extra], wy[extra], wz[extra]
+
+    def lerp(a, b, w):
+        return a + w * (b - a)
+
+    def along_x(dz, dy):
+        return lerp(padded[bz + dz, by + dy, bx], padded[bz + dz, by + dy, bx + 1], wx)
+
+    c0 = lerp(along_x(0, 0), along_x(0, 1), wy)
+    c1 = lerp(along_x(1, 0), along_x(1, 1), wy)
+    return lerp(c0, c1, wz)
 
 
 def _clamped_field(data):
@@ -597,6 +646,8 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
         table, scale, vmin = tables["table"], tables["scale"], tables["value_min"]
         gtable = tables["gradient_table"]
         spacing_xyz = np.array(volume.spacing[::-1], dtype=np.float64)
+        unit = gradient_unit(volume.value_range)   # gradients in range units per mm
+        half_inv = 0.5 / (spacing_xyz * unit)
         if shading is not None:
             view = factorize_view(matrix, volume.shape, volume.spacing)
             to_eye = _unit_normal_matrix(view.normal_to_eye)
@@ -623,9 +674,10 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
             if shading is not None or gtable is not None:
                 g = np.stack([(f(x + 1, y, z) - f(x - 1, y, z)),
                               (f(x, y + 1, z) - f(x, y - 1, z)),
-                              (f(x, y, z + 1) - f(x, y, z - 1))], axis=-1) / (2.0 * spacing_xyz)
+                              (f(x, y, z + 1) - f(x, y, z - 1))], axis=-1) * half_inv
             if gtable is not None:
-                alpha = alpha * lookup(gtable, np.linalg.norm(g, axis=-1) * tables["gradient_scale"])
+                alpha = alpha * lookup(gtable, np.linalg.norm(g, axis=-1)
+                                       * (tables["gradient_scale"] * unit))
             if shading is not None:
                 n = -g @ to_eye.T
                 n = n / np.maximum(np.linalg.norm(n, axis=-1), floor)[:, None]
@@ -657,7 +709,8 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
             p = p0[rays] + s * d
             value = sample(p[:, 0], p[:, 1], p[:, 2])
             alpha = value[:, -1]
-            corrected = 1.0 - (1.0 - np.clip(alpha, 0.0, 1.0)) ** step
+            with np.errstate(divide="ignore"):  # alpha = 1: log1p(-1) = -inf, corrected 1
+                corrected = -np.expm1(step * np.log1p(-np.clip(alpha, 0.0, 1.0)))
             ratio = np.divide(corrected, alpha, out=np.zeros_like(alpha), where=alpha > 0)
             before = acc[rays, -1]
             acc[rays] += ((1.0 - before) * ratio)[:, None] * value
