@@ -52,8 +52,16 @@ def stored_voxel_values(voxels: np.ndarray, precision: str) -> np.ndarray:
     return packed.astype(np.float32)
 
 
+#: The largest early-termination threshold actually applied: float32 opacity approaching 1
+#: may never round to exactly 1, so a threshold of 1 would let every opaque ray run to the
+#: end of the volume (measured: a 5x slower ray cast). What a ray can still gain past it is
+#: below 2**-23, invisible in any output format.
+OPAQUE = 1.0 - 2.0**-23
+
+
 def validate_thresholds(min_voxel_opacity, max_ray_opacity) -> tuple[float, float]:
-    """Check the two classification thresholds and return them as floats."""
+    """Check the two classification thresholds and return them as floats (``max_ray_opacity``
+    capped at :data:`OPAQUE`)."""
     values = []
     for name, value in (("min_voxel_opacity", min_voxel_opacity), ("max_ray_opacity", max_ray_opacity)):
         try:
@@ -67,7 +75,7 @@ def validate_thresholds(min_voxel_opacity, max_ray_opacity) -> tuple[float, floa
         raise InputError(f"min_voxel_opacity={values[0]} would make every voxel transparent; use < 1")
     if values[1] <= 0.0:
         raise InputError("max_ray_opacity=0 would stop every ray before it starts; use > 0")
-    return values[0], values[1]
+    return values[0], min(values[1], OPAQUE)
 
 
 @dataclass

@@ -29,7 +29,26 @@ _RUNTIMES: dict = {}
 ROWS_PER_ITEM_CPU = 4
 
 
+def _pin_pocl_threads() -> None:
+    """Ask PoCL to pin its worker threads to the CPUs (POCL_AFFINITY=1) unless told otherwise.
+
+    Measured on the 2-core machine of DESIGN.md: the compositing kernel's time varied from 2.0
+    to 4.7 ms between runs as the scheduler moved PoCL's threads, against a steady 1.9-2.1 ms
+    pinned. Left alone when the user set the variable or restricted this process to fewer CPUs
+    (pinning would ignore that restriction). Must run before PoCL initialises.
+    """
+    if "POCL_AFFINITY" in os.environ:
+        return
+    try:
+        restricted = len(os.sched_getaffinity(0)) < (os.cpu_count() or 1)
+    except (AttributeError, OSError):  # no sched_getaffinity on this platform
+        return
+    if not restricted:
+        os.environ["POCL_AFFINITY"] = "1"
+
+
 def _cl():
+    _pin_pocl_threads()
     try:
         import pyopencl as cl
     except ImportError as exc:  # pragma: no cover - pyopencl is a hard dependency

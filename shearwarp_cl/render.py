@@ -150,9 +150,10 @@ class Renderer:
 
     def _compositor(self, axis: int) -> Compositor:
         if axis not in self._compositors:
+            encoding = self.encoding(axis)
             start = time.perf_counter()
             self._compositors[axis] = Compositor(
-                self.runtime, self.encoding(axis), skip_runs=self.skip_runs,
+                self.runtime, encoding, skip_runs=self.skip_runs,
                 skip_opaque=self.skip_opaque, voxel_precision=self.voxel_precision)
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]

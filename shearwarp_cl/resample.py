@@ -48,9 +48,18 @@ def upsampling_factors(axis: int, slice_interpolation: int, intermediate_scale: 
 
 
 def upsampled_matrix(matrix, factors_xyz) -> np.ndarray:
-    """The view matrix of the upsampled volume: its index ``f * p`` is the original ``p``."""
-    scale = np.diag([1.0 / f for f in factors_xyz] + [1.0])
+    """The view matrix of the upsampled volume: its index ``f * (p + 1)`` is the original
+    ``p`` along each upsampled axis (see :func:`upsample_classified` for the ``+ 1``)."""
+    scale = np.eye(4)
+    for axis, f in enumerate(factors_xyz):
+        scale[axis, axis] = 1.0 / f
+        scale[axis, 3] = -_pad(f)
     return np.asarray(matrix, dtype=np.float64) @ scale
+
+
+def _pad(factor: int) -> int:
+    """Zero voxels added at each end of an axis upsampled by ``factor``."""
+    return 1 if factor > 1 else 0
 
 
 def resampled_view(matrix, view: ViewFactorization, shape, spacing, factors_xyz) -> ViewFactorization:
@@ -81,20 +90,26 @@ def _lerp_axis(array: np.ndarray, axis: int, factor: int) -> np.ndarray:
 def upsample_classified(classified: ClassifiedVolume, factors_xyz) -> ClassifiedVolume:
     """``classified`` linearly interpolated by integer ``factors_xyz`` ``(fx, fy, fz)``.
 
-    Voxel ``(x, y, z)`` of the result is the original at ``(x / fx, y / fy, z / fz)``; the
-    spacing shrinks by the factors. Normal codes are decoded, interpolated as vectors and
-    quantised again (a zero vector keeps the "no normal" code).
+    Along each upsampled axis the volume first gets one zero voxel at either end, so that the
+    field still fades to zero over one *original* voxel beyond the outermost voxel centres, as
+    in every other method; voxel ``q`` of the result is then the original at ``q / f - 1``
+    (:func:`upsampled_matrix` maps it). The spacing shrinks by the factors. Normal codes are
+    decoded, interpolated as vectors and quantised again (a zero vector keeps the "no normal"
+    code).
     """
     if tuple(factors_xyz) == (1, 1, 1):
         return classified
     axes_zyx = [(2 - axis, f) for axis, f in enumerate(factors_xyz)]
-    voxels = classified.voxels
+    pads = [(0, 0)] * 3
+    for array_axis, factor in axes_zyx:
+        pads[array_axis] = (_pad(factor), _pad(factor))
+    voxels = np.pad(classified.voxels, pads + [(0, 0)])
     for array_axis, factor in axes_zyx:
         voxels = _lerp_axis(voxels, array_axis, factor)
     normals = None
     if classified.normals is not None:
         vectors = normal_table(classified.normal_bits).astype(np.float32)[classified.normals]
-        vectors = np.moveaxis(vectors, -1, 0)  # (3, z, y, x) with components x, y, z
+        vectors = np.pad(np.moveaxis(vectors, -1, 0), [(0, 0)] + pads)  # (3, z, y, x): x, y, z
         for array_axis, factor in axes_zyx:
             vectors = _lerp_axis(vectors, array_axis + 1, factor)
         # quantize_normals takes gradients and encodes n = -g / |g|

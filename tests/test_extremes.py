@@ -63,6 +63,8 @@ import sys
 import numpy as np
 import pytest
 
+from shearwarp_cl import classify
+
 from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume, demo_volume, golden
 from shearwarp_cl.composite import Compositor, correction_table
 from shearwarp_cl.raycast import raycast_golden
@@ -421,6 +423,7 @@ def test_transparent_oblique_ray_caster_is_finite(rod, classification):
 
 
 OPAQUE = [float(np.float32(1 - 1e-7)), 1.0]
+OPAQUE_THRESHOLD = classify.OPAQUE
 
 
 @pytest.mark.parametrize("alpha", OPAQUE, ids=["1-1e-7", "1"])
@@ -561,7 +564,9 @@ def test_rendered_sweep_at_the_body_diagonal_is_bounded_and_monotone():
             assert np.isfinite(cast).all() and cast.min() >= 0.0 and cast[..., 3].max() <= 1.0 + 1e-6
             casts[classification].append(cast[..., 3].astype(np.float64))
     frames, references = np.array(frames), np.array(references)
-    assert np.all(np.diff(references, axis=0) >= 0)
+    # Monotone exactly but for early termination at OPAQUE = 1 - 2**-23 (max_ray_opacity=1 is
+    # applied as that): a ray stopped there can lack at most 2**-23 of opacity.
+    assert np.all(np.diff(references, axis=0) >= -(1.0 - OPAQUE_THRESHOLD))
     slack = np.array(bounds)[:-1, None, None] + np.array(bounds)[1:, None, None]
     worst = float(np.max(frames[:-1] - frames[1:]))
     note("correction", "rendered sweep largest step back", max(worst, 0.0), float(slack.min()))

@@ -20,21 +20,32 @@ def test_upsampling_interpolates_linearly_and_keeps_the_original_voxels(factors)
     classified = classified_ramp()
     fine = upsample_classified(classified, factors)
     fx, fy, fz = factors
+    pad = [1 if f > 1 else 0 for f in factors]  # a zero voxel at each end of upsampled axes
     nz, ny, nx = classified.shape
-    assert fine.shape == ((nz - 1) * fz + 1, (ny - 1) * fy + 1, (nx - 1) * fx + 1)
-    np.testing.assert_allclose(fine.voxels[::fz, ::fy, ::fx], classified.voxels, atol=1e-6)
+    assert fine.shape == tuple((n + 2 * p - 1) * f + 1 for n, p, f in
+                               zip((nz, ny, nx), pad[::-1], (fz, fy, fx)))
+    inner = tuple(slice(p * f, p * f + (n - 1) * f + 1, f) for n, p, f in
+                  zip((nz, ny, nx), pad[::-1], (fz, fy, fx)))
+    np.testing.assert_allclose(fine.voxels[inner], classified.voxels, atol=1e-6)
     assert fine.spacing == pytest.approx((2.0 / fz, 1.0 / fy, 0.5 / fx))
-    # opacity is linear in the data here (inside the ramp), so it stays linear in the index
+    # opacity is linear in the data inside the volume, so it stays linear in the index there,
+    # and falls linearly to zero over one original voxel beyond it
     alpha = fine.voxels[..., -1]
     z, y, x = np.mgrid[0:fine.shape[0], 0:fine.shape[1], 0:fine.shape[2]]
-    expected = (10 * x / fx + 3 * y / fy + 20 * z / fz) / 200.0
-    np.testing.assert_allclose(alpha, expected, atol=1e-6)
+    ox, oy, oz = x / fx - pad[0], y / fy - pad[1], z / fz - pad[2]  # original coordinates
+    expected = (10 * ox + 3 * oy + 20 * oz) / 200.0
+    interior = (ox >= 0) & (ox <= nx - 1) & (oy >= 0) & (oy <= ny - 1) & (oz >= 0) & (oz <= nz - 1)
+    np.testing.assert_allclose(alpha[interior], expected[interior], atol=1e-6)
+    assert np.all(alpha[~interior] <= alpha.max())
+    if pad[0]:
+        edge = fine.voxels[inner[0], inner[1], -1, -1]  # the last zero layer along x
+        np.testing.assert_array_equal(edge, 0.0)
 
 
 def test_normals_are_requantised_from_interpolated_vectors():
     classified = classified_ramp(Shading())
     fine = upsample_classified(classified, (1, 1, 2))
-    np.testing.assert_array_equal(fine.normals[::2], classified.normals)
+    np.testing.assert_array_equal(fine.normals[2:-2:2], classified.normals)
     # a linear field has one gradient direction everywhere, in between too
     assert len(np.unique(fine.normals[1:-1, 1:-1, 1:-1])) <= 2
 
@@ -50,7 +61,7 @@ def test_resampled_view_projects_like_the_original():
     assert fine_view.axis == view.axis
     assert fine_view.path_length == pytest.approx(view.path_length / 4)
     point = np.array([3.0, 2.0, 1.0])
-    fine_point = point * np.array(factors)
+    fine_point = (point + 1) * np.array(factors)  # every axis is upsampled here, so padded
     expected = (matrix @ np.append(point, 1))[:2]
     got = fine_view.intermediate_to_image(fine_view.object_to_intermediate(fine_point)[:2])
     np.testing.assert_allclose(got, expected, atol=1e-9)
