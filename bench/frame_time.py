@@ -54,7 +54,6 @@ import platform
 import statistics
 import subprocess
 import sys
-import tempfile
 import time
 from importlib import metadata
 from pathlib import Path
@@ -66,6 +65,8 @@ REPO = HERE.parent
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 sys.path.insert(0, str(HERE / "volpack"))
 import volpack as vp  # noqa: E402
+
+from shearwarp_cl.io import atomic_write_text  # noqa: E402
 
 CASES = [
     # name, file, preset
@@ -146,18 +147,7 @@ def _sweep_cameras(azimuth, elevation, frames):
 def _write_json_atomic(path: Path, obj) -> None:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=str(path.parent))
-    try:
-        with os.fdopen(fd, "w") as f:
-            json.dump(obj, f, indent=1)
-            f.write("\n")
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    atomic_write_text(path, json.dumps(obj, indent=1) + "\n")
 
 
 def _version(dist: str) -> str | None:
@@ -438,7 +428,7 @@ def main(argv=None) -> int:
     if frames < 1 or repeats < 1:
         ap.error("--frames and --repeats must be at least 1")
 
-    from shearwarp_cl import Camera, Renderer, Shading, load_volume, preset
+    from shearwarp_cl import Renderer, Shading, load_volume, preset
 
     t_start = time.perf_counter()
     volpack_ok, volpack_note = not args.no_volpack, None

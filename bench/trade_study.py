@@ -64,14 +64,13 @@ from __future__ import annotations
 
 import argparse
 import gc
+import io
 import json
 import math
 import os
-import platform
 import sys
 import tempfile
 import time
-from importlib import metadata
 from pathlib import Path
 
 import numpy as np
@@ -80,7 +79,10 @@ HERE = Path(__file__).resolve().parent
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 RESULTS = HERE / "results"
 
+import frame_time  # noqa: E402  (bench/ is on the path when run as a script)
+from frame_time import _version  # noqa: E402
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, load_volume, preset  # noqa: E402
+from shearwarp_cl.io import atomic_write_bytes, atomic_write_text  # noqa: E402
 from shearwarp_cl.metrics import image_error, worst_case_views  # noqa: E402
 from shearwarp_cl.raycast import RayCaster  # noqa: E402
 
@@ -150,102 +152,44 @@ def rounded(obj, digits: int = 6):
 
 def write_atomic(path: Path, data, mode: str = "text") -> None:
     """Write ``data`` (str, bytes, or a JSON-able object with mode 'json', floats to 6
-    significant digits) via temp + os.replace."""
+    significant digits) atomically, with the package's own temp-file-and-rename writer."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=str(path.parent))
-    try:
-        with os.fdopen(fd, "wb" if mode == "bytes" else "w") as f:
-            if mode == "json":
-                json.dump(rounded(data), f, indent=1, allow_nan=True)
-                f.write("\n")
-            else:
-                f.write(data)
-        _chmod_like_new_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
-def _chmod_like_new_file(path) -> None:
-    """mkstemp makes 0600 files; give the result the mode open() would (0666 less the umask)."""
-    umask = os.umask(0)
-    os.umask(umask)
-    os.chmod(path, 0o666 & ~umask)
+    if mode == "json":
+        atomic_write_text(path, json.dumps(rounded(data), indent=1, allow_nan=True) + "\n")
+    elif mode == "bytes":
+        atomic_write_bytes(path, data)
+    else:
+        atomic_write_text(path, data)
 
 
 def save_figure_atomic(fig, path: Path, palette: bool = True, **kwargs) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp.png", dir=str(path.parent))
-    os.close(fd)
-    try:
-        fig.savefig(tmp, format="png", **kwargs)
-        if palette:
-            # 256-colour palette PNG: a plot has few colours, and this keeps the file small
-            from PIL import Image
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format="png", **kwargs)
+    if palette:
+        # 256-colour palette PNG: a plot has few colours, and this keeps the file small
+        from PIL import Image
 
-            with Image.open(tmp) as im:
-                small = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT,
-                                                   dither=Image.Dither.NONE)
-            small.save(tmp, format="PNG", optimize=True)
-        _chmod_like_new_file(tmp)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
-
-
-def _version(dist: str):
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
-        return None
-
-
-def _cpu_model() -> str:
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.lower().startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
+        buffer.seek(0)
+        with Image.open(buffer) as im:
+            small = im.convert("RGB").quantize(colors=256, method=Image.Quantize.MEDIANCUT,
+                                               dither=Image.Dither.NONE)
+        buffer = io.BytesIO()
+        small.save(buffer, format="PNG", optimize=True)
+    write_atomic(path, buffer.getvalue(), mode="bytes")
 
 
 def environment(renderer) -> dict:
-    import pyopencl as cl
-
-    dev = renderer.runtime.device
-    return {
-        "device": renderer.device_name,
-        "device_version": dev.version.strip(),
-        "driver_version": dev.driver_version.strip(),
-        "platform_version": dev.platform.version.strip(),
-        "compute_units": int(dev.max_compute_units),
-        "cpu": _cpu_model(),
-        "logical_cpus": os.cpu_count(),
-        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "pyopencl": cl.VERSION_TEXT,
-        "pocl_binary_distribution": _version("pocl-binary-distribution"),
+    """frame_time.py's description of the machine and software, plus what this study adds."""
+    env = frame_time.environment(renderer)
+    env.update({
         "scikit_image": _version("scikit-image"),
         "shearwarp_cl": _version("shearwarp-cl"),
         "git_commit": _git_commit(),
         "shearwarp_cl_path": str(Path(sys.modules["shearwarp_cl"].__file__).resolve().parent),
-        "env": {k: os.environ[k] for k in ("PYOPENCL_CTX", "POCL_CACHE_DIR", "POCL_MAX_PTHREAD_COUNT",
-                                            "POCL_CPU_MAX_CU_COUNT", "OMP_NUM_THREADS")
-                if k in os.environ},
-        "loadavg_start": list(os.getloadavg()),
-    }
+    })
+    env["loadavg_start"] = list(env["loadavg_start"])
+    return env
 
 
 def _git_commit():

@@ -21,7 +21,6 @@ import numpy as np
 
 from .camera import Camera, validate_size
 from .classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
-from .errors import InputError
 from .factor import factorize_view, permuted_order
 from .resample import resampled_view, upsample_classified, upsampling_factors
 from .shading import Shading, shade_table
