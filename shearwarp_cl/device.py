@@ -56,8 +56,38 @@ def _cl():
     return cl
 
 
+def _no_icd_registered(cl) -> bool:
+    """True when the ICD loader has no OpenCL driver to load at all.
+
+    Asking the loader PyOpenCL bundles for platforms when it has none corrupted the heap here
+    (glibc aborted the process after the error, about one run in three once OpenImageIO was
+    loaded), so the empty case is recognised without calling it: no ``OCL_ICD_FILENAMES`` and
+    no ``*.icd`` where the loader looks -- ``OCL_ICD_VENDORS`` (a directory or one file) if
+    set, else /etc/OpenCL/vendors and the bundled loader's own folder (where the
+    pocl-binary-distribution wheel registers PoCL).
+    """
+    if os.environ.get("OCL_ICD_FILENAMES"):
+        return False
+    vendors = os.environ.get("OCL_ICD_VENDORS") or os.environ.get("OPENCL_VENDOR_PATH")
+    if vendors:
+        folders = [vendors]
+    else:
+        folders = ["/etc/OpenCL/vendors", os.path.join(os.path.dirname(cl.__file__), ".libs")]
+    for folder in folders:
+        if os.path.isfile(folder):
+            return False
+        try:
+            if any(name.endswith(".icd") for name in os.listdir(folder)):
+                return False
+        except OSError:
+            continue
+    return True
+
+
 def _platforms():
     cl = _cl()
+    if _no_icd_registered(cl):
+        raise DeviceError(f"no OpenCL platform found (no OpenCL driver is registered); {INSTALL_HINT}")
     try:
         platforms = cl.get_platforms()
     except cl.Error as exc:
