@@ -12,7 +12,8 @@ def data_file(name: str) -> Path:
     """Path of a real volume in ../shared/data, or skip the test saying why."""
     path = DATA / name
     if not path.exists():
-        pytest.skip(f"real volume {name} not available: {DATA} is absent (the tests use ../shared/data beside the checkout when it exists)")
+        pytest.skip(f"real volume {name} not available: {DATA} is absent (the tests use "
+                    "../shared/data beside the checkout when it exists)")
     return path
 
 
