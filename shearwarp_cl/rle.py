@@ -18,9 +18,9 @@ import numpy as np
 
 from .classify import ClassifiedVolume
 from .errors import InputError
-from .factor import AXIS_NAMES, PERMUTATIONS, permuted_order
+from .factor import PERMUTATIONS, permuted_order
 
-__all__ = ["RunLengthVolume", "encode_axis", "describe"]
+__all__ = ["RunLengthVolume", "encode_axis"]
 
 
 @dataclass
@@ -142,11 +142,3 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
         min_voxel_opacity=float(min_voxel_opacity),
         build_seconds=time.perf_counter() - start,
     )
-
-
-def describe(encoding: RunLengthVolume) -> str:
-    """One line for logs: axis, runs, stored voxels and bytes."""
-    ni, nj, nk = encoding.counts
-    total = ni * nj * nk
-    return (f"axis {AXIS_NAMES[encoding.axis]}: {encoding.run_lengths.size} runs, "
-            f"{encoding.voxel_count} of {total} voxels stored, {encoding.nbytes / 1e6:.1f} MB")
