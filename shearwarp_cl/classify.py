@@ -19,7 +19,8 @@ from .transfer import TransferFunction
 from .errors import InputError
 from .volume import Volume
 
-__all__ = ["ClassifiedVolume", "classify_volume", "validate_thresholds", "VOXEL_PRECISIONS",
+__all__ = ["ClassifiedVolume", "check_scene", "classify_volume", "validate_thresholds",
+           "VOXEL_PRECISIONS",
            "validate_precision", "pack_voxels", "stored_voxel_values"]
 
 #: Storage of classified voxels on the device, and the kernels' VOXEL_FORMAT code for each.
@@ -78,6 +79,18 @@ def validate_thresholds(min_voxel_opacity, max_ray_opacity) -> tuple[float, floa
     return values[0], min(values[1], OPAQUE)
 
 
+def check_scene(volume, transfer_function, shading) -> None:
+    """Check the types of the three things every renderer classifies."""
+    if not isinstance(volume, Volume):
+        raise InputError(f"volume must be a shearwarp_cl.Volume, not {type(volume).__name__}; "
+                         "wrap an array as Volume(data, spacing=(dz, dy, dx))")
+    if not isinstance(transfer_function, TransferFunction):
+        raise InputError(f"transfer_function must be a TransferFunction, not "
+                         f"{type(transfer_function).__name__}")
+    if shading is not None and not isinstance(shading, Shading):
+        raise InputError(f"shading must be a Shading or None, not {type(shading).__name__}")
+
+
 @dataclass
 class ClassifiedVolume:
     """Classified voxels, indexed ``[z, y, x]`` like the volume.
@@ -127,6 +140,7 @@ def classify_volume(volume: Volume, transfer_function: TransferFunction,
                     shading: Shading | None = None) -> ClassifiedVolume:
     """Classify ``volume`` with ``transfer_function`` and, when ``shading`` is given, quantise
     its normals. See :class:`ClassifiedVolume` for the result's layout."""
+    check_scene(volume, transfer_function, shading)
     timings = {}
     grads = None
     if shading is not None or transfer_function.needs_gradient:

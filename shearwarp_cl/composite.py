@@ -15,7 +15,7 @@ from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .factor import ViewFactorization
 from .rle import RunLengthVolume
 
-__all__ = ["Compositor", "CompositeResult", "correction_table", "padded_global_size", "CORRECTION_SIZE"]
+__all__ = ["Compositor", "CompositeResult", "correction_table", "CORRECTION_SIZE"]
 
 #: Intervals of the opacity-correction table; linear interpolation in it is exact to ~1e-7.
 CORRECTION_SIZE = 1024
@@ -35,13 +35,6 @@ def correction_table(path_length: float, size: int = CORRECTION_SIZE) -> np.ndar
     with np.errstate(divide="ignore"):
         ratio[1:] = -np.expm1(path_length * np.log1p(-alpha[1:])) / alpha[1:]
     return ratio.astype(np.float32)
-
-
-def padded_global_size(global_size, local_size):
-    """``global_size`` rounded up to whole work-groups (OpenCL 1.2 requires it)."""
-    if local_size is None:
-        return global_size
-    return tuple(-(-g // l) * l for g, l in zip(global_size, local_size))
 
 
 @dataclass
@@ -71,23 +64,12 @@ class Compositor:
 
     def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True,
                  voxel_precision="float32"):
-        import pyopencl as cl
-
         self.runtime = runtime
         self.encoding = encoding
         self.channels = encoding.channels
         self.shaded = encoding.normals is not None
         self.rows = runtime.rows_per_item()
-        ctx = runtime.context
-        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-
-        def upload(array, what):
-            array = np.ascontiguousarray(array)
-            if array.size == 0:  # OpenCL has no empty buffers
-                array = np.zeros(1, dtype=array.dtype)
-            runtime.check_allocation(array.nbytes, what)
-            return cl.Buffer(ctx, flags, hostbuf=array)
-
+        upload = runtime.upload
         self._runs = upload(encoding.run_lengths, "the run lengths")
         self._run_offsets = upload(encoding.run_offsets, "the run offsets")
         self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
@@ -121,11 +103,8 @@ class Compositor:
     def composite(self, view: ViewFactorization, shade_table=None, *,
                   max_ray_opacity: float) -> CompositeResult:
         """Enqueue one frame's compositing; returns without waiting for it."""
-        import pyopencl as cl
-
         if view.axis != self.encoding.axis:
             raise ValueError("the view's principal axis does not match this encoding")
-        ctx, queue = self.runtime.context, self.runtime.queue
         width, height = view.intermediate_size
         image, skip = self._image_buffers(width, height)
         shift, frac = view.slice_tables()
@@ -133,14 +112,12 @@ class Compositor:
             shade = np.ascontiguousarray(np.stack(shade_table, axis=1), dtype=np.float32)
         else:
             shade = np.zeros((1, 2), np.float32)
-        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-        per_frame = [cl.Buffer(ctx, flags, hostbuf=a) for a in (
-            shade, np.ascontiguousarray(shift), np.ascontiguousarray(frac),
-            correction_table(view.path_length))]
+        per_frame = [self.runtime.upload(a, "the frame's tables") for a in (
+            shade, shift, frac, correction_table(view.path_length))]
         ni, nj, nk = view.counts
         local = self.runtime.local_size("composite")
         event = self._kernel(
-            queue, padded_global_size((-(-height // self.rows),), local), local,
+            self.runtime.queue, self.runtime.launch_size((-(-height // self.rows),), local), local,
             self._runs, self._run_offsets, self._voxel_offsets, self._voxels, self._normals,
             *per_frame,
             np.int32(ni), np.int32(nj), np.int32(nk),

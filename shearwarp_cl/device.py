@@ -201,11 +201,30 @@ class Runtime:
 
         Measured on PoCL 3.0 (2-core pthread device, ct_head, 512x512): compositing runs
         2.3 ms with one work-item per group against 5-6 ms with PoCL's choice, because PoCL
-        packs the divergent scanline loops of a group together. GPUs keep the driver's choice.
+        packs the divergent scanline loops of a group together; ray casting (steps 0.5 and
+        0.125) varies by about 15 % between groups of 1x1 and 8x8 pixels, 8x1 never more than
+        10 % off the best. GPUs keep the driver's choice.
         """
-        if stage == "composite" and self.is_cpu:
-            return (1,)
-        return None
+        if not self.is_cpu:
+            return None
+        return {"composite": (1,), "raycast": (8, 1)}.get(stage)
+
+    @staticmethod
+    def launch_size(global_size, local_size) -> tuple:
+        """``global_size`` rounded up to whole work-groups (OpenCL 1.2 requires it)."""
+        if local_size is None:
+            return tuple(global_size)
+        return tuple(-(-g // l) * l for g, l in zip(global_size, local_size))
+
+    def upload(self, array, what: str):
+        """A read-only device copy of ``array``; ``what`` names it in an allocation error."""
+        cl = _cl()
+        array = np.ascontiguousarray(array)
+        if array.size == 0:  # OpenCL has no empty buffers
+            array = np.zeros(1, dtype=array.dtype)
+        self.check_allocation(array.nbytes, what)
+        return cl.Buffer(self.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                         hostbuf=array)
 
     def rows_per_item(self) -> int:
         """Intermediate scanlines per compositing work-item: several on a CPU, where

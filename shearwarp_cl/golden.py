@@ -26,7 +26,18 @@ from .resample import resampled_view, upsample_classified, upsampling_factors
 from .shading import Shading, shade_table
 from .warp import inverse_affine, validate_background
 
-__all__ = ["render", "resample_linear", "warp_image"]
+__all__ = ["render", "resample_linear", "shaded_voxels", "warp_image"]
+
+
+def shaded_voxels(voxels, codes, shading, normal_to_eye) -> np.ndarray:
+    """Classified voxels ``(..., C + 1)`` in float64, their premultiplied colour shaded for
+    the frame: ``colour * D[code] + opacity * S[code]`` (unchanged when ``shading`` is None)."""
+    voxels = np.array(voxels, dtype=np.float64)
+    if shading is not None:
+        diffuse, specular = (t.astype(np.float64) for t in shade_table(shading, normal_to_eye))
+        voxels[..., :-1] = (voxels[..., :-1] * diffuse[codes][..., None]
+                            + voxels[..., -1:] * specular[codes][..., None])
+    return voxels
 
 
 def resample_linear(values: np.ndarray, positions: np.ndarray, axis: int) -> np.ndarray:
@@ -93,12 +104,8 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
         classified = upsample_classified(classified, factors)
         view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
 
-    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision)).astype(np.float64)
-    if shading is not None:
-        diffuse, specular = (t.astype(np.float64) for t in shade_table(shading, view.normal_to_eye))
-        codes = classified.normals
-        voxels[..., :-1] = voxels[..., :-1] * diffuse[codes][..., None] \
-            + voxels[..., -1:] * specular[codes][..., None]
+    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision))
+    voxels = shaded_voxels(voxels, classified.normals, shading, view.normal_to_eye)
     voxels[~classified.stored(min_voxel_opacity)] = 0.0
     slices = voxels.transpose(permuted_order(view.axis) + (3,))  # [k, j, i, C+1]
 

@@ -66,13 +66,14 @@ import time
 import numpy as np
 
 from .camera import Camera, validate_size
-from .classify import ClassifiedVolume, classify_volume, validate_thresholds
+from .classify import ClassifiedVolume, check_scene, classify_volume, validate_thresholds
 from .errors import InputError
 from .factor import factorize_view
+from .golden import shaded_voxels
 from .shading import Shading, no_normal_code, shade_table
 from .transfer import TransferFunction
 from .volume import Volume
-from .warp import validate_background
+from .warp import check_out_array, validate_background
 
 __all__ = ["RayCaster", "raycast_golden", "ray_geometry", "classification_tables",
            "validate_raycast_options", "CLASSIFICATIONS", "MIN_STEP", "TABLE_SIZE",
@@ -113,16 +114,6 @@ def validate_raycast_options(step, classification) -> tuple[float, str]:
                          "classified voxels, as shear-warp does) or 'post' (interpolate the data, "
                          "then classify each sample)")
     return value, classification
-
-
-def _check_scene(volume, transfer_function, shading):
-    if not isinstance(volume, Volume):
-        raise InputError(f"volume must be a shearwarp_cl.Volume, not {type(volume).__name__}")
-    if not isinstance(transfer_function, TransferFunction):
-        raise InputError(f"transfer_function must be a TransferFunction, not "
-                         f"{type(transfer_function).__name__}")
-    if shading is not None and not isinstance(shading, Shading):
-        raise InputError(f"shading must be a Shading or None, not {type(shading).__name__}")
 
 
 def _check_post(volume, shading):
@@ -322,9 +313,7 @@ class RayCaster:
                  shading=Shading(), min_voxel_opacity=0.05, max_ray_opacity=0.95, step=0.5,
                  classification="pre", early_termination=True, *,
                  classified: ClassifiedVolume | None = None, skip_empty=True):
-        import pyopencl as cl
-
-        _check_scene(volume, transfer_function, shading)
+        check_scene(volume, transfer_function, shading)
         self.step, self.classification = validate_raycast_options(step, classification)
         self.min_voxel_opacity, self.max_ray_opacity = validate_thresholds(
             min_voxel_opacity, max_ray_opacity)
@@ -342,14 +331,7 @@ class RayCaster:
             raise InputError(f"volume shape {volume.shape} is too large for the ray caster's "
                              "32-bit voxel indices; crop or downsample it")
 
-        ctx = runtime.context
-        flags = cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR
-
-        def upload(array, what):
-            array = np.ascontiguousarray(array)
-            runtime.check_allocation(array.nbytes, what)
-            return cl.Buffer(ctx, flags, hostbuf=array)
-
+        upload = runtime.upload
         dummy = np.zeros(4, np.float32)
         start = time.perf_counter()
         if classification == "pre":
@@ -451,15 +433,12 @@ class RayCaster:
             phong = (self.shading.ambient, self.shading.diffuse, self.shading.specular,
                      self.shading.shininess)
             if self.classification == "pre":
-                table = np.ascontiguousarray(np.stack(shade_table(self.shading, view.normal_to_eye),
-                                                      axis=1), dtype=np.float32)
-                shade_buf = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                                      hostbuf=table)
+                table = np.stack(shade_table(self.shading, view.normal_to_eye), axis=1)
+                shade_buf = self.runtime.upload(table.astype(np.float32), "the shading table")
             else:
                 rows = list(_unit_normal_matrix(view.normal_to_eye))
         if shade_buf is None:
-            shade_buf = cl.Buffer(ctx, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                                  hostbuf=np.zeros((1, 2), np.float32))
+            shade_buf = self.runtime.upload(np.zeros((1, 2), np.float32), "the shading table")
         if self._out_size != (width, height):
             self.runtime.check_allocation(width * height * 16, "the output image")
             self._out = cl.Buffer(ctx, cl.mem_flags.WRITE_ONLY, width * height * 16)
@@ -472,9 +451,8 @@ class RayCaster:
         sz, sy, sx = self.volume.spacing
         uc, vc, origin = _centre_pixel(m, self.volume.shape, (width, height), geometry)
         max_ray = self.max_ray_opacity if self.early_termination else NO_TERMINATION
-        local = _local_size(self.runtime)
-        global_size = (width, height) if local is None else tuple(
-            -(-g // l) * l for g, l in zip((width, height), local))
+        local = self.runtime.local_size("raycast")
+        global_size = self.runtime.launch_size((width, height), local)
         host_ms = (time.perf_counter() - start) * 1e3
         event = self._kernel(
             queue, global_size, local,
@@ -497,14 +475,9 @@ class RayCaster:
             self._out)
         if out is None:
             image = np.empty((height, width, 4), dtype=np.float32)
-        elif (isinstance(out, np.ndarray) and out.dtype == np.float32
-              and out.shape == (height, width, 4) and out.flags.c_contiguous
-              and out.flags.writeable):
-            image = out
         else:
-            raise InputError(f"out must be a writable C-contiguous float32 array of shape "
-                             f"({height}, {width}, 4), not {type(out).__name__} "
-                             f"{getattr(out, 'shape', None)}")
+            check_out_array(out, (width, height))
+            image = out
         read_start = time.perf_counter()
         cl.enqueue_copy(queue, image, self._out, wait_for=[event])
         read_ms = (time.perf_counter() - read_start) * 1e3
@@ -521,16 +494,6 @@ def cltypes_int4(values):
     from pyopencl import cltypes
 
     return cltypes.make_int4(*[int(v) for v in values], 0)
-
-
-def _local_size(runtime):
-    """Work-group size of the ray-casting kernel.
-
-    Measured on PoCL 3.0 (2-core pthread device, ct_head, 512x512, steps 0.5 and 0.125): groups
-    of 1x1 to 16x1 and 2x2 to 8x8 pixels lie within about 15 % of each other, 8x1 never more
-    than 10 % off the best; GPUs keep the driver's choice.
-    """
-    return (8, 1) if runtime.is_cpu else None
 
 
 # -- the float64 oracle ------------------------------------------------------------------------
@@ -587,7 +550,7 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
     termination is ambiguous (opacity within 1e-5 of ``max_ray_opacity`` while the next sample
     would add over 1e-4): there a float32 implementation may legitimately stop one sample apart.
     """
-    _check_scene(volume, transfer_function, shading)
+    check_scene(volume, transfer_function, shading)
     step, classification = validate_raycast_options(step, classification)
     min_voxel_opacity, max_ray_opacity = validate_thresholds(min_voxel_opacity, max_ray_opacity)
     width, height = validate_size(size)
@@ -624,14 +587,8 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
     # The sampled field.
     if classification == "pre":
         classified = classify_volume(volume, transfer_function, shading)
-        voxels = classified.voxels.astype(np.float64)
-        if shading is not None:
-            view = factorize_view(matrix, volume.shape, volume.spacing)
-            diffuse, specular = (t.astype(np.float64)
-                                 for t in shade_table(shading, view.normal_to_eye))
-            codes = classified.normals
-            voxels[..., :-1] = (voxels[..., :-1] * diffuse[codes][..., None]
-                                + voxels[..., -1:] * specular[codes][..., None])
+        normal_to_eye = factorize_view(matrix, volume.shape, volume.spacing).normal_to_eye
+        voxels = shaded_voxels(classified.voxels, classified.normals, shading, normal_to_eye)
         voxels[~classified.stored(min_voxel_opacity)] = 0.0
         padded = np.zeros((nz + 2, ny + 2, nx + 2, channels + 1))
         padded[1:-1, 1:-1, 1:-1] = voxels

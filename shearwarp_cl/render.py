@@ -12,7 +12,8 @@ import time
 import numpy as np
 
 from .camera import Camera, validate_size
-from .classify import ClassifiedVolume, classify_volume, validate_precision, validate_thresholds
+from .classify import (ClassifiedVolume, check_scene, classify_volume, validate_precision,
+                       validate_thresholds)
 from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
@@ -23,23 +24,12 @@ from .rle import RunLengthVolume, encode_axis
 from .shading import Shading, shade_table
 from .transfer import TransferFunction
 from .volume import Volume
-from .warp import Warper, validate_background
+from .warp import Warper, check_out_array, validate_background
 
 __all__ = ["Renderer", "METHODS"]
 
 #: Rendering methods: the shear-warp factorization, or the reference ray caster.
 METHODS = ("shear-warp", "raycast")
-
-
-def _check_types(volume, transfer_function, shading):
-    if not isinstance(volume, Volume):
-        raise InputError(f"volume must be a shearwarp_cl.Volume, not {type(volume).__name__}; "
-                         "wrap an array as Volume(data, spacing=(dz, dy, dx))")
-    if not isinstance(transfer_function, TransferFunction):
-        raise InputError(f"transfer_function must be a TransferFunction, not "
-                         f"{type(transfer_function).__name__}")
-    if shading is not None and not isinstance(shading, Shading):
-        raise InputError(f"shading must be a Shading or None, not {type(shading).__name__}")
 
 
 class Renderer:
@@ -83,7 +73,7 @@ class Renderer:
                  background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True,
                  method="shear-warp", raycast_step=0.5, raycast_classification="pre",
                  voxel_precision="float32", slice_interpolation=1, intermediate_scale=1):
-        _check_types(volume, transfer_function, shading)
+        check_scene(volume, transfer_function, shading)
         if not isinstance(method, str) or method not in METHODS:
             raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
                              "(the default) or 'raycast' (the reference ray caster)")
@@ -181,7 +171,7 @@ class Renderer:
         start = time.perf_counter()
         view, size = self.factorize(camera, size)
         if out is not None:
-            _check_out(out, size)
+            check_out_array(out, size)
         if self.method == "raycast":
             if self._raycaster is None:
                 self._raycaster = RayCaster(
@@ -219,16 +209,6 @@ class Renderer:
         }
         self.last_view = view
         return image
-
-
-def _check_out(out, size) -> None:
-    width, height = size
-    if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.shape == (height, width, 4)
-            and out.flags.c_contiguous and out.flags.writeable):
-        shape = getattr(out, "shape", None)
-        raise InputError(f"out must be a writable C-contiguous float32 array of shape "
-                         f"({height}, {width}, 4), not {type(out).__name__} {shape}; "
-                         "np.empty((H, W, 4), np.float32) makes one")
 
 
 def _event_ms(event) -> float:

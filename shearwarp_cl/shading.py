@@ -43,6 +43,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import InputError
+from .volume import validate_spacing
 
 __all__ = [
     "Light",
@@ -194,18 +195,6 @@ def _check_bits(normal_bits, name="normal_bits"):
 # -- gradients --------------------------------------------------------------------------------
 
 
-def _check_spacing(spacing):
-    try:
-        s = np.asarray(spacing, dtype=np.float64)
-    except (TypeError, ValueError):
-        s = None
-    if s is None or s.shape != (3,) or not np.all(np.isfinite(s)) or np.any(s <= 0):
-        raise InputError(
-            f"spacing: expected three positive finite numbers (dz, dy, dx) in mm, got {spacing!r}"
-        )
-    return s
-
-
 def gradients(data, spacing):
     """Gradient of a volume in data units per mm.
 
@@ -237,7 +226,7 @@ def gradients(data, spacing):
         raise InputError(
             f"data: dtype {data.dtype} is not real-valued; convert it, e.g. data.astype(np.float32)"
         )
-    s = _check_spacing(spacing)
+    s = validate_spacing(spacing)
     f = data.astype(np.float32, copy=False)
     if np.issubdtype(data.dtype, np.floating) and not np.all(np.isfinite(f)):
         raise InputError("data: contains NaN or Inf (or values beyond float32); replace them first")

@@ -32,7 +32,8 @@ def _native(dtype: np.dtype) -> np.dtype:
     return dtype.newbyteorder("=") if dtype.byteorder not in ("=", "|") else dtype
 
 
-def _check_spacing(spacing) -> tuple[float, float, float]:
+def validate_spacing(spacing) -> tuple[float, float, float]:
+    """Check a voxel spacing ``(dz, dy, dx)`` in mm and return it as three floats."""
     try:
         values = tuple(spacing)
     except TypeError:
@@ -122,7 +123,7 @@ class Volume:
                 f"data dtype {arr.dtype} is not supported; supported dtypes are {_DTYPE_NAMES}. "
                 f"Convert first, e.g. data.astype(np.float32)")
 
-        self._spacing = _check_spacing(spacing)
+        self._spacing = validate_spacing(spacing)
         self._name = name
         self._value_range = None
 

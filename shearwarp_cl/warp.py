@@ -10,7 +10,7 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Warper", "inverse_affine", "validate_background"]
+__all__ = ["Warper", "check_out_array", "inverse_affine", "validate_background"]
 
 
 def inverse_affine(warp) -> np.ndarray:
@@ -35,6 +35,17 @@ def validate_background(background) -> np.ndarray:
     # Given as straight colour and alpha; the warp needs premultiplied.
     values[:3] *= values[3]
     return values.astype(np.float32)
+
+
+def check_out_array(out, size) -> None:
+    """Check an array a frame of ``size`` ``(W, H)`` is to be written into."""
+    width, height = size
+    if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.shape == (height, width, 4)
+            and out.flags.c_contiguous and out.flags.writeable):
+        shape = getattr(out, "shape", None)
+        raise InputError(f"out must be a writable C-contiguous float32 array of shape "
+                         f"({height}, {width}, 4), not {type(out).__name__} {shape}; "
+                         "np.empty((H, W, 4), np.float32) makes one")
 
 
 class Warper:
