@@ -9,8 +9,19 @@ Python use::
 
     from volpack import measure_volpack, ramp
     r = measure_volpack(data, spacing_zyx, ramp([(300, 0.0), (1000, 1.0)]),
+                        [(300, (0.9, 0.75, 0.6)), (1000, (1.0, 0.94, 0.84))],   # RGB
                         azimuth=30, elevation=20, size=(512, 512))
     r["median_ms"], r["preprocess_s"]
+
+Colour (``color_model``): VolPack shades through lookup tables indexed by the normal and mixes
+up to 6 *materials* per voxel with weights looked up from a 1-byte voxel field.  A piecewise-
+linear colour transfer function with control colours ``C_0 .. C_{K-1}`` is rendered exactly (up
+to the 8-bit weight index) with K materials, material m lit with ambient ``a*C_m``, diffuse
+``d*C_m`` and a white specular ``s``, and weights that are the hat functions of the value's
+position along the control points (they sum to 1, so the specular stays white):
+``shade = (a + d n.l) * colour(value) + s (n.h)^e`` -- this project's shading model.  A constant
+colour needs one material and no weight field.  Gray renders VP_LUMINANCE byte images, RGB
+(any control colour with unequal channels) VP_RGB byte images.
 
 Data conversion (VolPack classifies through a lookup table indexed by the integer voxel value):
 
@@ -59,6 +70,8 @@ import numpy as np
 __all__ = [
     "VolPackUnavailable",
     "Quantization",
+    "ColorModel",
+    "color_model",
     "ensure_volpack",
     "volpack_status",
     "quantize",
@@ -241,6 +254,60 @@ def table_for_codes(table, first_value: float, quant: Quantization) -> np.ndarra
     return np.ascontiguousarray(t[index])
 
 
+@dataclass(frozen=True)
+class ColorModel:
+    """VolPack's colour set-up for one volume (see the module notes).
+
+    ``per_code`` (codes x C float32): the colour of every code, used with shading off;
+    ``materials`` (K x C): the materials' colours; ``weight_index`` (codes, uint8) and
+    ``weights`` (256 x K float32): the material weights, None when K is 1."""
+
+    channels: int
+    per_code: np.ndarray
+    materials: np.ndarray
+    weight_index: np.ndarray | None
+    weights: np.ndarray | None
+
+    @property
+    def count(self) -> int:
+        return int(self.materials.shape[0])
+
+
+def color_model(points, quant: Quantization) -> ColorModel:
+    """The :class:`ColorModel` of a piecewise-linear colour over data values.
+
+    ``points``: ``[(value, gray), ...]`` or ``[(value, (r, g, b)), ...]`` in data units (the
+    layout of ``TransferFunction.color_points``), constant beyond the ends; ``None`` is gray 1.
+    Gray when every colour has equal channels.  At most 6 distinct control colours (VolPack's
+    VP_MAX_MATERIAL)."""
+    if points is None:
+        points = [(0.0, 1.0)]
+    pts = sorted((float(v), np.broadcast_to(np.asarray(c, dtype=np.float64), (3,)).copy())
+                 for v, c in points)
+    if not pts:
+        raise ValueError("a colour needs at least one control point")
+    xs = np.array([p[0] for p in pts])
+    cols = np.stack([p[1] for p in pts])
+    if not np.all(np.isfinite(cols)) or cols.min() < 0 or cols.max() > 1:
+        raise ValueError("colours must be finite and within [0, 1]")
+    gray = bool(np.all(cols == cols[:, :1]))
+    cols = cols[:, :1] if gray else cols
+    values = quant.values()
+    per_code = np.stack([np.interp(values, xs, cols[:, c]) for c in range(cols.shape[1])], axis=-1)
+    if np.all(cols == cols[0]):
+        return ColorModel(cols.shape[1], per_code.astype(np.float32),
+                          cols[:1].astype(np.float32), None, None)
+    k = len(pts)
+    if k > 6:
+        raise ValueError(f"{k} colour control points; VolPack mixes at most 6 materials")
+    position = np.interp(values, xs, np.arange(k, dtype=np.float64))   # 0 .. k-1
+    weight_index = np.rint(position * (255.0 / (k - 1))).astype(np.uint8)
+    t = np.arange(256, dtype=np.float64)[:, None] * ((k - 1) / 255.0)
+    weights = np.maximum(0.0, 1.0 - np.abs(t - np.arange(k)[None, :]))
+    return ColorModel(cols.shape[1], per_code.astype(np.float32), cols.astype(np.float32),
+                      weight_index, weights.astype(np.float32))
+
+
 def ramp(points: Sequence[tuple[float, float]]) -> Callable[[np.ndarray], np.ndarray]:
     """A piecewise-linear function of the data value from ``[(v0, a0), (v1, a1), ...]``
     (``np.interp``: constant beyond the ends)."""
@@ -300,7 +367,7 @@ def measure_volpack(
     data: np.ndarray,
     spacing: Sequence[float],
     opacity_table,
-    gray_table=None,
+    color=None,
     *,
     azimuth: float,
     elevation: float,
@@ -323,9 +390,10 @@ def measure_volpack(
     """Render ``frames`` frames of ``data`` ([z, y, x]) with VolPack and return the harness's
     JSON as a dict (``median_ms``, ``min_ms``, ``max_ms``, ``frame_ms``, ``preprocess_s`` ...).
 
-    ``spacing`` is ``(dz, dy, dx)`` in mm.  ``opacity_table`` / ``gray_table`` are callables of
-    the data value or arrays indexed by the harness code (see the module notes); ``gray_table``
-    None means gray 1.0.  Frame ``f`` uses azimuth ``azimuth + f*step``.  ``mode`` is ``"rle"``
+    ``spacing`` is ``(dz, dy, dx)`` in mm.  ``opacity_table`` is a callable of the data value or
+    an array indexed by the harness code (see the module notes).  ``color`` is colour control
+    points ``[(value, gray or (r, g, b)), ...]`` in data units, a :class:`ColorModel`, or None
+    (gray 1.0); RGB renders VP_RGB images.  Frame ``f`` uses azimuth ``azimuth + f*step``.  ``mode`` is ``"rle"``
     (vpClassifyVolume once, vpRenderClassifiedVolume per frame) or ``"octree"`` (min-max octree,
     vpRenderRawVolume per frame).  ``warmup`` untimed frames precede the timed ones.
     ``out`` writes the last frame as a PGM.  ``axis_timing`` also times the run-length encoding
@@ -353,15 +421,20 @@ def measure_volpack(
     if max(nx, ny, nz) > 1024:
         raise ValueError(f"VolPack accepts at most 1024 voxels a side; got {codes.shape}")
     opacity = _table(opacity_table, quant, "opacity")
-    gray = None if gray_table is None else _table(gray_table, quant, "gray")
+    model = color if isinstance(color, ColorModel) else color_model(color, quant)
+    if model.per_code.shape[0] != quant.size:
+        raise ValueError(f"colour model has {model.per_code.shape[0]} codes; this volume needs {quant.size}")
     exe = ensure_volpack(install=install)
 
     with tempfile.TemporaryDirectory(prefix="volpack_in_") as tmp:
         tmp = Path(tmp)
         codes.tofile(tmp / "volume.raw")
         opacity.tofile(tmp / "opacity.f32")
-        if gray is not None:
-            gray.tofile(tmp / "gray.f32")
+        np.ascontiguousarray(model.per_code, dtype=np.float32).tofile(tmp / "color.f32")
+        np.ascontiguousarray(model.materials, dtype=np.float32).tofile(tmp / "materials.f32")
+        if model.weights is not None:
+            model.weight_index.tofile(tmp / "weight_index.u8")
+            np.ascontiguousarray(model.weights, dtype=np.float32).tofile(tmp / "weights.f32")
         cmd = [
             str(exe), str(tmp),
             "--dims", str(nx), str(ny), str(nz),
@@ -377,6 +450,7 @@ def measure_volpack(
             "--warmup", str(int(warmup)),
             "--axes", axes,
             "--shade-table", shade_table,
+            "--channels", str(model.channels), "--materials", str(model.count),
         ]
         if out is not None:
             cmd += ["--out", str(Path(out).resolve())]
@@ -466,6 +540,18 @@ def _parse_ramp(text: str) -> list[tuple[float, float]]:
     return pts
 
 
+def _parse_rgb(text: str) -> list[tuple[float, tuple[float, float, float]]]:
+    pts = []
+    for item in filter(None, (i.strip() for i in text.split(","))):
+        try:
+            v, c = item.split(":")
+            r, g, b = (float(x) for x in c.split("/"))
+        except ValueError:
+            raise SystemExit(f"error: bad --rgb point {item!r}: use VALUE:R/G/B, e.g. 300:0.9/0.7/0.6")
+        pts.append((float(v), (r, g, b)))
+    return pts
+
+
 def _summary(r: dict) -> str:
     pre = r["preprocess_s"]
     fmt = lambda v: "-" if v is None else f"{v:.3f} s"
@@ -473,7 +559,8 @@ def _summary(r: dict) -> str:
         f"device      {r['device']}",
         f"volume      {r['dims'][0]}x{r['dims'][1]}x{r['dims'][2]} (x y z), {r['bits']}-bit, "
         f"spacing {r['spacing'][0]:g} {r['spacing'][1]:g} {r['spacing'][2]:g} mm",
-        f"render      {r['size'][0]}x{r['size'][1]}, mode {r['mode']}, shading "
+        f"render      {r['size'][0]}x{r['size'][1]} {r['image_format']}, {r['materials']} "
+        f"material(s), mode {r['mode']}, shading "
         f"{'on (' + r['shade_table'] + ')' if r['shading'] else 'off'}, az {r['azimuth']:g} (+{r['step']:g}/frame) "
         f"el {r['elevation']:g}, {r['frames']} frames (+{r['warmup']} warm-up)",
         f"frame       median {r['median_ms']:.2f} ms   min {r['min_ms']:.2f}   max {r['max_ms']:.2f}"
@@ -506,6 +593,8 @@ def main(argv=None) -> int:
                     help="opacity ramp V0:A0,V1:A1,... (np.interp in data units)")
     ap.add_argument("--gray-ramp", type=_parse_ramp, default=None,
                     help="optional gray-colour ramp V0:G0,... (default gray 1.0)")
+    ap.add_argument("--rgb", default=None,
+                    help="RGB colour points V:R/G/B,... (renders VP_RGB; overrides --gray-ramp)")
     ap.add_argument("--spacing", type=float, nargs=3, metavar=("DZ", "DY", "DX"), default=None,
                     help="override the file's spacing (mm)")
     ap.add_argument("--azimuth", type=float, default=0.0)
@@ -541,7 +630,7 @@ def main(argv=None) -> int:
         spacing = tuple(args.spacing)
     try:
         r = measure_volpack(
-            data, spacing, ramp(pts), None if args.gray_ramp is None else ramp(args.gray_ramp),
+            data, spacing, ramp(pts), _parse_rgb(args.rgb) if args.rgb else args.gray_ramp,
             azimuth=args.azimuth, elevation=args.elevation, size=tuple(args.size),
             min_voxel_opacity=args.min_voxel_opacity, max_ray_opacity=args.max_ray_opacity,
             shading=args.shading == "on", frames=args.frames, step=args.step, mode=args.mode,

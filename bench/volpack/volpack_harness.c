@@ -4,7 +4,16 @@
  * Input directory DIR holds
  *   volume.raw   uint8 or uint16 (native byte order) scalars, [z][y][x], x fastest
  *   opacity.f32  float32 opacity per scalar value (256 entries for 8 bits, 65536 for 16)
- *   gray.f32     optional float32 gray colour in [0, 1] per scalar value (default 1.0)
+ *   color.f32    optional float32 colour in [0, 1] per scalar value, C channels each (default
+ *                1.0); used with shading off (the colour table indexed by the scalar)
+ *   materials.f32  optional float32 colour of each of the K shading materials, C channels each
+ *                (default 1.0); material m is lit with ambient MAT_AMBIENT * colour_m, diffuse
+ *                MAT_DIFFUSE * colour_m and a white specular MAT_SPECULAR
+ *   weight_index.u8  with shading on and K > 1: the material-weight index (0..255) of every
+ *                scalar value, stored in each voxel's 1-byte weight field
+ *   weights.f32  with shading on and K > 1: 256 x K material weights per weight index
+ *                (VolPack's vpSetLookupShader weight table); rows summing to 1 keep the
+ *                specular white: shade = (a + d n.l) * sum_m w_m colour_m + s (n.h)^e
  *
  * Usage: volpack_harness DIR --dims NX NY NZ [--bits 8|16] [--spacing DX DY DZ]
  *            [--size W H] [--azimuth A] [--elevation E] [--frames N] [--step DEG]
@@ -12,6 +21,9 @@
  *            [--mode rle|octree] [--out image.pgm] [--warmup N] [--axes xyz]
  *            [--axis-timing] [--octree-range R] [--octree-base B]
  *            [--shade-table volpack|corrected]
+ *            [--channels 1|3] [--materials K]
+ *
+ * --channels 3 renders VP_RGB byte images through 3-channel shade tables (VP_LUMINANCE for 1).
  *
  * Prints one JSON object on stdout.  Every VolPack call is checked; on failure the
  * VolPack error string goes to stderr and the exit status is 1.
@@ -44,7 +56,7 @@
 
 static vpContext *vpc;
 
-/* the one gray material and the light */
+/* the materials' Phong coefficients and the light */
 #define MAT_AMBIENT 0.15
 #define MAT_DIFFUSE 0.75
 #define MAT_SPECULAR 0.3
@@ -187,8 +199,8 @@ static void decode_normals(void)
               "vpNormal");
 }
 
-static void corrected_shade_table(float *table, int materials, double az, double el,
-                                  const double s[3])
+static void corrected_shade_table(float *table, int materials, int channels,
+                                  const float *matcol, double az, double el, const double s[3])
 {
     vpMatrix4 m;
     double l[3], h[3], len;
@@ -209,7 +221,7 @@ static void corrected_shade_table(float *table, int materials, double az, double
     for (i = 0; i < 3; i++)
         h[i] /= len;
     for (n = 0; n <= VP_NORM_MAX; n++) {
-        double val = 255.0 * MAT_AMBIENT;
+        double dif = MAT_AMBIENT, spec = 0.0; /* shade = colour * dif + spec */
         if (n >= 2) {
             double w[3], ndv, ndl, ndh;
             for (i = 0; i < 3; i++)
@@ -228,18 +240,18 @@ static void corrected_shade_table(float *table, int materials, double az, double
                 }
                 if (ndl < 0) ndl = 0;
                 if (ndh < 0) ndh = 0;
-                val += 255.0 * (MAT_DIFFUSE * ndl + MAT_SPECULAR * pow(ndh, MAT_SHININESS));
+                dif += MAT_DIFFUSE * ndl;
+                spec = MAT_SPECULAR * pow(ndh, MAT_SHININESS);
             }
         }
-        if (val > 255.0)
-            val = 255.0;
-        table[n * materials] = (float)val;
-        for (i = 1; i < materials; i++) /* the black second material */
-            table[n * materials + i] = 0.0f;
+        for (i = 0; i < materials * channels; i++) { /* [normal][material][channel] */
+            double val = 255.0 * (matcol[i] * dif + spec);
+            table[(size_t)n * materials * channels + i] = (float)(val > 255.0 ? 255.0 : val);
+        }
     }
 }
 
-static void write_pgm(const char *path, const unsigned char *img, int w, int h)
+static void write_pgm(const char *path, const unsigned char *img, int w, int h, int channels)
 {
     FILE *fp = fopen(path, "wb");
     int y;
@@ -247,9 +259,9 @@ static void write_pgm(const char *path, const unsigned char *img, int w, int h)
         fprintf(stderr, "volpack_harness: cannot write %s: %s\n", path, strerror(errno));
         exit(1);
     }
-    fprintf(fp, "P5\n%d %d\n255\n", w, h);
+    fprintf(fp, "%s\n%d %d\n255\n", channels == 3 ? "P6" : "P5", w, h); /* PPM for RGB */
     for (y = 0; y < h; y++) /* memory order: row 0 = eye y minimum = top (see header) */
-        fwrite(img + (size_t)y * w, 1, w, fp);
+        fwrite(img + (size_t)y * w * channels, 1, (size_t)w * channels, fp);
     fclose(fp);
 }
 
@@ -261,7 +273,7 @@ static void usage(void)
             "       [--min-voxel-opacity X] [--max-ray-opacity X] [--shading on|off]\n"
             "       [--mode rle|octree] [--out image.pgm] [--warmup N] [--axes xyz]\n"
             "       [--axis-timing] [--octree-range R] [--octree-base B]\n"
-            "       [--shade-table volpack|corrected]\n");
+            "       [--shade-table volpack|corrected] [--channels 1|3] [--materials K]\n");
     exit(2);
 }
 
@@ -273,7 +285,7 @@ int main(int argc, char **argv)
     const char *dir = NULL, *out = NULL, *axes = "xyz";
     int nx = 0, ny = 0, nz = 0, bits = 8, W = 256, H = 256, frames = 20, warmup = 1;
     int shading = 1, mode_octree = 0, axis_timing = 0, octree_range = -1, octree_base = 4;
-    int corrected = 0;
+    int corrected = 0, channels = 1, materials = 1;
     double spacing[3] = {1.0, 1.0, 1.0}, az0 = 0.0, el = 0.0, step = 1.0;
     double min_opacity = 0.05, max_ray_opacity = 0.95;
     int i;
@@ -300,6 +312,8 @@ int main(int argc, char **argv)
         else if (!strcmp(a, "--shade-table")) { NEED(1); i++; if (!strcmp(argv[i], "volpack")) corrected = 0; else if (!strcmp(argv[i], "corrected")) corrected = 1; else usage(); }
         else if (!strcmp(a, "--octree-range")) { NEED(1); octree_range = atoi(argv[++i]); }
         else if (!strcmp(a, "--octree-base")) { NEED(1); octree_base = atoi(argv[++i]); }
+        else if (!strcmp(a, "--channels")) { NEED(1); channels = atoi(argv[++i]); }
+        else if (!strcmp(a, "--materials")) { NEED(1); materials = atoi(argv[++i]); }
         else if (a[0] == '-' && a[1] == '-') { fprintf(stderr, "volpack_harness: unknown option %s\n", a); usage(); }
         else if (dir == NULL) dir = a;
         else usage();
@@ -317,6 +331,10 @@ int main(int argc, char **argv)
         die("--spacing must be positive");
     if (octree_base <= 0 || (octree_base & (octree_base - 1)))
         die("--octree-base must be a power of two");
+    if (channels != 1 && channels != 3)
+        die("--channels must be 1 (VP_LUMINANCE) or 3 (VP_RGB)");
+    if (materials < 1 || materials > VP_MAX_MATERIAL)
+        die("--materials must be between 1 and VP_MAX_MATERIAL (6)");
 
     size_t nvox = (size_t)nx * ny * nz;
     int bytes_per_scalar = bits / 8;
@@ -326,37 +344,54 @@ int main(int argc, char **argv)
 
     void *scalars = read_file(dir, "volume.raw", nvox * bytes_per_scalar, 0);
     float *opacity = read_file(dir, "opacity.f32", (size_t)nvals * sizeof(float), 0);
-    float *gray = read_file(dir, "gray.f32", (size_t)nvals * sizeof(float), 1);
-    int gray_given = gray != NULL, gray_const = 1;
-    if (gray == NULL) {
-        gray = malloc((size_t)nvals * sizeof(float));
-        for (i = 0; i < nvals; i++)
-            gray[i] = 1.0f;
+    size_t ncolor = (size_t)nvals * channels, nmatcol = (size_t)materials * channels;
+    float *color = read_file(dir, "color.f32", ncolor * sizeof(float), 1);
+    float *matcol = read_file(dir, "materials.f32", nmatcol * sizeof(float), 1);
+    int color_given = color != NULL;
+    if (color == NULL) {
+        color = malloc(ncolor * sizeof(float));
+        for (size_t c = 0; c < ncolor; c++)
+            color[c] = 1.0f;
     }
-    for (i = 0; i < nvals; i++) {
+    if (matcol == NULL) {
+        matcol = malloc(nmatcol * sizeof(float));
+        for (size_t c = 0; c < nmatcol; c++)
+            matcol[c] = 1.0f;
+    }
+    for (i = 0; i < nvals; i++)
         if (!(opacity[i] >= 0.0f && opacity[i] <= 1.0f))
             die("opacity.f32 entries must lie in [0, 1]");
-        if (!(gray[i] >= 0.0f && gray[i] <= 1.0f))
-            die("gray.f32 entries must lie in [0, 1]");
-        if (gray[i] != gray[0])
-            gray_const = 0;
+    for (size_t c = 0; c < ncolor; c++)
+        if (!(color[c] >= 0.0f && color[c] <= 1.0f))
+            die("color.f32 entries must lie in [0, 1]");
+    for (size_t c = 0; c < nmatcol; c++)
+        if (!(matcol[c] >= 0.0f && matcol[c] <= 1.0f))
+            die("materials.f32 entries must lie in [0, 1]");
+    int multi_material = shading && materials > 1;
+    unsigned char *weight_index = NULL;
+    float *weight_table = NULL;
+    if (multi_material) {
+        weight_index = read_file(dir, "weight_index.u8", (size_t)nvals, 0);
+        weight_table = read_file(dir, "weights.f32", (size_t)256 * materials * sizeof(float), 0);
     }
     int data_max = 0;
+    size_t stored_voxels = 0; /* voxels whose opacity exceeds the minimum: what the RLE keeps */
     for (size_t v = 0; v < nvox; v++) {
         int s = bits == 8 ? ((uint8_t *)scalars)[v] : ((uint16_t *)scalars)[v];
         if (s > data_max)
             data_max = s;
+        stored_voxels += opacity[s] > min_opacity;
     }
 
     /*
      * Voxel layouts.  VolPack requires the shading colour index to be a 2-byte field and a
      * material weight index to be a 1-byte field; shading fields must come first.
      *   shading on, 1 material : [u16 normal][scalar u8 + pad | u16 scalar]
-     *   shading on, gray table : [u16 normal][u8 gray index][(u8 scalar) | (pad, u16 scalar)]
-     *                            two materials: the lit gray one weighted gray[s], and black
-     *   shading off            : [u16 scalar]  (colour table indexed by the scalar = 255*gray)
+     *   shading on, K > 1      : [u16 normal][u8 weight index][(u8 scalar) | (pad, u16 scalar)]
+     *                            K materials mixed by the weight table row of the index
+     *   shading off            : [u16 scalar]  (colour table indexed by the scalar = 255*color)
      */
-    int two_materials = shading && !gray_const;
+    int two_materials = multi_material; /* the layout with a weight-index field */
     int f_normal = -1, f_gray = -1, f_scalar = -1;
     int nfields, nshade, bpv, off_scalar, off_gray = -1, scalar_size;
     if (shading) {
@@ -404,10 +439,8 @@ int main(int argc, char **argv)
                 vx[off_scalar] = (unsigned char)s;
             else
                 *(uint16_t *)(vx + off_scalar) = (uint16_t)s;
-            if (f_gray >= 0) {
-                int q = (int)lrintf(gray[s] * 255.0f);
-                vx[off_gray] = (unsigned char)(q < 0 ? 0 : q > 255 ? 255 : q);
-            }
+            if (f_gray >= 0)
+                vx[off_gray] = weight_index[s];
         }
     }
     t_pack = now_s() - t0;
@@ -455,32 +488,24 @@ int main(int argc, char **argv)
     check(vpSetd(vpc, VP_MAX_RAY_OPACITY, max_ray_opacity), "vpSetd(VP_MAX_RAY_OPACITY)");
 
     /* ---- shading ---- */
-    float *shade_table = NULL, *weight_table = NULL;
+    float *shade_table = NULL;
+    int nmat = shading ? materials : 1;
     if (shading) {
-        int nm = two_materials ? 2 : 1;
-        size_t n = (size_t)(VP_NORM_MAX + 1) * nm;
+        size_t n = (size_t)(VP_NORM_MAX + 1) * nmat * channels;
         shade_table = calloc(n, sizeof(float));
-        if (two_materials) {
-            weight_table = malloc(256 * 2 * sizeof(float));
-            for (i = 0; i < 256; i++) {
-                weight_table[2 * i] = i / 255.0f;
-                weight_table[2 * i + 1] = 0.0f;
-            }
-            check(vpSetLookupShader(vpc, 1, 2, f_normal, shade_table, (int)(n * sizeof(float)),
-                                    f_gray, weight_table, 256 * 2 * (int)sizeof(float)),
-                  "vpSetLookupShader");
-            check(vpSetMaterial(vpc, VP_MATERIAL1, VP_AMBIENT, VP_BOTH_SIDES, 0, 0, 0), "vpSetMaterial");
-            check(vpSetMaterial(vpc, VP_MATERIAL1, VP_DIFFUSE, VP_BOTH_SIDES, 0, 0, 0), "vpSetMaterial");
-            check(vpSetMaterial(vpc, VP_MATERIAL1, VP_SPECULAR, VP_BOTH_SIDES, 0, 0, 0), "vpSetMaterial");
-            check(vpSetMaterial(vpc, VP_MATERIAL1, VP_SHINYNESS, VP_BOTH_SIDES, 1, 0, 0), "vpSetMaterial");
-        } else {
-            check(vpSetLookupShader(vpc, 1, 1, f_normal, shade_table, (int)(n * sizeof(float)),
-                                    0, NULL, 0), "vpSetLookupShader");
+        check(vpSetLookupShader(vpc, channels, nmat, f_normal, shade_table, (int)(n * sizeof(float)),
+                                multi_material ? f_gray : 0, multi_material ? weight_table : NULL,
+                                multi_material ? 256 * nmat * (int)sizeof(float) : 0),
+              "vpSetLookupShader");
+        for (int m = 0; m < nmat; m++) {
+            const float *c = matcol + (size_t)m * channels;
+            double r = c[0], g = c[channels == 3 ? 1 : 0], b = c[channels == 3 ? 2 : 0];
+            int mat = VP_MATERIAL0 + m;
+            check(vpSetMaterial(vpc, mat, VP_AMBIENT, VP_BOTH_SIDES, MAT_AMBIENT * r, MAT_AMBIENT * g, MAT_AMBIENT * b), "vpSetMaterial");
+            check(vpSetMaterial(vpc, mat, VP_DIFFUSE, VP_BOTH_SIDES, MAT_DIFFUSE * r, MAT_DIFFUSE * g, MAT_DIFFUSE * b), "vpSetMaterial");
+            check(vpSetMaterial(vpc, mat, VP_SPECULAR, VP_BOTH_SIDES, MAT_SPECULAR, MAT_SPECULAR, MAT_SPECULAR), "vpSetMaterial");
+            check(vpSetMaterial(vpc, mat, VP_SHINYNESS, VP_BOTH_SIDES, MAT_SHININESS, 0, 0), "vpSetMaterial");
         }
-        check(vpSetMaterial(vpc, VP_MATERIAL0, VP_AMBIENT, VP_BOTH_SIDES, MAT_AMBIENT, MAT_AMBIENT, MAT_AMBIENT), "vpSetMaterial");
-        check(vpSetMaterial(vpc, VP_MATERIAL0, VP_DIFFUSE, VP_BOTH_SIDES, MAT_DIFFUSE, MAT_DIFFUSE, MAT_DIFFUSE), "vpSetMaterial");
-        check(vpSetMaterial(vpc, VP_MATERIAL0, VP_SPECULAR, VP_BOTH_SIDES, MAT_SPECULAR, MAT_SPECULAR, MAT_SPECULAR), "vpSetMaterial");
-        check(vpSetMaterial(vpc, VP_MATERIAL0, VP_SHINYNESS, VP_BOTH_SIDES, MAT_SHININESS, 0, 0), "vpSetMaterial");
         /* The light vector is transformed by the model matrix current at this call, so set it
            with VP_MODEL = identity: it is then in the eye frame (x right, y down the image,
            z away from the viewer).  VolPack's vectors point the way light travels / the way
@@ -495,10 +520,10 @@ int main(int argc, char **argv)
         check(vpEnable(vpc, VP_LIGHT0, 1), "vpEnable(VP_LIGHT0)");
     } else {
         /* shading off: constant-per-value colour, no normals; vpShadeTable is never called */
-        shade_table = malloc((size_t)nvals * sizeof(float));
-        for (i = 0; i < nvals; i++)
-            shade_table[i] = 255.0f * gray[i];
-        check(vpSetLookupShader(vpc, 1, 1, f_scalar, shade_table, nvals * (int)sizeof(float),
+        shade_table = malloc(ncolor * sizeof(float));
+        for (size_t c = 0; c < ncolor; c++)
+            shade_table[c] = 255.0f * color[c];
+        check(vpSetLookupShader(vpc, channels, 1, f_scalar, shade_table, (int)(ncolor * sizeof(float)),
                                 0, NULL, 0), "vpSetLookupShader");
     }
     check(vpEnable(vpc, VP_DEPTH_CUE, 0), "vpEnable(VP_DEPTH_CUE)");
@@ -525,8 +550,9 @@ int main(int argc, char **argv)
     check(vpCurrentMatrix(vpc, VP_VIEW), "vpCurrentMatrix(VP_VIEW)");
     check(vpIdentityMatrix(vpc), "vpIdentityMatrix");
 
-    unsigned char *image = calloc((size_t)W * H, 1);
-    check(vpSetImage(vpc, image, W, H, W, VP_LUMINANCE), "vpSetImage");
+    unsigned char *image = calloc((size_t)W * H * channels, 1);
+    check(vpSetImage(vpc, image, W, H, W * channels, channels == 3 ? VP_RGB : VP_LUMINANCE),
+          "vpSetImage");
     /* the intermediate image never exceeds twice the largest volume side for a view
        without scaling; give the hint so it is allocated once */
     check(vpSeti(vpc, VP_INT_WIDTH_HINT, 2 * maxdim + 2), "vpSeti(VP_INT_WIDTH_HINT)");
@@ -564,15 +590,14 @@ int main(int argc, char **argv)
     int *view_axis = malloc(frames * sizeof(int));
     int int_w = 0, int_h = 0;
     double shade_diff = -1.0; /* max |corrected - vpShadeTable| over the frame-0 table */
-    int nmat = two_materials ? 2 : 1;
     if (shading && corrected) {
-        size_t nt = (size_t)(VP_NORM_MAX + 1) * nmat;
+        size_t nt = (size_t)(VP_NORM_MAX + 1) * nmat * channels;
         float *ref = malloc(nt * sizeof(float));
         decode_normals();
         set_view(az0, el, scale);
         check(vpShadeTable(vpc), "vpShadeTable");
         memcpy(ref, shade_table, nt * sizeof(float));
-        corrected_shade_table(shade_table, nmat, az0, el, scale);
+        corrected_shade_table(shade_table, nmat, channels, matcol, az0, el, scale);
         shade_diff = 0.0;
         for (size_t k = 0; k < nt; k++)
             if (fabs(shade_table[k] - ref[k]) > shade_diff)
@@ -585,7 +610,7 @@ int main(int argc, char **argv)
         double ta = now_s(), tb;
         set_view(az, el, scale);
         if (shading && corrected)
-            corrected_shade_table(shade_table, nmat, az, el, scale);
+            corrected_shade_table(shade_table, nmat, channels, matcol, az, el, scale);
         else if (shading)
             check(vpShadeTable(vpc), "vpShadeTable");
         tb = now_s();
@@ -604,12 +629,12 @@ int main(int argc, char **argv)
     check(vpGeti(vpc, VP_INTERMEDIATE_HEIGHT, &int_h), "vpGeti(VP_INTERMEDIATE_HEIGHT)");
     double img_sum = 0.0;
     int img_nonzero = 0;
-    for (size_t p = 0; p < (size_t)W * H; p++) {
+    for (size_t p = 0; p < (size_t)W * H * channels; p++) {
         img_sum += image[p];
         img_nonzero += image[p] != 0;
     }
     if (out != NULL)
-        write_pgm(out, image, W, H);
+        write_pgm(out, image, W, H, channels);
 
     /* ---- optional: one principal-axis encoding at a time ---- */
     double axis_s[3] = {-1, -1, -1};
@@ -647,10 +672,11 @@ int main(int argc, char **argv)
     printf("\"dims\": [%d, %d, %d], \"bits\": %d, \"spacing\": [%g, %g, %g], ", nx, ny, nz, bits,
            spacing[0], spacing[1], spacing[2]);
     printf("\"model_scale\": [%.6g, %.6g, %.6g], ", scale[0], scale[1], scale[2]);
-    printf("\"size\": [%d, %d], \"mode\": \"%s\", \"shading\": %s, \"gray_table\": %s, ", W, H,
-           mode_octree ? "octree" : "rle", shading ? "true" : "false",
-           gray_given ? (gray_const ? "\"constant\"" : "\"per-value\"") : "null");
-    printf("\"materials\": %d, \"bytes_per_voxel\": %d, ", two_materials ? 2 : 1, bpv);
+    printf("\"size\": [%d, %d], \"mode\": \"%s\", \"shading\": %s, \"color_table\": %s, ", W, H,
+           mode_octree ? "octree" : "rle", shading ? "true" : "false", color_given ? "true" : "false");
+    printf("\"channels\": %d, \"image_format\": \"%s\", ", channels, channels == 3 ? "VP_RGB" : "VP_LUMINANCE");
+    printf("\"materials\": %d, \"bytes_per_voxel\": %d, ", nmat, bpv);
+    printf("\"stored_voxels\": %zu, ", stored_voxels);
     printf("\"azimuth\": %g, \"elevation\": %g, \"step\": %g, \"frames\": %d, \"warmup\": %d, ",
            az0, el, step, frames, warmup);
     printf("\"min_voxel_opacity\": %g, \"max_ray_opacity\": %g, ", min_opacity, max_ray_opacity);
@@ -688,10 +714,11 @@ int main(int argc, char **argv)
                axis_s[0], axis_s[1], axis_s[2], axis_bytes[0], axis_bytes[1], axis_bytes[2],
                missing_err);
     printf("\"image_mean\": %.4f, \"image_nonzero\": %d, \"data_max\": %d, \"threads\": 1}\n",
-           img_sum / ((double)W * H), img_nonzero, data_max);
+           img_sum / ((double)W * H * channels), img_nonzero, data_max);
 
     vpDestroyContext(vpc);
-    free(voxels); free(scalars); free(opacity); free(gray); free(image);
+    free(voxels); free(scalars); free(opacity); free(color); free(matcol); free(image);
+    free(weight_index);
     free(shade_table); free(weight_table); free(decoded_normals); free(frame_ms); free(shade_ms); free(view_axis);
     return 0;
 }
