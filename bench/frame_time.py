@@ -1,126 +1,111 @@
-"""Frame-time benchmark: shear-warp-cl against VolPack 1.0 on the two head volumes.
+"""Frame-time benchmark: shear-warp-cl against VolPack 1.0 (issue 6).
 
     .venv/bin/python bench/frame_time.py [--frames 20] [--repeats 3] [--json OUT.json] [--quick]
+                                         [--variants] [--cases NAME ...] [--sizes 512 1024]
+                                         [--colors gray rgb] [--dtype uint8|float32]
 
-Cases: ``ct_head.nrrd`` (int16 HU) with preset "ct-bone" and ``mri_head_colin27.nii.gz`` (uint8)
-with preset "mri-skin", each at the views azimuth 30 / elevation 20 and azimuth 45 / elevation 0,
-rendered 512x512, shaded gray (default ``Shading()``), min_voxel_opacity 0.05, max_ray_opacity
-0.95.  The data is looked up in ``<repo>/../shared/data``; a case whose file is missing is
-skipped with the reason.
+Cases: ``ct_head.nrrd`` (int16 HU, presets "ct-bone" / "ct-bone-color"),
+``mri_head_colin27.nii.gz`` (uint8, "mri-skin" / "mri-skin-color") and ``demo_head_256``, the
+package's demo head phantom generated at 256^3 (int16 HU, ``shearwarp_cl.volume.demo_volume``,
+"ct-bone" / "ct-bone-color"; VolPack reads the same array, as uint16 codes).  Each at 512^2 and
+1024^2, gray and RGB (the presets' colour twins), at the views azimuth 30 / elevation 20 and
+azimuth 45 / elevation 0; shaded (default ``Shading()``), min_voxel_opacity 0.05,
+max_ray_opacity 0.95; 8-bit output on both sides (ours ``render(..., dtype="uint8")``:
+premultiplied RGBA bytes; VolPack's VP_LUMINANCE / VP_RGB byte images).  The real data is
+looked up in ``<repo>/../shared/data``; a case whose file is missing is skipped with the reason.
 
 What is measured
 ----------------
-* Preprocessing, per volume, in a *fresh process* (``--repeats`` times, median): a first fresh
-  Renderer pays the kernel builds (from PoCL's on-disk cache when warm), a second fresh Renderer
-  in the same process gives the stage times without them: gradients, classification, normals,
-  run-length encoding of each principal axis, upload of the encoding to the device.  The kernel
-  build is the difference of the two uploads (plus the warp kernel's build, seen in the first
-  frame's host time).  "First image" is the wall time from ``Renderer(...)`` to the first image
-  on the cold renderer.
-* Peak memory, in the same fresh process: the resident-set high-water mark (``VmHWM``, reset
-  through ``/proc/self/clear_refs`` after the volume is loaded) minus the RSS before the
-  Renderer was made, over making the Renderer and rendering the first frame of every principal
-  axis the sweeps use.  On a CPU OpenCL device this includes the device buffers (PoCL keeps
-  them in host memory), which ``tracemalloc`` would not see.  Encoding bytes are
-  ``Renderer.encoding_bytes`` (runs, offsets, voxels, normals).
-* Frame time: per (case, variant), one Renderer made once; before the first sweep one untimed
-  frame per principal axis the sweep will use (so no timed frame builds an encoding); each
-  sweep is one untimed warm-up frame at the case view and then ``--frames`` frames at azimuth
-  ``az + f * 1 deg``.  Per sweep the median of the wall-clock ``frame_ms`` (factorization,
-  tables, both kernels, the 512x512 RGBA float image written into one reused array, as VolPack reuses its image) and of ``composite_ms`` /
-  ``warp_ms`` (OpenCL profiling events) and ``host_ms``; reported: the median over the
-  ``--repeats`` sweeps of those medians, and min / p10 / p90 / max over all timed frames pooled.
-* Variants: both skips on (the default), neither ("dense"), and each skip alone, so the gain
-  of each skip is measured.
+* Preprocessing, per volume and colour, in a *fresh process* (``--repeats`` times, median): a
+  first fresh Renderer pays the kernel builds (from PoCL's on-disk cache when warm), a second
+  fresh Renderer in the same process gives the stage times without them.  "First image" is the
+  wall time from ``Renderer(...)`` to the first image on the cold renderer.  Peak memory: the
+  VmHWM delta (reset through ``/proc/self/clear_refs``) over making the Renderer and its first
+  frame per principal axis used (PoCL's buffers included).
+* Frame time: per (case, colour, variant) one Renderer; one untimed frame per principal axis
+  each sweep uses (no timed frame builds an encoding); each sweep is one untimed warm-up frame
+  and ``--frames`` frames at azimuth ``az + f * 1 deg``, rendered into one reused output array
+  (as VolPack renders into its one image).  Per sweep the median of ``frame_ms`` (wall clock)
+  and of ``composite_ms`` / ``warp_ms`` (OpenCL profiling events) and ``host_ms``; reported:
+  the median over the ``--repeats`` sweeps of those medians, and p10 / p90 over all frames.
+* ``--variants`` adds the skip variants: dense (no skips), runs only, opaque only.
 * VolPack 1.0 (``bench/volpack/volpack.py``, one thread, rle mode, all three principal-axis
   encodings, vpShadeTable each frame) on the same data, spacing, view sweep, image size,
-  thresholds and shading coefficients, classified through the *same* transfer function's
-  ``opacity_table`` / ``color_table`` re-indexed onto the harness's codes.  Every VolPack call
-  is a fresh process: its preprocessing is measured each time too.  Per repeat ours and
-  VolPack run alternately (the order flips every repeat) so machine noise hits both alike.
+  thresholds and shading, classified by the same transfer function's tables re-indexed onto the
+  harness's codes; colours through materials (``volpack.color_model``).  Each VolPack call is
+  a fresh process.  Per repeat ours and VolPack alternate (the order flips every repeat).
   Ratio = our median frame / VolPack's median frame (target <= 0.5).
 
-``--quick``: the CT case at one view, 5 frames, 1 repeat (a smoke run).  ``--json`` writes
-everything (atomically).
+``--quick``: the CT case, 512^2, gray, one view, 5 frames, 1 repeat (a smoke run, < 1 minute).
+``--json`` writes everything (atomically), with the git commit and date.
 """
 
 from __future__ import annotations
 
 import argparse
 import gc
+import inspect
 import json
 import os
-import platform
 import statistics
 import subprocess
 import sys
 import time
-from importlib import metadata
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 HERE = Path(__file__).resolve().parent
-REPO = HERE.parent
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
-sys.path.insert(0, str(HERE / "volpack"))
-import volpack as vp  # noqa: E402
+sys.path.insert(0, str(HERE))
+from benchlib import (DATA, REPO, environment, proc_status_kb, reset_peak_rss,  # noqa: E402,F401
+                      run_record, stats, synthetic_volume, version, volpack_inputs, vp, write_json)
 
-from shearwarp_cl.io import atomic_write_text  # noqa: E402
+# trade_study.py imports these two names from here
+_version = version
+
+SYNTHETIC_SIZE = 256
+
+
+@dataclass(frozen=True)
+class Case:
+    name: str
+    source: str          # a file name in DATA, or "demo:N" for the demo phantom at N^3
+    presets: dict        # colour ("gray" / "rgb") -> preset name
+
 
 CASES = [
-    # name, file, preset
-    ("ct_head", "ct_head.nrrd", "ct-bone"),
-    ("mri_colin27", "mri_head_colin27.nii.gz", "mri-skin"),
+    Case("ct_head", "ct_head.nrrd", {"gray": "ct-bone", "rgb": "ct-bone-color"}),
+    Case("mri_colin27", "mri_head_colin27.nii.gz", {"gray": "mri-skin", "rgb": "mri-skin-color"}),
+    Case(f"demo_head_{SYNTHETIC_SIZE}", f"demo:{SYNTHETIC_SIZE}",
+         {"gray": "ct-bone", "rgb": "ct-bone-color"}),
 ]
 VIEWS = [(30.0, 20.0), (45.0, 0.0)]
-SIZE = (512, 512)
+SIZES = [(512, 512), (1024, 1024)]
+COLORS = ["gray", "rgb"]
 MIN_VOXEL_OPACITY = 0.05
 MAX_RAY_OPACITY = 0.95
 STEP_DEG = 1.0
 # name, skip_runs, skip_opaque
-VARIANTS = [
-    ("both skips", True, True),
-    ("runs only", True, False),
-    ("opaque only", False, True),
-    ("dense", False, False),
-]
+MAIN_VARIANT = ("both skips", True, True)
+SKIP_VARIANTS = [("runs only", True, False), ("opaque only", False, True), ("dense", False, False)]
+
+
+@dataclass
+class Plan:
+    cases: list
+    sizes: list
+    colors: list
+    views: list
+    variants: list
+    frames: int
+    repeats: int
+    dtype: str
+    volpack: bool
 
 
 # --------------------------------------------------------------------------------------------
 # small utilities
-
-
-def _proc_status_kb(key: str) -> int | None:
-    try:
-        for line in Path("/proc/self/status").read_text().splitlines():
-            if line.startswith(key + ":"):
-                return int(line.split()[1])
-    except (OSError, ValueError, IndexError):
-        pass
-    return None
-
-
-def _reset_peak_rss() -> bool:
-    """Reset VmHWM to the current RSS (Linux >= 4.0); False where not allowed."""
-    try:
-        with open("/proc/self/clear_refs", "w") as f:
-            f.write("5")
-        return True
-    except OSError:
-        return False
-
-
-def _stats(values) -> dict:
-    a = np.asarray(values, dtype=np.float64)
-    return {
-        "median": float(np.median(a)),
-        "min": float(a.min()),
-        "p10": float(np.percentile(a, 10)),
-        "p90": float(np.percentile(a, 90)),
-        "max": float(a.max()),
-        "n": int(a.size),
-    }
 
 
 def _axes_runs(axes) -> str:
@@ -144,80 +129,70 @@ def _sweep_cameras(azimuth, elevation, frames):
     return [Camera.orbit(azimuth=azimuth + f * STEP_DEG, elevation=elevation) for f in range(frames)]
 
 
-def _write_json_atomic(path: Path, obj) -> None:
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    atomic_write_text(path, json.dumps(obj, indent=1) + "\n")
+def _fmt_mb(b):
+    return "-" if b is None else f"{b / 1e6:.1f}"
 
 
-def _version(dist: str) -> str | None:
-    try:
-        return metadata.version(dist)
-    except metadata.PackageNotFoundError:
+def load_case_volume(source: str):
+    """The Volume of a case: ``demo:N`` (the demo phantom at N^3) or a file in DATA."""
+    from shearwarp_cl import load_volume
+
+    if source.startswith("demo:"):
+        return synthetic_volume(int(source[5:]))
+    return load_volume(DATA / source)
+
+
+def case_available(case: Case) -> str | None:
+    """None when the case can run, else the reason it cannot."""
+    if case.source.startswith("demo:"):
         return None
+    path = DATA / case.source
+    return None if path.exists() else f"{path} not found"
 
 
-def environment(renderer=None) -> dict:
-    import pyopencl as cl
+def make_renderer(volume, tf, skip_runs=True, skip_opaque=True):
+    from shearwarp_cl import Renderer, Shading
 
-    env = {
-        "cpu": vp.cpu_model(),
-        "logical_cpus": os.cpu_count(),
-        "affinity_cpus": len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else None,
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "pyopencl": cl.VERSION_TEXT,
-        "pocl_binary_distribution": _version("pocl-binary-distribution"),
-        "env": {k: os.environ[k] for k in ("PYOPENCL_CTX", "POCL_CACHE_DIR", "POCL_MAX_PTHREAD_COUNT",
-                                            "POCL_CPU_MAX_CU_COUNT", "OMP_NUM_THREADS")
-                if k in os.environ},
-        "loadavg_start": os.getloadavg(),
-    }
-    if renderer is not None:
-        dev = renderer.runtime.device
-        env["device"] = renderer.device_name
-        env["device_version"] = dev.version.strip()
-        env["driver_version"] = dev.driver_version.strip()
-        env["platform_version"] = dev.platform.version.strip()
-        env["compute_units"] = int(dev.max_compute_units)
-    return env
+    return Renderer(volume, tf, shading=Shading(), min_voxel_opacity=MIN_VOXEL_OPACITY,
+                    max_ray_opacity=MAX_RAY_OPACITY, skip_runs=skip_runs, skip_opaque=skip_opaque)
+
+
+def supports_dtype(renderer) -> bool:
+    """Whether ``renderer.render`` takes ``dtype`` (the 8-bit output path)."""
+    return "dtype" in inspect.signature(renderer.render).parameters
+
+
+def output_array(size, dtype: str) -> np.ndarray:
+    width, height = size
+    return np.empty((height, width, 4), dtype=np.uint8 if dtype == "uint8" else np.float32)
+
+
+def render_into(renderer, camera, size, out, dtype: str):
+    if dtype == "float32":
+        return renderer.render(camera, size, out=out)
+    return renderer.render(camera, size, out=out, dtype=dtype)
 
 
 # --------------------------------------------------------------------------------------------
 # preprocessing worker (runs in a fresh process)
 
 
-def _worker(path: str, preset_name: str, views, frames: int) -> dict:
-    t_import = time.perf_counter()
-    from shearwarp_cl import Camera, Renderer, Shading, load_volume, preset
-
-    out = {"import_s": time.perf_counter() - t_import}
-    t = time.perf_counter()
-    volume = load_volume(path)
-    out["load_s"] = time.perf_counter() - t
-    tf = preset(preset_name)
-    gc.collect()
-
-    def make():
-        return Renderer(volume, tf, shading=Shading(), min_voxel_opacity=MIN_VOXEL_OPACITY,
-                        max_ray_opacity=MAX_RAY_OPACITY)
-
-    # -- cold renderer: pays the kernel builds; memory measured around it
-    reset = _reset_peak_rss()
-    rss0 = _proc_status_kb("VmRSS")
-    hwm0 = _proc_status_kb("VmHWM")
+def _cold_renderer(make, cam0, size, views, frames, dtype):
+    """A first Renderer in the process: stage times, first image, and the memory around it."""
+    reset = reset_peak_rss()
+    rss0, hwm0 = proc_status_kb("VmRSS"), proc_status_kb("VmHWM")
     t0 = time.perf_counter()
     r = make()
-    cam0 = Camera.orbit(azimuth=views[0][0], elevation=views[0][1])
-    axis0 = r.factorize(cam0, SIZE)[0].axis
+    axis0 = r.factorize(cam0, size)[0].axis
     ts = time.perf_counter()
     r.classified
     classify_wall = time.perf_counter() - ts
     ts = time.perf_counter()
     r.encoding(axis0)
     encode_wall = time.perf_counter() - ts
+    out = output_array(size, dtype)
     ts = time.perf_counter()
-    r.render(cam0, SIZE)
+    render_into(r, cam0, size, out, dtype)
     first_render_wall = time.perf_counter() - ts
     cold = {
         "first_image_s": time.perf_counter() - t0,
@@ -227,19 +202,16 @@ def _worker(path: str, preset_name: str, views, frames: int) -> dict:
         "first_render_timings": dict(r.timings),
         "preprocessing": dict(r.preprocessing),
     }
-    r.render(cam0, SIZE)
+    render_into(r, cam0, size, out, dtype)
     cold["second_frame_ms"] = r.timings["frame_ms"]
-    # every principal axis the sweeps use, as the main benchmark does
-    for az, el in views:
+    for az, el in views:                       # every principal axis the sweeps use
         for cam in _sweep_cameras(az, el, frames):
-            axis = r.factorize(cam, SIZE)[0].axis
-            if f"upload_{'xyz'[axis]}" not in r.preprocessing:
-                r.render(cam, SIZE)
+            if f"upload_{'xyz'[r.factorize(cam, size)[0].axis]}" not in r.preprocessing:
+                render_into(r, cam, size, out, dtype)
     cold["axes_used"] = sorted(r.encoding_bytes)
     cold["encoding_bytes"] = dict(r.encoding_bytes)
     cold["preprocessing_all_axes_used"] = dict(r.preprocessing)
-    hwm1 = _proc_status_kb("VmHWM")
-    rss1 = _proc_status_kb("VmRSS")
+    hwm1, rss1 = proc_status_kb("VmHWM"), proc_status_kb("VmRSS")
     memory = {
         "method": ("VmHWM after minus VmRSS before (VmHWM reset via /proc/self/clear_refs)"
                    if reset else "VmHWM after minus VmHWM before (reset not allowed: a lower bound)"),
@@ -249,10 +221,11 @@ def _worker(path: str, preset_name: str, views, frames: int) -> dict:
         "retained_delta_bytes": None if rss1 is None or rss0 is None else (rss1 - rss0) * 1024,
         "process_peak_rss_bytes": None if hwm1 is None else hwm1 * 1024,
     }
-    del r
-    gc.collect()
+    return cold, memory, axis0
 
-    # -- warm renderer: programs already built in this process; stage by stage
+
+def _warm_renderer(make, cam0, size, dtype):
+    """A second Renderer in the same process (kernels built): each stage on its own."""
     r = make()
     ts = time.perf_counter()
     r.classified
@@ -263,7 +236,7 @@ def _worker(path: str, preset_name: str, views, frames: int) -> dict:
         r.encoding(a)
         enc_wall["xyz"[a]] = time.perf_counter() - ts
     ts = time.perf_counter()
-    r.render(cam0, SIZE)
+    render_into(r, cam0, size, output_array(size, dtype), dtype)
     warm = {
         "classify_wall_s": classify_wall,
         "encode_wall_s": enc_wall,
@@ -272,26 +245,44 @@ def _worker(path: str, preset_name: str, views, frames: int) -> dict:
         "preprocessing": dict(r.preprocessing),
         "encoding_bytes_all_axes": dict(r.encoding_bytes),
     }
+    return warm, r.device_name
+
+
+def _worker(source: str, preset_name: str, views, frames: int, size, dtype: str) -> dict:
+    t_import = time.perf_counter()
+    from shearwarp_cl import Camera, preset
+
+    out = {"import_s": time.perf_counter() - t_import}
+    t = time.perf_counter()
+    volume = load_case_volume(source)
+    out["load_s"] = time.perf_counter() - t
+    tf = preset(preset_name)
+    gc.collect()
+    cam0 = Camera.orbit(azimuth=views[0][0], elevation=views[0][1])
+    cold, memory, axis0 = _cold_renderer(lambda: make_renderer(volume, tf), cam0, size, views,
+                                         frames, dtype)
+    gc.collect()
+    warm, device = _warm_renderer(lambda: make_renderer(volume, tf), cam0, size, dtype)
     ax = "xyz"[axis0]
     up_cold = cold["preprocessing"].get(f"upload_{ax}")
     up_warm = warm["preprocessing"].get(f"upload_{ax}")
     out.update({
-        "first_axis": ax,
-        "cold": cold,
-        "warm": warm,
-        "memory": memory,
+        "first_axis": ax, "cold": cold, "warm": warm, "memory": memory,
         "kernel_build_s": None if up_cold is None or up_warm is None else up_cold - up_warm,
-        "warp_build_ms": cold["first_render_timings"]["host_ms"] - warm["first_render_timings"]["host_ms"],
-        "device": r.device_name,
+        "warp_build_ms": (cold["first_render_timings"].get("host_ms", 0.0)
+                          - warm["first_render_timings"].get("host_ms", 0.0)),
+        "device": device,
         "volume": {"shape": list(volume.shape), "dtype": str(volume.data.dtype),
                    "spacing": list(volume.spacing)},
     })
     return out
 
 
-def run_worker(path: Path, preset_name: str, views, frames: int) -> dict:
-    cmd = [sys.executable, str(Path(__file__).resolve()), "--_worker", str(path), preset_name,
-           "--frames", str(frames), "--_views", json.dumps(views)]
+def run_worker(source: str, preset_name: str, views, frames: int, size, dtype: str) -> dict:
+    """Preprocessing of one (volume, preset) measured in a fresh Python process."""
+    cmd = [sys.executable, str(Path(__file__).resolve()), "--_worker", source, preset_name,
+           "--frames", str(frames), "--_views", json.dumps(views), "--_size", str(size[0]),
+           str(size[1]), "--dtype", dtype]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=str(REPO))
     if r.returncode != 0:
         raise RuntimeError(f"preprocessing worker failed (exit {r.returncode}):\n{r.stderr[-3000:]}")
@@ -302,39 +293,46 @@ def run_worker(path: Path, preset_name: str, views, frames: int) -> dict:
 # frame sweeps
 
 
-def prepare_axes(renderer, cameras) -> list[str]:
-    """Render one untimed frame of each principal axis the sweep uses; return the axis names
-    per frame."""
+def prepare_axes(renderer, cameras, size, dtype) -> str:
+    """Render one untimed frame of each principal axis the sweep uses; return the axis name of
+    every frame."""
     axes, seen = [], set()
+    out = output_array(size, dtype)
     for cam in cameras:
-        axis = renderer.factorize(cam, SIZE)[0].axis
+        axis = renderer.factorize(cam, size)[0].axis
         axes.append("xyz"[axis])
         if axis not in seen:
-            renderer.render(cam, SIZE)
+            render_into(renderer, cam, size, out, dtype)
             seen.add(axis)
-    return axes
+    return "".join(axes)
 
 
-def sweep_ours(renderer, cameras) -> dict:
+TIMING_KEYS = ("frame_ms", "composite_ms", "warp_ms", "host_ms")
+
+
+def sweep_ours(renderer, cameras, size, dtype) -> dict:
+    """One sweep: an untimed warm-up frame, then every camera, into one reused array."""
     gc.collect()
-    # One image buffer for the sweep, as VolPack renders into the one buffer vpSetImage gave it.
-    out = np.empty((SIZE[1], SIZE[0], 4), dtype=np.float32)
-    renderer.render(cameras[0], SIZE, out=out)  # warm-up at the case view
-    warmup = dict(renderer.timings)
+    out = output_array(size, dtype)
+    render_into(renderer, cameras[0], size, out, dtype)
+    warmup_ms = renderer.timings["frame_ms"]
     rows = []
     for cam in cameras:
-        renderer.render(cam, SIZE, out=out)
+        render_into(renderer, cam, size, out, dtype)
         t = renderer.timings
-        rows.append({k: t[k] for k in ("frame_ms", "composite_ms", "warp_ms", "host_ms", "axis")})
-    return {
-        "warmup_ms": warmup["frame_ms"],
-        "frames": rows,
-        "median_ms": statistics.median(r["frame_ms"] for r in rows),
-        "composite_median_ms": statistics.median(r["composite_ms"] for r in rows),
-        "warp_median_ms": statistics.median(r["warp_ms"] for r in rows),
-        "host_median_ms": statistics.median(r["host_ms"] for r in rows),
-        "axes": "".join(r["axis"] for r in rows),
-    }
+        rows.append({k: t.get(k, float("nan")) for k in TIMING_KEYS} | {"axis": t.get("axis", "?")})
+    sweep = {"warmup_ms": warmup_ms, "frames": rows, "axes": "".join(r["axis"] for r in rows)}
+    for k in TIMING_KEYS:
+        sweep[k.replace("_ms", "_median_ms")] = statistics.median(r[k] for r in rows)
+    return sweep
+
+
+def sweep_volpack(volume, inputs, view, size, frames) -> dict:
+    opacity, color, _ = inputs
+    return vp.measure_volpack(
+        volume.data, volume.spacing, opacity, color, azimuth=view[0], elevation=view[1],
+        size=size, min_voxel_opacity=MIN_VOXEL_OPACITY, max_ray_opacity=MAX_RAY_OPACITY,
+        shading=True, frames=frames, step=STEP_DEG, warmup=1, timeout=600)
 
 
 def _by_axis(pairs) -> dict:
@@ -346,216 +344,43 @@ def _by_axis(pairs) -> dict:
 
 
 def summarize_ours(sweeps) -> dict:
-    pooled = [r["frame_ms"] for s in sweeps for r in s["frames"]]
+    frames = [r for s in sweeps for r in s["frames"]]
     return {
-        "median_by_axis": _by_axis((r["axis"], r["frame_ms"]) for s in sweeps for r in s["frames"]),
-        "median_ms": statistics.median(s["median_ms"] for s in sweeps),
-        "sweep_medians_ms": [s["median_ms"] for s in sweeps],
-        "spread_ms": _stats(pooled),
+        "median_ms": statistics.median(s["frame_median_ms"] for s in sweeps),
+        "sweep_medians_ms": [s["frame_median_ms"] for s in sweeps],
+        "spread_ms": stats([r["frame_ms"] for r in frames]),
         "composite_ms": statistics.median(s["composite_median_ms"] for s in sweeps),
         "warp_ms": statistics.median(s["warp_median_ms"] for s in sweeps),
         "host_ms": statistics.median(s["host_median_ms"] for s in sweeps),
+        "median_by_axis": _by_axis((r["axis"], r["frame_ms"]) for r in frames),
         "warmup_ms": [s["warmup_ms"] for s in sweeps],
         "axes": _axes_runs(sweeps[0]["axes"]),
     }
 
 
 def summarize_volpack(runs) -> dict:
-    pooled = [f for r in runs for f in r["frame_ms"]]
     pre = {}
     for key in ("pack", "normals", "classify_rle"):
         vals = [r["preprocess_s"][key] for r in runs if r["preprocess_s"].get(key) is not None]
         pre[key] = statistics.median(vals) if vals else None
     pre["total"] = sum(v for v in pre.values() if v is not None)
+    first = runs[0]
     return {
-        "median_by_axis": _by_axis((a, f) for r in runs for a, f in zip(r["view_axes"], r["frame_ms"])),
         "median_ms": statistics.median(r["median_ms"] for r in runs),
         "sweep_medians_ms": [r["median_ms"] for r in runs],
-        "spread_ms": _stats(pooled),
+        "spread_ms": stats([f for r in runs for f in r["frame_ms"]]),
         "shade_table_ms": statistics.median(r["shade_table_median_ms"] for r in runs),
+        "median_by_axis": _by_axis((a, f) for r in runs for a, f in zip(r["view_axes"], r["frame_ms"])),
         "preprocess_s": pre,
-        "rle_bytes": runs[0].get("rle_bytes"),
-        "rle_bytes_axis": runs[0].get("rle_bytes_axis"),
-        "axes": _axes_runs(runs[0]["view_axes"]),
-        "materials": runs[0].get("materials"),
-        "bytes_per_voxel": runs[0].get("bytes_per_voxel"),
-        "normals_method": runs[0].get("normals_method"),
-        "intermediate_size": runs[0].get("intermediate_size"),
+        "axes": _axes_runs(first["view_axes"]),
+        **{k: first.get(k) for k in ("rle_bytes", "rle_bytes_axis", "materials", "channels",
+                                     "image_format", "bytes_per_voxel", "normals_method",
+                                     "intermediate_size", "stored_voxels")},
     }
 
 
-def volpack_tables(volume, tf):
-    """The opacity and gray tables of ``tf`` re-indexed onto the harness's integer codes."""
-    dtype = volume.data.dtype
-    _, quant = vp.quantize(volume.data)
-    first = -32768 if dtype == np.int16 else 0
-    opacity = vp.table_for_codes(tf.opacity_table(dtype), first, quant)
-    color = np.asarray(tf.color_table(dtype))
-    if color.ndim != 1:
-        raise ValueError("VolPack comparison needs a gray transfer function")
-    gray = vp.table_for_codes(color, first, quant)
-    return opacity, gray, quant
-
-
-# --------------------------------------------------------------------------------------------
-# main
-
-
-def _fmt_mb(b):
-    return "-" if b is None else f"{b / 1e6:.1f}"
-
-
-def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description="Frame-time benchmark of shearwarp-cl against VolPack 1.0.")
-    ap.add_argument("--frames", type=int, default=20, help="timed frames per sweep (default 20)")
-    ap.add_argument("--repeats", type=int, default=3, help="sweeps per case and variant (default 3)")
-    ap.add_argument("--json", default=None, help="write all results here (atomically)")
-    ap.add_argument("--quick", action="store_true", help="smoke run: 1 case, 5 frames, 1 repeat")
-    ap.add_argument("--no-volpack", action="store_true", help="skip the VolPack comparison")
-    ap.add_argument("--_worker", nargs=2, metavar=("PATH", "PRESET"), help=argparse.SUPPRESS)
-    ap.add_argument("--_views", default=None, help=argparse.SUPPRESS)
-    args = ap.parse_args(argv)
-
-    if args._worker:
-        views = [tuple(v) for v in json.loads(args._views)] if args._views else VIEWS
-        print(json.dumps(_worker(args._worker[0], args._worker[1], views, args.frames)))
-        return 0
-
-    frames, repeats = args.frames, args.repeats
-    cases, views = CASES, VIEWS
-    if args.quick:
-        frames, repeats, cases, views = 5, 1, CASES[:1], VIEWS[:1]
-    if frames < 1 or repeats < 1:
-        ap.error("--frames and --repeats must be at least 1")
-
-    from shearwarp_cl import Renderer, Shading, load_volume, preset
-
-    t_start = time.perf_counter()
-    volpack_ok, volpack_note = not args.no_volpack, None
-    if volpack_ok:
-        try:
-            vp.ensure_volpack()
-        except vp.VolPackUnavailable as e:
-            volpack_ok, volpack_note = False, str(e)
-    else:
-        volpack_note = "--no-volpack"
-
-    results = {"cases": [], "skipped": [], "conditions": {
-        "size": list(SIZE), "shading": "Shading() defaults (gray: ambient 0.15, diffuse 0.75, "
-        "specular 0.3, shininess 20, one directional light)", "min_voxel_opacity": MIN_VOXEL_OPACITY,
-        "max_ray_opacity": MAX_RAY_OPACITY, "frames": frames, "warmup_frames": 1,
-        "step_deg": STEP_DEG, "repeats": repeats, "views": views,
-        "variants": [{"name": n, "skip_runs": a, "skip_opaque": b} for n, a, b in VARIANTS],
-    }}
-    env = None
-    header_printed = False
-
-    for name, filename, preset_name in cases:
-        path = DATA / filename
-        if not path.exists():
-            msg = f"{name}: skipped: {path} not found"
-            print(msg)
-            results["skipped"].append(msg)
-            continue
-        volume = load_volume(path)
-        tf = preset(preset_name)
-        renderers = {
-            vname: Renderer(volume, tf, shading=Shading(), min_voxel_opacity=MIN_VOXEL_OPACITY,
-                            max_ray_opacity=MAX_RAY_OPACITY, skip_runs=sr, skip_opaque=so)
-            for vname, sr, so in VARIANTS
-        }
-        if env is None:
-            env = environment(renderers[VARIANTS[0][0]])
-            results["environment"] = env
-        if not header_printed:
-            _print_header(env, volpack_ok, volpack_note, frames, repeats)
-            header_printed = True
-        print(f"[{time.perf_counter() - t_start:5.1f} s] {name}: {volume.shape} {volume.data.dtype}, "
-              f"spacing {tuple(round(s, 4) for s in volume.spacing)} mm, preset {preset_name}",
-              flush=True)
-
-        if volpack_ok:
-            vp_opacity, vp_gray, quant = volpack_tables(volume, tf)
-        sweeps = {v: {vname: [] for vname, _, _ in VARIANTS} for v in views}
-        vp_runs = {v: [] for v in views}
-        workers = []
-        cameras = {v: _sweep_cameras(v[0], v[1], frames) for v in views}
-        axes_of = {}
-        for v in views:
-            for vname in renderers:
-                axes_of[(v, vname)] = prepare_axes(renderers[vname], cameras[v])
-
-        for k in range(repeats):
-            try:
-                workers.append(run_worker(path, preset_name, views, frames))
-            except Exception as e:  # noqa: BLE001 - report and go on
-                print(f"  preprocessing worker failed: {e}")
-            for v in views:
-                order = ["ours", "volpack"] if k % 2 == 0 else ["volpack", "ours"]
-                for who in order:
-                    if who == "ours":
-                        names = [n for n, _, _ in VARIANTS]
-                        names = names[k % len(names):] + names[:k % len(names)]
-                        for vname in names:
-                            sweeps[v][vname].append(sweep_ours(renderers[vname], cameras[v]))
-                    elif volpack_ok:
-                        vp_runs[v].append(vp.measure_volpack(
-                            volume.data, volume.spacing, vp_opacity, vp_gray,
-                            azimuth=v[0], elevation=v[1], size=SIZE,
-                            min_voxel_opacity=MIN_VOXEL_OPACITY, max_ray_opacity=MAX_RAY_OPACITY,
-                            shading=True, frames=frames, step=STEP_DEG, warmup=1, timeout=600))
-            print(f"[{time.perf_counter() - t_start:5.1f} s]   repeat {k + 1}/{repeats} done", flush=True)
-
-        case = {
-            "name": name, "file": str(path), "preset": preset_name,
-            "volume": {"shape": list(volume.shape), "dtype": str(volume.data.dtype),
-                       "spacing": list(volume.spacing)},
-            "preprocessing_runs": workers,
-            "preprocessing": _summarize_workers(workers),
-            "main_process_preprocessing": {n: dict(r.preprocessing) for n, r in renderers.items()},
-            "encoding_bytes": {n: dict(r.encoding_bytes) for n, r in renderers.items()},
-            "views": [],
-        }
-        if volpack_ok:
-            case["volpack_quantization"] = {"bits": quant.bits, "offset": quant.offset, "step": quant.step}
-        for v in views:
-            enc = renderers[VARIANTS[0][0]].encoding_bytes
-            used = sorted(set(axes_of[(v, VARIANTS[0][0])]))
-            row = {"azimuth": v[0], "elevation": v[1], "axes_used": used,
-                   "encoding_bytes_used_axes": int(sum(enc[a] for a in used)), "variants": {}}
-            for vname, _, _ in VARIANTS:
-                s = summarize_ours(sweeps[v][vname])
-                s["sweeps"] = sweeps[v][vname]
-                row["variants"][vname] = s
-            if vp_runs[v]:
-                row["volpack"] = summarize_volpack(vp_runs[v])
-                row["volpack_runs"] = vp_runs[v]
-                for vname in row["variants"]:
-                    row["variants"][vname]["ratio_to_volpack"] = (
-                        row["variants"][vname]["median_ms"] / row["volpack"]["median_ms"])
-            dense = row["variants"]["dense"]["median_ms"]
-            row["skip_gains"] = {vn: dense / row["variants"][vn]["median_ms"]
-                                 for vn in ("runs only", "opaque only", "both skips")}
-            case["views"].append(row)
-        results["cases"].append(case)
-        del renderers
-        gc.collect()
-
-    if env is None:
-        print("no case could run (data files missing)")
-        return 1
-    env["loadavg_end"] = os.getloadavg()
-    results["volpack_available"] = volpack_ok
-    results["volpack_note"] = volpack_note
-    results["wall_s"] = time.perf_counter() - t_start
-    _print_results(results, volpack_ok)
-    if args.json:
-        _write_json_atomic(Path(args.json), results)
-        print(f"\nwrote {args.json}")
-    return 0
-
-
-def _summarize_workers(workers) -> dict:
+def summarize_workers(workers) -> dict:
+    """Median over the fresh-process runs of each preprocessing figure."""
     if not workers:
         return {}
 
@@ -563,7 +388,9 @@ def _summarize_workers(workers) -> dict:
         vals = [x for x in (get(w) for w in workers) if x is not None]
         return statistics.median(vals) if vals else None
 
-    warm = lambda w: w["warm"]["preprocessing"]  # noqa: E731
+    def warm(w):
+        return w["warm"]["preprocessing"]
+
     out = {
         "gradients_s": med(lambda w: warm(w).get("gradients")),
         "classification_s": med(lambda w: warm(w).get("classification")),
@@ -587,7 +414,114 @@ def _summarize_workers(workers) -> dict:
     return out
 
 
-def _print_header(env, volpack_ok, volpack_note, frames, repeats):
+# --------------------------------------------------------------------------------------------
+# one case
+
+
+def _rotated(names, k):
+    k %= len(names)
+    return names[k:] + names[:k]
+
+
+def _measure_repeat(k, renderers, cameras, plan, volume, vp_inputs, sweeps, vp_runs):
+    """Repeat ``k`` of every (size, view): ours (every variant) and VolPack, order alternating."""
+    for size in plan.sizes:
+        for view in plan.views:
+            key = (tuple(size), tuple(view))
+            for who in (["ours", "volpack"] if k % 2 == 0 else ["volpack", "ours"]):
+                if who == "ours":
+                    for vname in _rotated(list(renderers), k):
+                        sweeps[key][vname].append(
+                            sweep_ours(renderers[vname], cameras[view], size, plan.dtype))
+                elif vp_inputs is not None:
+                    vp_runs[key].append(sweep_volpack(volume, vp_inputs, view, size, plan.frames))
+
+
+def _row(size, view, renderers, axes_of, sweeps, vp_runs) -> dict:
+    main = MAIN_VARIANT[0]
+    enc = renderers[main].encoding_bytes
+    used = sorted(set(axes_of[(tuple(size), tuple(view), main)]))
+    row = {"size": list(size), "azimuth": view[0], "elevation": view[1], "axes_used": used,
+           "encoding_bytes_used_axes": int(sum(enc[a] for a in used)), "variants": {}}
+    for vname in renderers:
+        s = summarize_ours(sweeps[vname])
+        s["sweeps"] = sweeps[vname]
+        row["variants"][vname] = s
+    if vp_runs:
+        row["volpack"] = summarize_volpack(vp_runs)
+        row["volpack_runs"] = vp_runs
+        for s in row["variants"].values():
+            s["ratio_to_volpack"] = s["median_ms"] / row["volpack"]["median_ms"]
+    if "dense" in row["variants"]:
+        dense = row["variants"]["dense"]["median_ms"]
+        row["skip_gains"] = {vn: dense / s["median_ms"] for vn, s in row["variants"].items()
+                             if vn != "dense"}
+    return row
+
+
+def stored_voxels(renderer) -> dict:
+    """Stored (non-transparent) voxels of each encoding ``renderer`` has built, by axis."""
+    return {a: int(renderer.encoding("xyz".index(a)).voxel_count) for a in renderer.encoding_bytes}
+
+
+def run_color(case, color, volume, plan, log) -> dict:
+    """Every (size, view) of one case in one colour: workers, interleaved sweeps, summaries."""
+    from shearwarp_cl import preset
+
+    preset_name = case.presets[color]
+    tf = preset(preset_name)
+    renderers = {n: make_renderer(volume, tf, sr, so) for n, sr, so in plan.variants}
+    vp_inputs = volpack_inputs(volume, tf) if plan.volpack else None
+    cameras = {v: _sweep_cameras(v[0], v[1], plan.frames) for v in plan.views}
+    axes_of = {(tuple(s), v, n): prepare_axes(r, cameras[v], s, plan.dtype)
+               for s in plan.sizes for v in plan.views for n, r in renderers.items()}
+    keys = [(tuple(s), tuple(v)) for s in plan.sizes for v in plan.views]
+    sweeps = {key: {n: [] for n in renderers} for key in keys}
+    vp_runs = {key: [] for key in keys}
+    workers = []
+    for k in range(plan.repeats):
+        try:
+            workers.append(run_worker(case.source, preset_name, plan.views, plan.frames,
+                                      plan.sizes[0], plan.dtype))
+        except Exception as e:  # noqa: BLE001 - report and go on
+            log(f"  preprocessing worker failed: {e}")
+        _measure_repeat(k, renderers, cameras, plan, volume, vp_inputs, sweeps, vp_runs)
+        log(f"  {color}: repeat {k + 1}/{plan.repeats} done")
+    result = {
+        "color": color, "preset": preset_name,
+        "preprocessing_runs": workers,
+        "preprocessing": summarize_workers(workers),
+        "encoding_bytes": {n: dict(r.encoding_bytes) for n, r in renderers.items()},
+        "stored_voxels": stored_voxels(renderers[MAIN_VARIANT[0]]),
+        "rows": [_row(s, v, renderers, axes_of, sweeps[(s, v)], vp_runs[(s, v)]) for s, v in keys],
+        "output_dtype": plan.dtype,
+    }
+    if vp_inputs is not None:
+        q = vp_inputs[2]
+        result["volpack_quantization"] = {"bits": q.bits, "offset": q.offset, "step": q.step}
+        result["volpack_materials"] = vp_inputs[1].count
+    return result
+
+
+def run_case(case, plan, log) -> dict:
+    volume = load_case_volume(case.source)
+    log(f"{case.name}: {volume.shape} {volume.data.dtype}, spacing "
+        f"{tuple(round(s, 4) for s in volume.spacing)} mm, presets {case.presets}")
+    out = {"name": case.name, "source": case.source,
+           "volume": {"shape": list(volume.shape), "dtype": str(volume.data.dtype),
+                      "spacing": list(volume.spacing)},
+           "colors": []}
+    for color in plan.colors:
+        out["colors"].append(run_color(case, color, volume, plan, log))
+        gc.collect()
+    return out
+
+
+# --------------------------------------------------------------------------------------------
+# printing
+
+
+def print_header(env, plan, volpack_note):
     print("shearwarp-cl frame-time benchmark (bench/frame_time.py)")
     print(f"device      {env.get('device')}  [{env.get('platform_version')}; "
           f"{env.get('compute_units')} compute units]")
@@ -595,111 +529,235 @@ def _print_header(env, volpack_ok, volpack_note, frames, repeats):
     print(f"software    pyopencl {env['pyopencl']}, pocl-binary-distribution "
           f"{env['pocl_binary_distribution'] or '(not from PyPI)'}, numpy {env['numpy']}, "
           f"Python {env['python']}" + (f", env {env['env']}" if env["env"] else ""))
-    if volpack_ok:
-        print(f"baseline    {vp.device_string()}")
-    else:
-        print(f"baseline    VolPack not measured: {volpack_note}")
-    print(f"conditions  {SIZE[0]}x{SIZE[1]}, shaded gray (Phong 0.15/0.75/0.3, shininess 20, one "
-          f"directional light), min_voxel_opacity {MIN_VOXEL_OPACITY}, max_ray_opacity "
-          f"{MAX_RAY_OPACITY}")
-    print(f"            sweep: 1 warm-up + {frames} frames, azimuth +{STEP_DEG:g} deg/frame from the "
-          f"case view; {repeats} repeat(s), ours and VolPack interleaved; load average at start "
+    print(f"baseline    {vp.device_string() if plan.volpack else 'VolPack not measured: ' + volpack_note}")
+    print(f"conditions  sizes {', '.join(f'{w}x{h}' for w, h in plan.sizes)}; {'/'.join(plan.colors)}; "
+          f"shaded (Phong 0.15/0.75/0.3, shininess 20, one directional light); min_voxel_opacity "
+          f"{MIN_VOXEL_OPACITY}, max_ray_opacity {MAX_RAY_OPACITY}; output {plan.dtype}")
+    print(f"            sweep: 1 warm-up + {plan.frames} frames, azimuth +{STEP_DEG:g} deg/frame; "
+          f"{plan.repeats} repeat(s), ours and VolPack interleaved; variants "
+          f"{', '.join(n for n, _, _ in plan.variants)}; load average "
           f"{' '.join(f'{x:.2f}' for x in env['loadavg_start'])}")
     print(flush=True)
 
 
-def _print_results(results, volpack_ok):
-    print()
-    print("Preprocessing (fresh process, fresh Renderer; median of the repeats; seconds)")
-    hdr = (f"{'volume':12s} {'gradients':>9s} {'classify':>8s} {'normals':>8s} {'encode':>14s} "
-           f"{'upload':>7s} {'build':>6s} {'1st image':>9s} {'peak RSS':>9s} {'encoding':>9s}")
-    print(hdr)
-    for c in results["cases"]:
-        p = c["preprocessing"]
-        if not p:
-            print(f"{c['name']:12s} (worker failed)")
-            continue
-        f = lambda x: "-" if x is None else f"{x:.3f}"  # noqa: E731
-        ax = p["first_axis"]
-        enc = f"{f(p['encoding_s'][ax])} ({ax}; 3: {p['encoding_all_axes_s']:.2f})"
-        used = p["axes_used"]
-        enc_b = sum(p["encoding_bytes_all_axes"][a] for a in used)
-        print(f"{c['name']:12s} {f(p['gradients_s']):>9s} {f(p['classification_s']):>8s} "
-              f"{f(p['normals_s']):>8s} {enc:>14s} {f(p['upload_s']):>7s} {f(p['kernel_build_s']):>6s} "
-              f"{f(p['first_image_s']):>9s} {_fmt_mb(p['peak_rss_delta_bytes']):>6s} MB "
-              f"{_fmt_mb(enc_b):>5s} MB")
-    print("  upload = encoding to device buffers; build = kernel build (from PoCL's cache when warm), the "
-          "cold upload minus the warm one;\n  1st image = Renderer() to first image on the cold renderer "
-          "(all of the above); peak RSS = VmHWM delta over making the Renderer\n  and its first frame "
-          "per principal axis used; encoding = bytes of the axes the sweeps use "
-          f"({', '.join(c['name'] + ': ' + ''.join(c['preprocessing'].get('axes_used', [])) for c in results['cases'])}).")
-    for c in results["cases"]:
-        p = c["preprocessing"]
-        if p:
-            print(f"  first frames, {c['name']}: cold renderer {p['first_frame_cold_ms']:.0f} ms (upload, "
-                  f"kernel build {1e3 * (p['kernel_build_s'] or 0):.0f} ms, warp-kernel build "
-                  f"{p['warp_build_ms']:.0f} ms, first launches), next frame {p['second_frame_ms']:.1f} ms; "
-                  f"a fresh renderer once the kernels are built: {p['first_frame_after_preprocessing_ms']:.1f} ms")
-    if volpack_ok:
-        print("VolPack preprocessing (median over its runs): ", end="")
-        parts = []
-        for c in results["cases"]:
-            runs = [r for v in c["views"] for r in v.get("volpack_runs", [])]
-            if runs:
-                s = summarize_volpack(runs)
-                pre = s["preprocess_s"]
-                parts.append(f"{c['name']}: pack {pre['pack']:.3f} + normals {pre['normals']:.3f} + "
-                             f"classify/RLE (3 axes) {pre['classify_rle']:.3f} = {pre['total']:.2f} s, "
-                             f"RLE {_fmt_mb(s['rle_bytes'])} MB (3 axes), {s['materials']} material(s)")
-        print("\n  " + "\n  ".join(parts))
+def _f(x, fmt=".3f"):
+    return "-" if x is None else format(x, fmt)
 
-    print()
-    print("Frame time (ms; median of the per-sweep medians; p10-p90 over all frames; composite/warp "
-          "are OpenCL events)")
-    hdr = (f"{'case':24s} {'variant':12s} {'median':>7s} {'p10-p90':>13s} {'min':>6s} {'max':>7s} "
-           f"{'comp':>6s} {'warp':>5s} {'host':>5s} {'enc MB':>6s}  {'axes':9s} {'/VolPack':>8s}")
+
+def print_preprocessing(results):
+    print("\nPreprocessing (fresh process, fresh Renderer; median of the repeats; seconds)")
+    print(f"{'volume':16s} {'colour':6s} {'gradients':>9s} {'classify':>8s} {'normals':>8s} "
+          f"{'encode':>16s} {'upload':>7s} {'build':>6s} {'1st image':>9s} {'peak RSS':>9s} "
+          f"{'encoding':>9s} {'VolPack':>8s}")
+    for c in results["cases"]:
+        for col in c["colors"]:
+            p = col["preprocessing"]
+            if not p:
+                print(f"{c['name']:16s} {col['color']:6s} (worker failed)")
+                continue
+            ax = p["first_axis"]
+            enc = f"{_f(p['encoding_s'][ax])} ({ax}; 3: {p['encoding_all_axes_s']:.2f})"
+            enc_b = sum(p["encoding_bytes_all_axes"][a] for a in p["axes_used"])
+            vpre = [r["volpack"]["preprocess_s"]["total"] for r in col["rows"] if "volpack" in r]
+            print(f"{c['name']:16s} {col['color']:6s} {_f(p['gradients_s']):>9s} "
+                  f"{_f(p['classification_s']):>8s} {_f(p['normals_s']):>8s} {enc:>16s} "
+                  f"{_f(p['upload_s']):>7s} {_f(p['kernel_build_s']):>6s} {_f(p['first_image_s']):>9s} "
+                  f"{_fmt_mb(p['peak_rss_delta_bytes']):>6s} MB {_fmt_mb(enc_b):>6s} MB "
+                  f"{_f(statistics.median(vpre) if vpre else None):>8s}")
+    print("  upload = encoding to the device; build = kernel build (warm PoCL cache) = cold upload - warm "
+          "upload; 1st image = Renderer() to first image;\n  peak RSS = VmHWM delta over the Renderer "
+          "and its first frame per principal axis used; encoding = bytes of the axes used;\n  VolPack = "
+          "pack + normals + classify/RLE of all 3 axes (median over its runs).")
+
+
+def _row_lines(label, row):
+    lines = []
+    for vname, s in row["variants"].items():
+        sp, ratio = s["spread_ms"], s.get("ratio_to_volpack")
+        lines.append(f"{label:34s} {vname:11s} {s['median_ms']:7.2f} {sp['p10']:6.2f}-{sp['p90']:<6.2f} "
+                     f"{s['composite_ms']:6.2f} {s['warp_ms']:5.2f} {s['host_ms']:5.2f} "
+                     f"{_fmt_mb(row['encoding_bytes_used_axes']):>6s}  {s['axes']:9s} "
+                     f"{'-' if ratio is None else f'{ratio:.2f}':>6s}")
+        label = ""
+    if "volpack" in row:
+        s = row["volpack"]
+        sp = s["spread_ms"]
+        lines.append(f"{'':34s} {'VolPack 1.0':11s} {s['median_ms']:7.2f} {sp['p10']:6.2f}-{sp['p90']:<6.2f} "
+                     f"{'-':>6s} {'-':>5s} {s['shade_table_ms']:5.2f} {_fmt_mb(s['rle_bytes']):>6s}  "
+                     f"{s['axes']:9s} {'1.00':>6s}")
+    if "skip_gains" in row:
+        g = row["skip_gains"]
+        lines.append(f"{'':34s} speed-up over dense: " + ", ".join(f"{k} x{v:.2f}" for k, v in g.items()))
+    return lines
+
+
+def print_frames(results):
+    print("\nFrame time (ms; median of the per-sweep medians; p10-p90 over all frames; composite/warp: "
+          "OpenCL events)")
+    hdr = (f"{'case':34s} {'variant':11s} {'median':>7s} {'p10-p90':>13s} {'comp':>6s} {'warp':>5s} "
+           f"{'host':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s}")
     print(hdr)
     print("-" * len(hdr))
     for c in results["cases"]:
-        for v in c["views"]:
-            label = f"{c['name']} az{v['azimuth']:g} el{v['elevation']:g}"
-            for vname, s in v["variants"].items():
+        for col in c["colors"]:
+            for row in col["rows"]:
+                label = (f"{c['name']} {col['color']} {row['size'][0]} "
+                         f"az{row['azimuth']:g} el{row['elevation']:g}")
+                print("\n".join(_row_lines(label, row)))
+    print("host: factorization + per-frame tables (VolPack row: vpShadeTable per frame); enc MB: our "
+          "encodings of the axes the sweep uses\n(VolPack row: its RLE of all 3 axes); axes: principal "
+          "axis per frame, run-length; ratio: ours / VolPack (target <= 0.5).")
+
+
+def markdown_summary(results) -> str:
+    """The README's table: one row per (case, colour, size, view)."""
+    from benchlib import md_table
+
+    rows = []
+    for c in results["cases"]:
+        for col in c["colors"]:
+            for row in col["rows"]:
+                s = row["variants"][MAIN_VARIANT[0]]
+                vpk = row.get("volpack")
                 sp = s["spread_ms"]
-                ratio = s.get("ratio_to_volpack")
-                print(f"{label:24s} {vname:12s} {s['median_ms']:7.2f} "
-                      f"{sp['p10']:6.2f}-{sp['p90']:<6.2f} {sp['min']:6.2f} {sp['max']:7.2f} "
-                      f"{s['composite_ms']:6.2f} {s['warp_ms']:5.2f} {s['host_ms']:5.2f} "
-                      f"{_fmt_mb(v['encoding_bytes_used_axes']):>6s}  {s['axes']:9s} "
-                      f"{'-' if ratio is None else f'{ratio:.2f}':>8s}")
-                label = ""
-            if "volpack" in v:
-                s = v["volpack"]
-                sp = s["spread_ms"]
-                rle = s["rle_bytes"]
-                print(f"{'':24s} {'VolPack 1.0':12s} {s['median_ms']:7.2f} "
-                      f"{sp['p10']:6.2f}-{sp['p90']:<6.2f} {sp['min']:6.2f} {sp['max']:7.2f} "
-                      f"{'-':>6s} {'-':>5s} {s['shade_table_ms']:5.2f} {_fmt_mb(rle):>6s}  "
-                      f"{s['axes']:9s} {1.0:8.2f}")
-            mine = v["variants"][VARIANTS[0][0]]["median_by_axis"]
-            line = "per-axis median: ours " + ", ".join(f"{a} {m['median_ms']:.2f}" for a, m in mine.items())
-            if "volpack" in v:
-                line += "; VolPack " + ", ".join(
-                    f"{a} {m['median_ms']:.2f}" for a, m in v["volpack"]["median_by_axis"].items())
-                if v["volpack"]["axes"] != v["variants"][VARIANTS[0][0]]["axes"]:
-                    line += "  (principal-axis sequences differ)"
-            print(f"{'':24s} {line}")
-            g = v["skip_gains"]
-            print(f"{'':24s} speed-up over dense: skip_runs alone x{g['runs only']:.2f}, skip_opaque "
-                  f"alone x{g['opaque only']:.2f}, both x{g['both skips']:.2f}")
-        print()
-    print("comp/warp: OpenCL profiling events; host: factorization + per-frame tables (VolPack row: "
-          "vpShadeTable per frame);\nenc MB: our encodings of the axes the sweep uses (VolPack row: its "
-          "RLE of all 3 axes); axes: principal axis per frame, run-length.")
-    if not volpack_ok:
-        print(f"VolPack not measured: {results['volpack_note']}")
-    env = results["environment"]
+                rows.append([c["name"], col["preset"], f"{row['size'][0]}²",
+                             f"az {row['azimuth']:g} el {row['elevation']:g}",
+                             f"{s['median_ms']:.2f} ({sp['p10']:.2f}–{sp['p90']:.2f})",
+                             f"{s['composite_ms']:.2f} / {s['warp_ms']:.2f} / {s['host_ms']:.2f}",
+                             "-" if vpk is None else f"{vpk['median_ms']:.2f}",
+                             "-" if vpk is None else f"{s['ratio_to_volpack']:.2f}"])
+    rec = results["run"]
+    head = (f"Frame time, ours against VolPack 1.0 (`bench/frame_time.py`, commit {rec['git_commit']}, "
+            f"{rec['date_utc']}; {results['environment'].get('device')}; output "
+            f"{results['conditions']['output_dtype']})\n\n")
+    return head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
+                            "composite / warp / host", "VolPack, ms", "ours / VolPack"], rows)
+
+
+# --------------------------------------------------------------------------------------------
+# main
+
+
+def parse_args(argv):
+    ap = argparse.ArgumentParser(description="Frame-time benchmark of shearwarp-cl against VolPack 1.0.")
+    ap.add_argument("--frames", type=int, default=20, help="timed frames per sweep (default 20)")
+    ap.add_argument("--repeats", type=int, default=3, help="sweeps per row and variant (default 3)")
+    ap.add_argument("--json", default=None, help="write all results here (atomically)")
+    ap.add_argument("--md", default=None, help="write the summary table (markdown) here")
+    ap.add_argument("--quick", action="store_true",
+                    help="smoke run: CT, 512^2, gray, one view, 5 frames, 1 repeat")
+    ap.add_argument("--variants", action="store_true",
+                    help="also time the skip variants (dense, runs only, opaque only)")
+    ap.add_argument("--cases", nargs="+", default=None, choices=[c.name for c in CASES])
+    ap.add_argument("--sizes", nargs="+", type=int, default=None, help="square image sizes")
+    ap.add_argument("--colors", nargs="+", default=None, choices=COLORS)
+    ap.add_argument("--dtype", choices=("uint8", "float32"), default="uint8",
+                    help="our output (default uint8, as VolPack's byte images)")
+    ap.add_argument("--no-volpack", action="store_true", help="skip the VolPack comparison")
+    ap.add_argument("--_worker", nargs=2, metavar=("SOURCE", "PRESET"), help=argparse.SUPPRESS)
+    ap.add_argument("--_views", default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_size", nargs=2, type=int, default=None, help=argparse.SUPPRESS)
+    args = ap.parse_args(argv)
+    if args.frames < 1 or args.repeats < 1:
+        ap.error("--frames and --repeats must be at least 1")
+    return args
+
+
+def make_plan(args) -> Plan:
+    plan = Plan(cases=CASES, sizes=SIZES, colors=COLORS, views=VIEWS,
+                variants=[MAIN_VARIANT] + (SKIP_VARIANTS if args.variants else []),
+                frames=args.frames, repeats=args.repeats, dtype=args.dtype, volpack=not args.no_volpack)
+    if args.quick:
+        plan.cases, plan.sizes, plan.colors, plan.views = CASES[:1], SIZES[:1], COLORS[:1], VIEWS[:1]
+        plan.frames, plan.repeats = 5, 1
+    if args.cases:
+        plan.cases = [c for c in CASES if c.name in args.cases]
+    if args.sizes:
+        plan.sizes = [(s, s) for s in args.sizes]
+    if args.colors:
+        plan.colors = args.colors
+    return plan
+
+
+def check_volpack(plan) -> str | None:
+    """Compile the harness; on failure switch VolPack off and return why."""
+    if not plan.volpack:
+        return "--no-volpack"
+    try:
+        vp.ensure_volpack()
+    except vp.VolPackUnavailable as e:
+        plan.volpack = False
+        return str(e)
+    return None
+
+
+def check_dtype(plan, log) -> None:
+    """Fall back to float32 output where the Renderer has no 8-bit path yet."""
+    if plan.dtype == "uint8":
+        from shearwarp_cl import Renderer
+
+        if "dtype" not in inspect.signature(Renderer.render).parameters:
+            log("warning: Renderer.render has no dtype argument in this checkout: timing float32 output")
+            plan.dtype = "float32"
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    if args._worker:
+        views = [tuple(v) for v in json.loads(args._views)] if args._views else VIEWS
+        size = tuple(args._size) if args._size else SIZES[0]
+        print(json.dumps(_worker(args._worker[0], args._worker[1], views, args.frames, size, args.dtype)))
+        return 0
+    t_start = time.perf_counter()
+
+    def log(msg):
+        print(f"[{time.perf_counter() - t_start:6.1f} s] {msg}", flush=True)
+
+    plan = make_plan(args)
+    volpack_note = check_volpack(plan)
+    check_dtype(plan, log)
+    results = {"run": run_record(), "cases": [], "skipped": [], "conditions": {
+        "sizes": [list(s) for s in plan.sizes], "colors": plan.colors, "output_dtype": plan.dtype,
+        "shading": "Shading() defaults (ambient 0.15, diffuse 0.75, specular 0.3, shininess 20, one "
+        "directional light)", "min_voxel_opacity": MIN_VOXEL_OPACITY, "max_ray_opacity": MAX_RAY_OPACITY,
+        "frames": plan.frames, "warmup_frames": 1, "step_deg": STEP_DEG, "repeats": plan.repeats,
+        "views": plan.views, "variants": [{"name": n, "skip_runs": a, "skip_opaque": b}
+                                          for n, a, b in plan.variants]}}
+    runnable = []
+    for case in plan.cases:
+        reason = case_available(case)
+        if reason:
+            log(f"{case.name}: skipped: {reason}")
+            results["skipped"].append(f"{case.name}: {reason}")
+        else:
+            runnable.append(case)
+    if not runnable:
+        print("no case could run (data files missing)")
+        return 1
+    from shearwarp_cl import preset
+
+    env = environment(make_renderer(synthetic_volume(16), preset("ct-bone")))
+    results["environment"] = env
+    print_header(env, plan, volpack_note)
+    for case in runnable:
+        results["cases"].append(run_case(case, plan, log))
+        gc.collect()
+    env["loadavg_end"] = list(os.getloadavg())
+    results.update({"volpack_available": plan.volpack, "volpack_note": volpack_note,
+                    "wall_s": time.perf_counter() - t_start})
+    print_preprocessing(results)
+    print_frames(results)
     print(f"load average at end {' '.join(f'{x:.2f}' for x in env['loadavg_end'])}; "
           f"wall {results['wall_s']:.0f} s")
+    if args.json:
+        write_json(args.json, results)
+        print(f"wrote {args.json}")
+    if args.md:
+        from benchlib import write_text
+
+        write_text(args.md, markdown_summary(results))
+        print(f"wrote {args.md}")
+    return 0
 
 
 if __name__ == "__main__":
