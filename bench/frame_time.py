@@ -327,12 +327,14 @@ def sweep_ours(renderer, cameras, size, dtype) -> dict:
     return sweep
 
 
-def sweep_volpack(volume, inputs, view, size, frames) -> dict:
+def sweep_volpack(volume, inputs, view, size, frames, *, launcher=(), timeout=600) -> dict:
+    """VolPack's sweep (one warm-up frame, then ``frames``) in a fresh harness process;
+    ``inputs`` from ``benchlib.volpack_inputs``; ``launcher`` prefixes the command."""
     opacity, color, _ = inputs
     return vp.measure_volpack(
         volume.data, volume.spacing, opacity, color, azimuth=view[0], elevation=view[1],
         size=size, min_voxel_opacity=MIN_VOXEL_OPACITY, max_ray_opacity=MAX_RAY_OPACITY,
-        shading=True, frames=frames, step=STEP_DEG, warmup=1, timeout=600)
+        shading=True, frames=frames, step=STEP_DEG, warmup=1, timeout=timeout, launcher=launcher)
 
 
 def _by_axis(pairs) -> dict:

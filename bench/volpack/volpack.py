@@ -386,6 +386,7 @@ def measure_volpack(
     shade_table: str = "volpack",
     install: bool = False,
     timeout: float | None = 1800,
+    launcher: Sequence[str] = (),
 ) -> dict:
     """Render ``frames`` frames of ``data`` ([z, y, x]) with VolPack and return the harness's
     JSON as a dict (``median_ms``, ``min_ms``, ``max_ms``, ``frame_ms``, ``preprocess_s`` ...).
@@ -401,6 +402,8 @@ def measure_volpack(
     ``shade_table="corrected"`` replaces vpShadeTable by the harness's own Phong table, which
     gets the lighting of anisotropic volumes right (vpShadeTable scales the diffuse and
     specular dot products by |S^-1 n| there; identical for isotropic spacing).
+    ``launcher`` is put in front of the harness's command line (e.g. ``["valgrind",
+    "--tool=callgrind", ...]``).
     """
     if shade_table not in ("volpack", "corrected"):
         raise ValueError(f"shade_table={shade_table!r}: use 'volpack' or 'corrected'")
@@ -458,7 +461,7 @@ def measure_volpack(
             cmd.append("--axis-timing")
         if octree_range is not None:
             cmd += ["--octree-range", str(int(octree_range))]
-        r = subprocess.run(cmd, capture_output=True, text=True, timeout=timeout)
+        r = subprocess.run(list(launcher) + cmd, capture_output=True, text=True, timeout=timeout)
     if r.returncode != 0:
         raise RuntimeError(f"volpack_harness failed (exit {r.returncode}):\n{r.stderr.strip()}")
     result = json.loads(r.stdout)
