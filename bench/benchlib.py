@@ -30,7 +30,8 @@ import volpack as vp  # noqa: E402
 
 from shearwarp_cl.io import atomic_write_text  # noqa: E402
 
-__all__ = ["DATA", "REPO", "RESULTS", "vp", "version", "git_commit", "run_record", "environment",
+__all__ = ["DATA", "REPO", "RESULTS", "vp", "version", "git_commit", "run_record", "run_line",
+           "environment",
            "stats", "write_json", "write_text", "proc_status_kb", "reset_peak_rss",
            "synthetic_volume", "volpack_inputs", "md_table"]
 
@@ -67,6 +68,12 @@ def run_record(argv=None) -> dict:
         "date_utc": datetime.datetime.now(datetime.timezone.utc).isoformat(timespec="seconds"),
         "command": " ".join([Path(argv[0]).name if argv else "?"] + list(argv[1:])),
     }
+
+
+def run_line(record: dict, script: str) -> str:
+    """The first line of a markdown results file: which commit, when, what command."""
+    return (f"_{script}: commit {record['git_commit']}, {record['date_utc']}, "
+            f"`{record['command']}`_\n\n")
 
 
 def environment(renderer=None) -> dict:

@@ -23,8 +23,11 @@ image size, thresholds and shading.
   PoCL's JIT-compiled work-group functions, ``_pocl_kernel_<kernel>_workgroup`` in PoCL's kernel
   cache: *compositing* (kernel names containing "composite"), *warp* ("warp"), *other kernels*;
   *host (main thread)*: the inclusive cost of the interpreter's ``Py_BytesMain`` -- Python,
-  NumPy (factorization, shade table), PyOpenCL, launches and waits; *PoCL threads outside
-  kernels*: the rest, PoCL's worker threads scheduling work-groups and waiting for work.
+  NumPy (factorization, shade table), PyOpenCL, launches and waits.  The total is the sum of
+  those.  The rest of the dump, PoCL's worker threads outside the kernels (scheduling and
+  spin-waiting for work), is reported apart (``pocl_threads_outside_kernels_per_frame``) and
+  left out: under valgrind only one thread runs at a time, so a spinning worker's count grows
+  with however long the other threads run (on the CT frame it was 5x the kernels' count).
 
 Composited voxels: the stored (non-transparent: opacity > min_voxel_opacity) voxels of the
 slices, counted the same way on both sides -- ours ``Renderer.encoding(axis).voxel_count`` of
@@ -235,12 +238,17 @@ def count_ours(case, preset_name, view, size, frames, dtype, workdir: Path) -> d
     # run the kernels and PoCL's scheduling between them
     main_thread = funcs.get("Py_BytesMain", funcs.get("main", 0))
     groups["host (main thread)"] = main_thread
-    groups["PoCL threads outside kernels"] = max(0, total - sum(groups.values()))
+    # PoCL's worker threads outside the kernels: scheduling and spin-waiting, which under
+    # valgrind (one thread runs at a time) grows with however long the other threads run --
+    # not a property of the frame's work, so reported apart and left out of the total
+    outside = max(0, total - sum(groups.values()))
     kernels = sorted(f for f in funcs if f.startswith("_pocl_kernel_"))
     return {
         "frames_counted": frames,
-        "total_per_frame": total / frames,
+        "total_per_frame": sum(groups.values()) / frames,
         "per_frame": {k: v / frames for k, v in groups.items()},
+        "pocl_threads_outside_kernels_per_frame": outside / frames,
+        "all_threads_per_frame": total / frames,
         "stored_voxels": info["composited_voxels"] / frames,
         "stored_voxels_by_axis": info["stored_voxels_by_axis"],
         "axes": info["axes"],
@@ -277,6 +285,9 @@ def markdown(results) -> str:
                 continue
             pf, pv = side["per_frame"], per_voxel(side)
             parts = ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in pf.items())
+            spin = side.get("pocl_threads_outside_kernels_per_frame")
+            if spin is not None:
+                parts += f" (+ PoCL threads outside kernels {spin / 1e6:.1f} M, not counted)"
             rows.append([label, "VolPack 1.0" if who == "volpack" else "ours",
                          f"{side['total_per_frame'] / 1e6:.2f} M", parts,
                          "-" if side.get("stored_voxels") is None else f"{side['stored_voxels'] / 1e6:.3f} M",
@@ -301,6 +312,9 @@ def print_scene(s) -> None:
             print(f"  {who}: {s.get(who + '_error', 'not measured')}")
             continue
         parts = ", ".join(f"{k} {v / 1e6:.2f} M" for k, v in side["per_frame"].items())
+        if "pocl_threads_outside_kernels_per_frame" in side:
+            parts += (f"; PoCL threads outside kernels "
+                      f"{side['pocl_threads_outside_kernels_per_frame'] / 1e6:.2f} M, not counted")
         pv = per_voxel(side)
         print(f"  {who:8s} {side['total_per_frame'] / 1e6:8.2f} M instructions/frame ({parts}); "
               f"{pv.get('total', float('nan')):.1f} per composited voxel, compositing "

@@ -392,10 +392,11 @@ def main(argv=None) -> int:
                        "reference_step": REFERENCE_STEP, "views": [list(v) for v in views],
                        "win_fraction": WIN_FRACTION},
         "blocks": blocks,
+        "run": ts.run_record(),
     }
     results["conclusion"] = conclusion(blocks)
     results["wall_s"] = time.perf_counter() - t_start
-    md = markdown(results)
+    md = ts.run_line(results["run"], "bench/marschner_lobb.py") + markdown(results)
     print("\n" + md)
     out_dir.mkdir(parents=True, exist_ok=True)
     ts.write_atomic(out_dir / "marschner_lobb.json", results, mode="json")

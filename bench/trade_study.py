@@ -81,6 +81,7 @@ RESULTS = HERE / "results"
 
 import frame_time  # noqa: E402  (bench/ is on the path when run as a script)
 from frame_time import _version  # noqa: E402
+from benchlib import run_line, run_record  # noqa: E402
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, load_volume, preset  # noqa: E402
 from shearwarp_cl.io import atomic_write_bytes, atomic_write_text  # noqa: E402
 from shearwarp_cl.metrics import image_error, worst_case_views  # noqa: E402
@@ -766,8 +767,9 @@ def main(argv=None) -> int:
         "skipped": skipped,
         "cases": done,
         "wall_s": time.perf_counter() - t_start,
+        "run": run_record(),
     }
-    md = markdown(results)
+    md = run_line(results["run"], "bench/trade_study.py") + markdown(results)
     print("\n" + md)
     out_dir.mkdir(parents=True, exist_ok=True)
     write_atomic(out_dir / "trade_study.json", results, mode="json")
