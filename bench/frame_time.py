@@ -632,8 +632,34 @@ def markdown_summary(results) -> str:
     head = (f"Frame time, ours against VolPack 1.0 (`bench/frame_time.py`, commit {rec['git_commit']}, "
             f"{rec['date_utc']}; {results['environment'].get('device')}; output "
             f"{results['conditions']['output_dtype']})\n\n")
-    return head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
-                            "composite / warp / host", "VolPack, ms", "ours / VolPack"], rows)
+    return (head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
+                             "composite / warp / host", "VolPack, ms", "ours / VolPack"], rows)
+            + "\nPreprocessing (fresh process; median of the repeats; seconds)\n\n"
+            + markdown_preprocessing(results))
+
+
+def markdown_preprocessing(results) -> str:
+    """Our preprocessing stages, first image, peak memory and encoding size, and VolPack's."""
+    from benchlib import md_table
+
+    rows = []
+    for c in results["cases"]:
+        for col in c["colors"]:
+            p = col["preprocessing"]
+            if not p:
+                continue
+            runs = [r["volpack"] for r in col["rows"] if "volpack" in r]
+            ax = p["first_axis"]
+            vpre = statistics.median(r["preprocess_s"]["total"] for r in runs) if runs else None
+            rows.append([c["name"], col["preset"], _f(p["gradients_s"]), _f(p["classification_s"]),
+                         _f(p["normals_s"]), f"{_f(p['encoding_s'][ax])} ({ax})",
+                         _f(p["encoding_all_axes_s"]), _f(p["upload_s"]), _f(p["first_image_s"]),
+                         _fmt_mb(p["peak_rss_delta_bytes"]),
+                         _fmt_mb(p["encoding_bytes_all_axes"].get(ax)),
+                         _f(vpre), "-" if not runs else _fmt_mb(runs[0]["rle_bytes"])])
+    return md_table(["case", "preset", "gradients", "classify", "normals", "encode 1 axis",
+                     "encode 3 axes", "upload", "1st image", "peak RSS, MB", "encoding 1 axis, MB",
+                     "VolPack (3 axes), s", "VolPack RLE 3 axes, MB"], rows)
 
 
 # --------------------------------------------------------------------------------------------
