@@ -729,6 +729,18 @@ def check_dtype(plan, log) -> None:
             plan.dtype = "float32"
 
 
+def conditions(plan) -> dict:
+    """What every row shares, for the JSON."""
+    return {
+        "sizes": [list(s) for s in plan.sizes], "colors": plan.colors, "output_dtype": plan.dtype,
+        "shading": "Shading() defaults (ambient 0.15, diffuse 0.75, specular 0.3, shininess 20, one "
+        "directional light)", "min_voxel_opacity": MIN_VOXEL_OPACITY, "max_ray_opacity": MAX_RAY_OPACITY,
+        "frames": plan.frames, "warmup_frames": 1, "step_deg": STEP_DEG, "repeats": plan.repeats,
+        "views": plan.views, "variants": [{"name": n, "skip_runs": a, "skip_opaque": b}
+                                          for n, a, b in plan.variants],
+    }
+
+
 def main(argv=None) -> int:
     args = parse_args(argv)
     if args._worker:
@@ -744,21 +756,12 @@ def main(argv=None) -> int:
     plan = make_plan(args)
     volpack_note = check_volpack(plan)
     check_dtype(plan, log)
-    results = {"run": run_record(), "cases": [], "skipped": [], "conditions": {
-        "sizes": [list(s) for s in plan.sizes], "colors": plan.colors, "output_dtype": plan.dtype,
-        "shading": "Shading() defaults (ambient 0.15, diffuse 0.75, specular 0.3, shininess 20, one "
-        "directional light)", "min_voxel_opacity": MIN_VOXEL_OPACITY, "max_ray_opacity": MAX_RAY_OPACITY,
-        "frames": plan.frames, "warmup_frames": 1, "step_deg": STEP_DEG, "repeats": plan.repeats,
-        "views": plan.views, "variants": [{"name": n, "skip_runs": a, "skip_opaque": b}
-                                          for n, a, b in plan.variants]}}
-    runnable = []
+    results = {"run": run_record(), "cases": [], "skipped": [], "conditions": conditions(plan)}
+    runnable = [c for c in plan.cases if not case_available(c)]
     for case in plan.cases:
-        reason = case_available(case)
-        if reason:
-            log(f"{case.name}: skipped: {reason}")
-            results["skipped"].append(f"{case.name}: {reason}")
-        else:
-            runnable.append(case)
+        if case not in runnable:
+            log(f"{case.name}: skipped: {case_available(case)}")
+            results["skipped"].append(f"{case.name}: {case_available(case)}")
     if not runnable:
         print("no case could run (data files missing)")
         return 1
