@@ -1,24 +1,39 @@
 /* Shear-warp compositing for parallel projection (Lacroute & Levoy '94).
  *
- * A work-item owns whole intermediate-image scanlines and composites every slice into them,
- * front to back, so no two work-items ever touch the same pixel. For slice k, intermediate
- * row y is the bilinear blend of voxel rows j1 = y - shift_j (weight 1 - frac_j) and
- * j0 = j1 - 1 (weight frac_j); pixel x blends voxels i = x - shift_i (weight 1 - frac_i) and
- * i - 1 (weight frac_i). All pixels of a slice share those weights.
+ * A work-item owns ROWS consecutive intermediate-image scanlines (a band) and composites every
+ * slice into them, front to back, so no two work-items ever touch the same pixel. For slice k,
+ * intermediate row y is the bilinear blend of voxel rows j1 = y - shift_j (weight 1 - frac_j)
+ * and j0 = j1 - 1 (weight frac_j); pixel x blends voxels i = x - shift_i (weight 1 - frac_i)
+ * and i - 1 (weight frac_i). All pixels of a slice share those weights.
+ *
+ * Per slice the band needs ROWS + 1 voxel rows. Each is decoded and shaded once into a dense,
+ * zero-padded row of the work-item's scratch (instead of once per intermediate row it feeds,
+ * as a per-pixel run walk does), and only its stored runs that still feed a non-opaque pixel
+ * are decoded. The pixel loop then reads four dense neighbours with no run cursors, over the
+ * union of the two rows' decoded runs, and the decoded runs are zeroed again afterwards, so
+ * the work per slice follows the stored voxels rather than the scanline length.
  *
  * Specialised at build time with -D rather than copied:
  *   CHANNELS           1 (gray: pixel and voxel are (c, a)) or 3 ((r, g, b, a))
  *   SHADED             0/1: voxel colour = stored colour * D[n] + opacity * S[n]
- *   SKIP_RUNS          0/1: step over transparent voxel runs of both rows at once
- *   SKIP_OPAQUE        0/1: follow skip links over opaque intermediate pixels
- *   CORRECTION_SIZE    entries - 1 of the opacity-correction ratio table
+ *   SKIP_RUNS          0/1: composite only where either voxel row has decoded voxels
+ *                      (0: every pixel of the rows' span, the dense reference)
+ *   SKIP_OPAQUE        0/1: follow skip links over opaque intermediate pixels, and decode no
+ *                      run whose pixels are all opaque
+ *   CORRECTION_SIZE    intervals of the opacity-correction ratio table
  *   ROWS               intermediate scanlines per work-item
+ *   PIXEL_GROUP        4: composite four neighbouring pixels as one vector where none is
+ *                      opaque (CPUs); 1: one pixel at a time (GPUs, where work-items are
+ *                      the parallelism)
  *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
  * calls that block vectorisation.
  */
+
+/* Exactly the operations written: the vector and scalar pixel paths must round alike. */
+#pragma OPENCL FP_CONTRACT OFF
 
 #if CHANNELS == 1
 typedef float2 sample_t;
@@ -50,197 +65,326 @@ typedef unorm8_t voxel_t;
 #define DECODE_VOXEL(voxels, index) (CONVERT_UNORM8((voxels)[index]) * (1.0f / 255.0f))
 #endif
 
-/* Where one voxel scanline's run walk stands. Runs alternate transparent / stored, starting
- * with a (possibly empty) transparent run; `stored` tells which kind [start, end) is. */
-typedef struct {
-    int run;     /* index of the current run in run_lengths */
-    int start;   /* first voxel of the current run */
-    int end;     /* one past its last voxel */
-    int voxel;   /* index in voxels of the voxel at `start` (of the next stored run when transparent) */
-    int stored;
-    int present; /* 0 when the row lies outside the volume: every voxel is transparent */
-} cursor_t;
-
-static cursor_t cursor_open(__global const ushort *run_lengths, __global const int *run_offsets,
-                            __global const int *voxel_offsets, int scanline, int present, int ni)
-{
-    cursor_t c;
-    c.present = present;
-    c.start = 0;
-    c.stored = 0;
-    if (present) {
-        c.run = run_offsets[scanline];
-        c.end = run_lengths[c.run];
-        c.voxel = voxel_offsets[scanline];
-    } else {
-        c.run = 0;
-        c.end = ni + 1;
-        c.voxel = 0;
-    }
-    return c;
-}
-
-/* Move forward until voxel i lies in the current run (or the scanline has ended). */
-static void cursor_seek(cursor_t *c, __global const ushort *run_lengths, int i, int ni)
-{
-    while (c->present && i >= c->end && c->end < ni) {
-        if (c->stored)
-            c->voxel += c->end - c->start;
-        c->start = c->end;
-        c->run += 1;
-        c->end += run_lengths[c->run];
-        c->stored = !c->stored;
-    }
-}
-
-static sample_t cursor_sample(const cursor_t *c, int i, __global const voxel_t *voxels
-#if SHADED
-                              , __global const ushort *normals, __global const float2 *shade
-#endif
-                              )
-{
-    if (!(c->stored && i < c->end && i >= c->start))
-        return ZERO_SAMPLE;
-    int index = c->voxel + (i - c->start);
-    sample_t v = DECODE_VOXEL(voxels, index);
-#if SHADED
-    v = shade_voxel(v, shade[normals[index]]);
-#endif
-    return v;
-}
-
-/* First voxel index at which this row may hold a stored voxel at or after the cursor. */
-static int cursor_next_stored(const cursor_t *c, int i, int ni)
-{
-    if (!c->present)
-        return ni + 1;
-    if (c->stored && i < c->end)
-        return i;
-    return c->end >= ni ? ni + 1 : c->end;
-}
-
-#if SHADED
-#define SAMPLE(c, i) cursor_sample(&(c), (i), voxels, normals, shade)
+/* Four neighbouring pixels (or voxels) at once, as one vector of their samples: SIMD across
+ * pixels on CPUs. The arithmetic is the scalar path's, operation for operation (FP_CONTRACT is
+ * off), so an image does not depend on which pixels went through which path. */
+#if PIXEL_GROUP == 4
+#if CHANNELS == 1
+typedef float8 group_t;
+#define VLOAD_GROUP(p) vload8(0, (__global const float *)(p))
+#define VSTORE_GROUP(v, p) vstore8((v), 0, (__global float *)(p))
+#define GROUP_ALPHA(v) ((v).s1357)
+#define SPREAD(g) ((float8)((g).xx, (g).yy, (g).zz, (g).ww))
 #else
-#define SAMPLE(c, i) cursor_sample(&(c), (i), voxels)
+typedef float16 group_t;
+#define VLOAD_GROUP(p) vload16(0, (__global const float *)(p))
+#define VSTORE_GROUP(v, p) vstore16((v), 0, (__global float *)(p))
+#define GROUP_ALPHA(v) ((v).s37bf)
+#define SPREAD(g) ((float16)((g).xxxx, (g).yyyy, (g).zzzz, (g).wwww))
 #endif
+
+
+#if CHANNELS == 1
+/* Four gray voxel records as one float8 (c, a, c, a, ...). */
+#if VOXEL_FORMAT == 0
+#define DECODE_GROUP(voxels, index) vload8(0, (__global const float *)((voxels) + (index)))
+#elif VOXEL_FORMAT == 1
+#define DECODE_GROUP(voxels, index) vload_half8(0, (voxels) + 2 * (index))
+#else
+#define DECODE_GROUP(voxels, index) \
+    (convert_float8(vload8(0, (__global const uchar *)((voxels) + (index)))) * (1.0f / 255.0f))
+#endif
+#endif
+#endif
+
+/* The frame's per-slice translation, in compositing order: (floor t_i, floor t_j, frac t_i,
+ * frac t_j), the integer parts stored exactly as floats. */
+typedef float4 slice_t;
+
+/* The first pixel at or after x of one intermediate row that is not opaque, pointing every
+ * link on the way at it (path compression): a run of opaque pixels costs one step next time. */
+static int next_open(__global int *links, int x)
+{
+    int next = x;
+    while (links[next] != 0)
+        next = links[next];
+    for (int p = x; p != next;) {
+        const int q = links[p];
+        links[p] = next;
+        p = q;
+    }
+    return next;
+}
+
+/* Whether every pixel of [x, end) in a row is opaque (rows outside the band count as opaque:
+ * nothing of this work-item composites into them). */
+static int span_opaque(__global int *links, int present, int x, int end)
+{
+    if (!present)
+        return 1;
+    return links[x] != 0 && next_open(links, x) >= end;
+}
+
+/* Decode and shade the stored runs of one voxel scanline into its dense row (voxel i at
+ * dense[i + 1]); record the runs decoded in `spans` and return their count. A run is skipped
+ * when every pixel it feeds, in the band rows `above` and `below`, is already opaque. */
+static int decode_row(__global const ushort *run_lengths, int run, int run_end, int voxel,
+                      __global const voxel_t *voxels,
+                      __global const ushort *normals, __global const float2 *shade,
+                      __global sample_t *dense, __global int2 *spans,
+                      __global int *above, int has_above, __global int *below, int has_below,
+                      int shift_i)
+{
+    int count = 0;
+    int i = run_lengths[run];  /* the leading transparent run */
+    for (int r = run + 1; r < run_end; r += 2) {
+        const int end = i + run_lengths[r];
+#if SKIP_OPAQUE
+        /* Voxels [i, end) feed pixels [i, end] of both rows, in voxel-index terms. */
+        const int x0 = i + shift_i, x1 = end + shift_i + 1;
+        if (!(span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1)))
+#endif
+        {
+            int v = i;
+#if PIXEL_GROUP == 4 && CHANNELS == 1
+            for (; v + 4 <= end; v += 4) {
+                const int index = voxel + (v - i);
+                float8 s = DECODE_GROUP(voxels, index);
+#if SHADED
+                const ushort4 n = vload4(0, normals + index);
+                const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
+                s.even = s.even * ds.even + s.odd * ds.odd;
+#endif
+                vstore8(s, 0, (__global float *)(dense + v + 1));
+            }
+#endif
+            for (; v < end; ++v) {
+                sample_t s = DECODE_VOXEL(voxels, voxel + (v - i));
+#if SHADED
+                s = shade_voxel(s, shade[normals[voxel + (v - i)]]);
+#endif
+                dense[v + 1] = s;
+            }
+            spans[count++] = (int2)(i, end);
+        }
+        voxel += end - i;
+        i = end + (r + 1 < run_end ? run_lengths[r + 1] : 0);
+    }
+    return count;
+}
+
+/* alpha'/alpha for opacity a, through the table. Interpolated: the nearest entry of even
+ * 4096 errs in one direction slice after slice where the data is uniform (5e-3 on the CT
+ * head), linear interpolation by 3e-6. */
+static float correction_ratio(__global const float *correction, float a)
+{
+    const float t = a * (float)CORRECTION_SIZE;
+    int entry = (int)t;
+    entry = entry < CORRECTION_SIZE - 1 ? entry : CORRECTION_SIZE - 1;
+    return correction[entry] + (t - (float)entry) * (correction[entry + 1] - correction[entry]);
+}
+
+#if PIXEL_GROUP == 4
+static void composite_group(int i, __global const sample_t *d0, __global const sample_t *d1,
+                            float4 w, __global sample_t *pixels, __global int *links, int x,
+                            __global const float *correction, float max_ray_opacity)
+{
+    const group_t v = w.x * VLOAD_GROUP(d0 + i) + w.y * VLOAD_GROUP(d0 + i + 1)
+                    + w.z * VLOAD_GROUP(d1 + i) + w.w * VLOAD_GROUP(d1 + i + 1);
+    const float4 a = GROUP_ALPHA(v);
+    group_t acc = VLOAD_GROUP(pixels);
+    const float4 acc_a = GROUP_ALPHA(acc);
+    const float4 ratio = (float4)(correction_ratio(correction, a.x), correction_ratio(correction, a.y),
+                                  correction_ratio(correction, a.z), correction_ratio(correction, a.w));
+    const float4 gain = a > 0.0f && acc_a < max_ray_opacity ? (1.0f - acc_a) * ratio : 0.0f;
+    acc += SPREAD(gain) * v;
+    VSTORE_GROUP(acc, pixels);
+#if SKIP_OPAQUE
+    const float4 now = GROUP_ALPHA(acc);
+    if (now.x >= max_ray_opacity) links[x] = x + 1;
+    if (now.y >= max_ray_opacity) links[x + 1] = x + 2;
+    if (now.z >= max_ray_opacity) links[x + 2] = x + 3;
+    if (now.w >= max_ray_opacity) links[x + 3] = x + 4;
+#endif
+}
+#endif
+
+/* Zero the dense samples of voxels [first, end), four at a time where it can. */
+static void clear_span(__global sample_t *dense, int first, int end)
+{
+    int v = first;
+#if PIXEL_GROUP == 4
+    for (; v + 4 <= end; v += 4)
+        VSTORE_GROUP((group_t)(0.0f), dense + v + 1);
+#endif
+    for (; v < end; ++v)
+        dense[v + 1] = ZERO_SAMPLE;
+}
+
+/* Composite pixels whose right voxel i lies in [first, last] into one intermediate row;
+ * returns one past the last pixel index (voxel-index terms) it reached. */
+static int composite_span(int first, int last, int ni, __global const sample_t *d0,
+                          __global const sample_t *d1, float4 w,
+                          __global sample_t *row, __global int *links, int shift_i,
+                          __global const float *correction, float max_ray_opacity)
+{
+    int i = first;
+    while (i <= last) {
+        const int x = i + shift_i;
+#if SKIP_OPAQUE
+        if (links[x] != 0) {
+            i = next_open(links, x) - shift_i;
+            continue;
+        }
+#endif
+#if PIXEL_GROUP == 4
+        /* A group may run past `last` (up to the row's end, ni): every dense sample is exact
+         * -- zero where nothing is stored, decoded wherever a non-opaque pixel needs it -- so
+         * compositing a few more open pixels changes nothing but saves the scalar tail. */
+        if (i + 3 <= ni) {
+#if SKIP_OPAQUE
+            const int4 open = vload4(0, links + x);
+            if ((open.y | open.z | open.w) == 0)
+#endif
+            {
+                composite_group(i, d0, d1, w, row + x, links, x, correction, max_ray_opacity);
+                i += 4;
+                continue;
+            }
+        }
+#endif
+        /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). */
+        const sample_t v = w.x * d0[i] + w.y * d0[i + 1] + w.z * d1[i] + w.w * d1[i + 1];
+        ++i;
+        const float a = ALPHA(v);
+        if (a <= 0.0f)
+            continue;
+        sample_t acc = row[x];
+        const float acc_a = ALPHA(acc);
+        if (acc_a >= max_ray_opacity)
+            continue;
+        const float gain = (1.0f - acc_a) * correction_ratio(correction, a);
+        acc += gain * v;
+        row[x] = acc;
+#if SKIP_OPAQUE
+        if (ALPHA(acc) >= max_ray_opacity)
+            links[x] = x + 1;
+#endif
+    }
+    return i;
+}
 
 __kernel void composite(
     __global const ushort *run_lengths,   /* all scanlines' runs */
-    __global const int *run_offsets,      /* per voxel scanline k * nj + j */
+    __global const int *run_offsets,      /* per voxel scanline k * nj + j, and one past */
     __global const int *voxel_offsets,    /* per voxel scanline */
-    __global const voxel_t *voxels,      /* stored voxels, premultiplied colour then opacity */
+    __global const voxel_t *voxels,       /* stored voxels, premultiplied colour then opacity */
     __global const ushort *normals,       /* per stored voxel (unused when unshaded) */
     __global const float2 *shade,         /* per normal code: (diffuse factor, specular) */
-    __global const int2 *slice_shift,     /* per slice, in compositing order: floor(t_i), floor(t_j) */
-    __global const float2 *slice_frac,    /* per slice: t - floor(t) */
+    __global const slice_t *slices,       /* per slice, in compositing order */
     __global const float *correction,     /* ratio alpha'/alpha over alpha in [0, 1] */
     const int ni, const int nj, const int nk,
     const int k_first, const int k_step,
     const int width, const int height,
     const float max_ray_opacity,
-    __global sample_t *image,             /* width * height intermediate pixels */
-    __global int *skip)                   /* (width + 1) * height skip links, 0 = not opaque */
+    __global sample_t *image,             /* (width + 2) * (height + 2) intermediate pixels:
+                                             a zero border (the warp's padding) around the
+                                             width * height this kernel writes */
+    __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque */
+    __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2 */
+    __global int2 *scratch_spans)         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
 {
-    /* A work-item owns ROWS consecutive scanlines and, slice by slice, composites them one
-     * after the other: the voxel row shared by two neighbouring scanlines is then read once
-     * from memory and once more from cache, instead of twice from memory. */
-    const int y_first = get_global_id(0) * ROWS;
+    const int item = get_global_id(0);
+    const int y_first = item * ROWS;
     if (y_first >= height)
         return;
-    const int y_end = y_first + ROWS < height ? y_first + ROWS : height;
-    for (int y = y_first; y < y_end; ++y) {
-        __global sample_t *row = image + (size_t)y * width;
-        __global int *links = skip + (size_t)y * (width + 1);
+    const int rows = y_first + ROWS < height ? ROWS : height - y_first;
+    const int row_stride = ni + 2, span_stride = ni / 2 + 1;
+    __global sample_t *dense = scratch + (size_t)item * (ROWS + 1) * row_stride;
+    __global int2 *spans = scratch_spans + (size_t)item * (ROWS + 1) * span_stride;
+    int span_count[ROWS + 1];
+
+    for (int t = 0; t < rows; ++t) {
+        __global sample_t *row = image + (size_t)(y_first + t + 1) * (width + 2) + 1;
+        __global int *links = skip + (size_t)(y_first + t) * (width + 1);
         for (int x = 0; x < width; ++x)
             row[x] = ZERO_SAMPLE;
         for (int x = 0; x <= width; ++x)
             links[x] = 0;
     }
+    for (int p = 0; p < (ROWS + 1) * row_stride; ++p)
+        dense[p] = ZERO_SAMPLE;
 
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
-        const int2 shift = slice_shift[s];
-        const float2 frac = slice_frac[s];
-      for (int y = y_first; y < y_end; ++y) {
-        __global sample_t *row = image + (size_t)y * width;
-        __global int *links = skip + (size_t)y * (width + 1);
-        const int j1 = y - shift.y;
-        const int j0 = j1 - 1;
-        const int has0 = j0 >= 0 && j0 < nj;
-        const int has1 = j1 >= 0 && j1 < nj;
-        if (!has0 && !has1)
+        const slice_t slice = slices[s];
+        const int shift_i = (int)slice.x, shift_j = (int)slice.y;
+        const float wl = slice.z, wr = 1.0f - slice.z;   /* left (i - 1), right (i) */
+        const float w0 = slice.w, w1 = 1.0f - slice.w;   /* row j0, row j1 */
+        const float4 w = (float4)(w0 * wl, w0 * wr, w1 * wl, w1 * wr);
+
+        /* Voxel row j_low + t feeds band rows t - 1 (as j1) and t (as j0). */
+        const int j_low = y_first - shift_j - 1;
+        if (j_low + rows < 0 || j_low >= nj)
             continue;
-        const float w0 = frac.y, w1 = 1.0f - frac.y;      /* row weights */
-        const float wl = frac.x, wr = 1.0f - frac.x;      /* left (i - 1), right (i) */
-        cursor_t c0 = cursor_open(run_lengths, run_offsets, voxel_offsets, k * nj + j0, has0, ni);
-        cursor_t c1 = cursor_open(run_lengths, run_offsets, voxel_offsets, k * nj + j1, has1, ni);
-        sample_t left0 = ZERO_SAMPLE, left1 = ZERO_SAMPLE;
-        int i = 0;
-        while (i <= ni) {
-            int x = shift.x + i;
-#if SKIP_OPAQUE
-            if (links[x] != 0) {
-                /* Find the first non-opaque pixel, then point every link on the way at it
-                 * (path compression), so a run of opaque pixels costs one step next slice. */
-                int next = links[x];
-                while (links[next] != 0)
-                    next = links[next];
-                for (int p = x; p != next;) {
-                    const int q = links[p];
-                    links[p] = next;
-                    p = q;
-                }
-                i = next - shift.x;
-                if (i > ni)
-                    break;
-                x = next;
-                cursor_seek(&c0, run_lengths, i - 1, ni);
-                cursor_seek(&c1, run_lengths, i - 1, ni);
-                left0 = SAMPLE(c0, i - 1);
-                left1 = SAMPLE(c1, i - 1);
-            }
-#endif
-            cursor_seek(&c0, run_lengths, i, ni);
-            cursor_seek(&c1, run_lengths, i, ni);
-            const sample_t right0 = SAMPLE(c0, i);
-            const sample_t right1 = SAMPLE(c1, i);
+        for (int t = 0; t <= rows; ++t) {
+            const int j = j_low + t;
+            span_count[t] = 0;
+            if (j < 0 || j >= nj)
+                continue;
+            const int line = k * nj + j;
+            const int has_above = t >= 1, has_below = t < rows;
+            __global int *above = skip + (size_t)(y_first + (has_above ? t - 1 : 0)) * (width + 1);
+            __global int *below = skip + (size_t)(y_first + (has_below ? t : 0)) * (width + 1);
+            span_count[t] = decode_row(run_lengths, run_offsets[line], run_offsets[line + 1],
+                                       voxel_offsets[line], voxels, normals, shade,
+                                       dense + t * row_stride, spans + t * span_stride,
+                                       above, has_above, below, has_below, shift_i);
+        }
+
+        for (int t = 0; t < rows; ++t) {
 #if SKIP_RUNS
-            if (ALPHA(left0) == 0.0f && ALPHA(left1) == 0.0f &&
-                ALPHA(right0) == 0.0f && ALPHA(right1) == 0.0f) {
-                /* Both rows are inside transparent runs: the next pixel with any weight is
-                 * where the first of them ends. Voxel next - 1 is still transparent. */
-                int n0 = cursor_next_stored(&c0, i, ni), n1 = cursor_next_stored(&c1, i, ni);
-                int next = n0 < n1 ? n0 : n1;
-                i = next > i + 1 ? next : i + 1;
+            if (span_count[t] == 0 && span_count[t + 1] == 0)
                 continue;
-            }
 #endif
-            const sample_t v = w0 * (wl * left0 + wr * right0) + w1 * (wl * left1 + wr * right1);
-            left0 = right0;
-            left1 = right1;
-            ++i;
-            const float a = ALPHA(v);
-            if (a <= 0.0f)
-                continue;
-            sample_t acc = row[x];
-            const float acc_a = ALPHA(acc);
-            if (acc_a >= max_ray_opacity)
-                continue;
-            /* Opacity correction for the ray's path through one slice, through a table of
-             * alpha'/alpha so colour and opacity scale together. */
-            float t = a * (float)CORRECTION_SIZE;
-            int t0 = (int)t;
-            t0 = t0 < CORRECTION_SIZE - 1 ? t0 : CORRECTION_SIZE - 1;
-            const float f = t - (float)t0;
-            const float ratio = correction[t0] + f * (correction[t0 + 1] - correction[t0]);
-            acc += (1.0f - acc_a) * ratio * v;
-            row[x] = acc;
-#if SKIP_OPAQUE
-            if (ALPHA(acc) >= max_ray_opacity)
-                links[x] = x + 1;
+            __global sample_t *row = image + (size_t)(y_first + t + 1) * (width + 2) + 1;
+            __global int *links = skip + (size_t)(y_first + t) * (width + 1);
+            __global const sample_t *d0 = dense + t * row_stride;
+            __global const sample_t *d1 = d0 + row_stride;
+#if SKIP_RUNS
+            /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels a..b. */
+            __global const int2 *s0 = spans + t * span_stride, *s1 = s0 + span_stride;
+            const int n0 = span_count[t], n1 = span_count[t + 1];
+            int p0 = 0, p1 = 0, reached = 0;
+            while (p0 < n0 || p1 < n1) {
+                int2 u;
+                if (p1 >= n1 || (p0 < n0 && s0[p0].x <= s1[p1].x))
+                    u = s0[p0++];
+                else
+                    u = s1[p1++];
+                for (;;) {
+                    if (p0 < n0 && s0[p0].x <= u.y)
+                        u.y = s0[p0].y > u.y ? s0[p0].y : u.y, ++p0;
+                    else if (p1 < n1 && s1[p1].x <= u.y)
+                        u.y = s1[p1].y > u.y ? s1[p1].y : u.y, ++p1;
+                    else
+                        break;
+                }
+                const int first = u.x > reached ? u.x : reached;
+                reached = composite_span(first, u.y < ni ? u.y : ni, ni, d0, d1, w, row, links,
+                                         shift_i, correction, max_ray_opacity);
+            }
+#else
+            composite_span(0, ni, ni, d0, d1, w, row, links, shift_i, correction, max_ray_opacity);
 #endif
         }
-      }
+
+        /* Back to zeros where this slice decoded, for the next slice. */
+        for (int t = 0; t <= rows; ++t) {
+            __global sample_t *d = dense + t * row_stride;
+            __global const int2 *sp = spans + t * span_stride;
+            for (int n = 0; n < span_count[t]; ++n)
+                clear_span(d, sp[n].x, sp[n].y);
+        }
     }
 }

@@ -4,6 +4,8 @@
  * result over the background. Output is premultiplied RGBA.
  *
  *   CHANNELS   1 (intermediate pixels are (c, a)) or 3 ((r, g, b, a))
+ *   UINT8      0: float32 RGBA out; 1: 8-bit RGBA out, each premultiplied value rounded to
+ *              the nearest of 0..255 here, so the frame is never stored as float
  *   ROW_LOOP   1: a work-item warps a whole output row, spending the sampling work only on
  *              the stretch of the row that the intermediate image covers (CPUs, where
  *              per-work-item overhead dominates a per-pixel launch); 0: one pixel each (GPUs)
@@ -17,6 +19,21 @@ typedef float4 sample_t;
 #define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
 #endif
 
+#if UINT8
+typedef uchar4 pixel_t;
+/* Round to nearest, saturating (plain arithmetic: convert_*_sat may become a call). */
+static pixel_t to_pixel(float4 c)
+{
+    float4 x = c * 255.0f + 0.5f;
+    x = x < 0.0f ? 0.0f : x;
+    x = x > 255.0f ? 255.0f : x;
+    return convert_uchar4(x);
+}
+#else
+typedef float4 pixel_t;
+#define to_pixel(c) (c)
+#endif
+
 static float4 as_rgba(sample_t p)
 {
 #if CHANNELS == 1
@@ -26,28 +43,28 @@ static float4 as_rgba(sample_t p)
 #endif
 }
 
+/* The intermediate image carries a border of zero pixels (pitch = width + 2, pixel (x, y)
+ * at (y + 1) * pitch + x + 1), so a sample's four neighbours are always inside the buffer:
+ * no per-tap bounds tests, and the body is branch-free for the vectoriser. */
 static float4 warp_pixel(__global const sample_t *image, int width, int height,
                          float8 inverse, float4 background, int u, int v)
 {
-    const float x = inverse.s0 * (float)u + inverse.s1 * (float)v + inverse.s2;
-    const float y = inverse.s3 * (float)u + inverse.s4 * (float)v + inverse.s5;
-    /* Compare before converting: x may be far outside the int range. */
-    if (!(x > -1.0f && y > -1.0f && x < (float)width && y < (float)height))
-        return background;
-    const float fx0 = (float)(int)(x + 1.0f) - 1.0f;  /* floor, for x > -1 */
+    float x = inverse.s0 * (float)u + inverse.s1 * (float)v + inverse.s2;
+    float y = inverse.s3 * (float)u + inverse.s4 * (float)v + inverse.s5;
+    /* Outside the footprint, sample at -1 (all taps on the zero border); testing before
+     * converting also keeps far-away x from overflowing the int conversion. */
+    x = x > -1.0f && x < (float)width ? x : -1.0f;
+    y = y > -1.0f && y < (float)height ? y : -1.0f;
+    const float fx0 = (float)(int)(x + 1.0f) - 1.0f;  /* floor, for x >= -1 */
     const float fy0 = (float)(int)(y + 1.0f) - 1.0f;
-    const int x0 = (int)fx0, y0 = (int)fy0;
     const float fx = x - fx0, fy = y - fy0;
-    const int x1 = x0 + 1, y1 = y0 + 1;
-    const int in_x0 = x0 >= 0, in_x1 = x1 < width, in_y0 = y0 >= 0, in_y1 = y1 < height;
-    __global const sample_t *row0 = image + y0 * width;
-    __global const sample_t *row1 = row0 + width;
-    const sample_t p00 = (in_y0 && in_x0) ? row0[x0] : ZERO_SAMPLE;
-    const sample_t p01 = (in_y0 && in_x1) ? row0[x1] : ZERO_SAMPLE;
-    const sample_t p10 = (in_y1 && in_x0) ? row1[x0] : ZERO_SAMPLE;
-    const sample_t p11 = (in_y1 && in_x1) ? row1[x1] : ZERO_SAMPLE;
-    const float4 colour = as_rgba((1.0f - fy) * ((1.0f - fx) * p00 + fx * p01)
-                                  + fy * ((1.0f - fx) * p10 + fx * p11));
+    const int pitch = width + 2;
+    /* Taps (x0, y0) .. (x0 + 1, y0 + 1) in padded coordinates, all within the buffer. */
+    const int x0 = (int)fx0 + 1, y0 = (int)fy0 + 1;
+    __global const sample_t *row0 = image + y0 * pitch + x0;
+    __global const sample_t *row1 = row0 + pitch;
+    const float4 colour = as_rgba((1.0f - fy) * ((1.0f - fx) * row0[0] + fx * row0[1])
+                                  + fy * ((1.0f - fx) * row1[0] + fx * row1[1]));
     return colour + (1.0f - colour.w) * background;
 }
 
@@ -78,30 +95,31 @@ static int2 covered_span(float8 inverse, int width, int height, int v, int out_w
 }
 
 __kernel void warp(
-    __global const sample_t *image,   /* intermediate image, width * height */
+    __global const sample_t *image,   /* intermediate image, (width + 2) * (height + 2) */
     const int width, const int height,
     const float8 inverse,             /* (x, y) = (s0 u + s1 v + s2, s3 u + s4 v + s5) */
     const float4 background,          /* premultiplied RGBA */
     const int out_width, const int out_height,
-    __global float4 *out)
+    __global pixel_t *out)
 {
 #if ROW_LOOP
     const int v = get_global_id(0);
     if (v >= out_height)
         return;
-    __global float4 *row = out + (size_t)v * out_width;
+    __global pixel_t *row = out + (size_t)v * out_width;
     const int2 span = covered_span(inverse, width, height, v, out_width);
+    const pixel_t fill = to_pixel(background);
     for (int u = 0; u < span.x; ++u)
-        row[u] = background;
+        row[u] = fill;
     for (int u = span.x; u < span.y; ++u)
-        row[u] = warp_pixel(image, width, height, inverse, background, u, v);
+        row[u] = to_pixel(warp_pixel(image, width, height, inverse, background, u, v));
     for (int u = span.y; u < out_width; ++u)
-        row[u] = background;
+        row[u] = fill;
 #else
     const int u = get_global_id(0);
     const int v = get_global_id(1);
     if (u >= out_width || v >= out_height)
         return;
-    out[(size_t)v * out_width + u] = warp_pixel(image, width, height, inverse, background, u, v);
+    out[(size_t)v * out_width + u] = to_pixel(warp_pixel(image, width, height, inverse, background, u, v));
 #endif
 }

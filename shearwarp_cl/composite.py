@@ -1,8 +1,10 @@
 """Host side of the compositing stage: one run-length encoding on the device, one launch a frame.
 
-The kernel (``kernels/composite_parallel.cl``) gives each intermediate-image scanline to its
-own work-item; this module owns the device copy of an encoding and the per-frame tables
-(slice shifts and weights, the shading table, the opacity-correction table).
+The kernel (``kernels/composite_parallel.cl``) gives each band of intermediate-image scanlines
+to its own work-item; this module owns the device copy of an encoding, the work-items' scratch
+rows and the per-frame inputs. A frame costs one small write (the slice translations), one
+table kernel (:class:`~shearwarp_cl.tables.DeviceTables`) and the compositing launch, all
+enqueued without waiting.
 """
 
 from __future__ import annotations
@@ -14,37 +16,26 @@ import numpy as np
 from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .factor import ViewFactorization
 from .rle import RunLengthVolume
+from .tables import CORRECTION_SIZE, DeviceTables, correction_table
 
 __all__ = ["Compositor", "CompositeResult", "correction_table", "CORRECTION_SIZE"]
 
-#: Intervals of the opacity-correction table; linear interpolation in it is exact to ~1e-7.
-CORRECTION_SIZE = 1024
-
-
-def correction_table(path_length: float, size: int = CORRECTION_SIZE) -> np.ndarray:
-    """``alpha' / alpha`` at ``alpha = 0, 1/size, ..., 1`` for a ray crossing ``path_length``
-    voxel-index units per slice, where ``alpha' = 1 - (1 - alpha) ** path_length``.
-
-    Tabulating the ratio instead of ``alpha'`` keeps colour and opacity scaled alike and is
-    smooth at 0, where the ratio tends to ``path_length``.
-    """
-    alpha = np.linspace(0.0, 1.0, size + 1)
-    ratio = np.empty_like(alpha)
-    ratio[0] = path_length
-    # -expm1(p * log1p(-a)) is 1 - (1 - a) ** p without cancellation for small a.
-    with np.errstate(divide="ignore"):
-        ratio[1:] = -np.expm1(path_length * np.log1p(-alpha[1:])) / alpha[1:]
-    return ratio.astype(np.float32)
+# Argument positions of the compositing kernel (kernels/composite_parallel.cl).
+_ARG_SHADE, _ARG_SLICES, _ARG_CORRECTION = 5, 6, 7
+_ARG_FRAME = 8  # ni, nj, nk, k_first, k_step, width, height, max_ray_opacity
+_ARG_IMAGE = 16  # image, skip, scratch, scratch_spans
 
 
 @dataclass
 class CompositeResult:
-    """The device intermediate image of one frame and the event that produced it."""
+    """The device intermediate image of one frame and the events that produced it."""
 
-    image: object          # cl.Buffer of width * height pixels (float2 or float4)
+    image: object          # cl.Buffer of (width + 2) * (height + 2) pixels (float2 or float4),
+                           # the outermost ones zero
     size: tuple            # (width, height)
     channels: int
-    event: object
+    event: object          # the compositing kernel
+    tables_event: object = None
 
 
 class Compositor:
@@ -60,10 +51,15 @@ class Compositor:
     voxel_precision : {"float32", "float16", "unorm8"}
         How the classified voxels are stored on the device (see
         :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`).
+    tables : DeviceTables, optional
+        The frame tables to composite with (a renderer shares one between its axes); made
+        here for unshaded compositing when omitted and the encoding has no normals.
     """
 
     def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True,
-                 voxel_precision="float32"):
+                 voxel_precision="float32", tables: DeviceTables | None = None, shading=None):
+        import pyopencl as cl
+
         self.runtime = runtime
         self.encoding = encoding
         self.channels = encoding.channels
@@ -80,57 +76,96 @@ class Compositor:
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
         self.device_bytes = int(sum(b.size for b in (self._runs, self._run_offsets,
                                                      self._voxel_offsets, self._voxels, self._normals)))
-        self._kernel = runtime.kernel(
-            "composite_parallel.cl", "composite", CHANNELS=self.channels, SHADED=self.shaded,
+        if tables is None:
+            if self.shaded and shading is None:
+                raise ValueError("a shaded encoding needs the renderer's shading or DeviceTables")
+            tables = DeviceTables(runtime, shading if self.shaded else None)
+        self.tables = tables
+        program = runtime.program(
+            "composite_parallel.cl", CHANNELS=self.channels, SHADED=self.shaded,
             SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE,
-            ROWS=self.rows, VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision])
-        self._image = None
+            ROWS=self.rows, VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
+            PIXEL_GROUP=4 if runtime.is_cpu else 1)
+        # Own kernel object: the encoding's arguments are set once and stay set.
+        self._kernel = cl.Kernel(program, "composite")
+        for index, buffer in enumerate((self._runs, self._run_offsets, self._voxel_offsets,
+                                        self._voxels, self._normals)):
+            self._kernel.set_arg(index, buffer)
+        self._kernel.set_arg(_ARG_SHADE, tables.shade)
+        self._kernel.set_arg(_ARG_CORRECTION, tables.correction)
         self._image_size = None
+        self._slices = None
+        self._slice_host = None
 
-    def _image_buffers(self, width, height):
+    def _frame_buffers(self, width, height, nk):
         import pyopencl as cl
 
         if self._image_size != (width, height):
             pixel_bytes = 4 * (self.channels + 1)
-            self.runtime.check_allocation(width * height * pixel_bytes, "the intermediate image")
-            self._image = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE,
-                                    width * height * pixel_bytes)
-            self._skip = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE,
-                                   (width + 1) * height * 4)
+            self.runtime.check_allocation((width + 2) * (height + 2) * pixel_bytes,
+                                          "the intermediate image")
+            mf = cl.mem_flags
+            # A border of zero pixels around the image, written once: the warp's taps then
+            # need no bounds tests.
+            padded = (width + 2) * (height + 2) * pixel_bytes
+            self._image = cl.Buffer(self.runtime.context, mf.READ_WRITE, padded)
+            cl.enqueue_fill_buffer(self.runtime.queue, self._image, np.zeros(1, np.float32), 0, padded)
+            self._skip = cl.Buffer(self.runtime.context, mf.READ_WRITE, (width + 1) * height * 4)
+            items = -(-height // self.rows)
+            ni = self.encoding.counts[0]
+            self._scratch = cl.Buffer(self.runtime.context, mf.READ_WRITE,
+                                      items * (self.rows + 1) * (ni + 2) * pixel_bytes)
+            self._spans = cl.Buffer(self.runtime.context, mf.READ_WRITE,
+                                    items * (self.rows + 1) * (ni // 2 + 1) * 8)
+            for offset, buffer in enumerate((self._image, self._skip, self._scratch, self._spans)):
+                self._kernel.set_arg(_ARG_IMAGE + offset, buffer)
             self._image_size = (width, height)
-        return self._image, self._skip
+        if self._slices is None or self._slice_host.shape[0] != nk:
+            self._slice_host = np.empty((nk, 4), np.float32)
+            self._slices = cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY,
+                                     self._slice_host.nbytes)
+            self._kernel.set_arg(_ARG_SLICES, self._slices)
 
-    def composite(self, view: ViewFactorization, shade_table=None, *,
-                  max_ray_opacity: float) -> CompositeResult:
-        """Enqueue one frame's compositing; returns without waiting for it."""
+    def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
+                  build_tables: bool = True) -> CompositeResult:
+        """Enqueue one frame's tables and compositing; returns without waiting for either.
+
+        ``build_tables=False`` composites with the tables already on the device (the caller
+        built them for this view).
+        """
+        import pyopencl as cl
+
         if view.axis != self.encoding.axis:
             raise ValueError("the view's principal axis does not match this encoding")
-        width, height = view.intermediate_size
-        image, skip = self._image_buffers(width, height)
-        shift, frac = view.slice_tables()
-        if self.shaded:
-            shade = np.ascontiguousarray(np.stack(shade_table, axis=1), dtype=np.float32)
-        else:
-            shade = np.zeros((1, 2), np.float32)
-        per_frame = [self.runtime.upload(a, "the frame's tables") for a in (
-            shade, shift, frac, correction_table(view.path_length))]
         ni, nj, nk = view.counts
+        width, height = view.intermediate_size
+        self._frame_buffers(width, height, nk)
+        queue = self.runtime.queue
+        # The slice translations, front to back: one small write, not waited for. The host
+        # array is reused, so the write is blocking on PoCL's side only as long as a memcpy.
+        shift, frac = view.slice_tables()
+        self._slice_host[:, :2] = shift
+        self._slice_host[:, 2:] = frac
+        write = cl.enqueue_copy(queue, self._slices, self._slice_host, is_blocking=True)
+        tables_event = None
+        if build_tables:
+            tables_event = self.tables.build(view.normal_to_eye, view.path_length)
+        k = self._kernel
+        for offset, value in enumerate((ni, nj, nk, view.k_first, view.k_step, width, height)):
+            k.set_arg(_ARG_FRAME + offset, np.int32(value))
+        k.set_arg(_ARG_FRAME + 7, np.float32(max_ray_opacity))
         local = self.runtime.local_size("composite")
-        event = self._kernel(
-            self.runtime.queue, self.runtime.launch_size((-(-height // self.rows),), local), local,
-            self._runs, self._run_offsets, self._voxel_offsets, self._voxels, self._normals,
-            *per_frame,
-            np.int32(ni), np.int32(nj), np.int32(nk),
-            np.int32(view.k_first), np.int32(view.k_step),
-            np.int32(width), np.int32(height), np.float32(max_ray_opacity),
-            image, skip)
-        return CompositeResult(image=image, size=(width, height), channels=self.channels, event=event)
+        event = cl.enqueue_nd_range_kernel(
+            queue, k, self.runtime.launch_size((-(-height // self.rows),), local), local)
+        del write
+        return CompositeResult(image=self._image, size=(width, height), channels=self.channels,
+                               event=event, tables_event=tables_event)
 
     def read_intermediate(self, result: CompositeResult) -> np.ndarray:
         """The intermediate image as a ``[height, width, C + 1]`` float32 array (for tests)."""
         import pyopencl as cl
 
         width, height = result.size
-        out = np.empty((height, width, result.channels + 1), dtype=np.float32)
-        cl.enqueue_copy(self.runtime.queue, out, result.image, wait_for=[result.event])
-        return out
+        padded = np.empty((height + 2, width + 2, result.channels + 1), dtype=np.float32)
+        cl.enqueue_copy(self.runtime.queue, padded, result.image, wait_for=[result.event])
+        return padded[1:-1, 1:-1].copy()

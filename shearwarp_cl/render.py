@@ -21,10 +21,11 @@ from .factor import factorize_view
 from .raycast import RayCaster, validate_raycast_options
 from .resample import resampled_view, upsample_classified, upsampling_factors
 from .rle import RunLengthVolume, encode_axis
-from .shading import Shading, shade_table
+from .shading import Shading
+from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
-from .warp import Warper, check_out_array, validate_background
+from .warp import Warper, check_out_array, validate_background, validate_dtype
 
 __all__ = ["Renderer", "METHODS"]
 
@@ -98,7 +99,8 @@ class Renderer:
         self._classified: ClassifiedVolume | None = None
         self._encodings: dict[int, RunLengthVolume] = {}
         self._compositors: dict[int, Compositor] = {}
-        self._warper = None
+        self._warpers: dict = {}
+        self._tables = None
         self.preprocessing: dict[str, float] = {}
         self.timings: dict[str, float] = {}
 
@@ -142,9 +144,12 @@ class Renderer:
         if axis not in self._compositors:
             encoding = self.encoding(axis)
             start = time.perf_counter()
+            if self._tables is None:
+                self._tables = DeviceTables(self.runtime, self.shading)
             self._compositors[axis] = Compositor(
                 self.runtime, encoding, skip_runs=self.skip_runs,
-                skip_opaque=self.skip_opaque, voxel_precision=self.voxel_precision)
+                skip_opaque=self.skip_opaque, voxel_precision=self.voxel_precision,
+                tables=self._tables)
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]
 
@@ -157,22 +162,32 @@ class Renderer:
         matrix = camera.matrix(self.volume.shape, self.volume.spacing, size)
         return factorize_view(matrix, self.volume.shape, self.volume.spacing), size
 
-    def render(self, camera: Camera, size=(512, 512), out=None) -> np.ndarray:
-        """Render one frame: float32 ``[H, W, 4]`` premultiplied RGBA.
+    def render(self, camera: Camera, size=(512, 512), out=None, dtype="float32") -> np.ndarray:
+        """Render one frame: ``[H, W, 4]`` premultiplied RGBA.
 
-        ``out``, a C-contiguous float32 ``[H, W, 4]`` array, receives the frame instead of a new
-        array (saves allocating and faulting in fresh pages every frame of a sweep).
+        ``dtype`` "float32" (the default) gives values in [0, 1]; "uint8" gives each value
+        rounded to the nearest of 0..255 by the warp kernel itself (within 0.5 LSB of the
+        float32 frame, a quarter of the bytes). ``out``, a C-contiguous ``[H, W, 4]`` array of
+        that dtype, receives the frame instead of a new array (saves allocating and faulting
+        in fresh pages every frame of a sweep).
 
-        ``self.timings`` then holds this frame's ``composite_ms`` and ``warp_ms`` (OpenCL
-        profiling events), ``host_ms`` (factorization and tables) and ``frame_ms`` (wall clock,
-        including any preprocessing the frame triggered). With ``method="raycast"`` it holds
-        ``raycast_ms`` (profiling event) and ``frame_ms``.
+        ``self.timings`` then holds this frame's ``composite_ms``, ``tables_ms`` and
+        ``warp_ms`` (OpenCL profiling events), ``frame_ms`` (wall clock, including any
+        preprocessing the frame triggered), ``host_ms`` (the part of the frame the device spent
+        on none of its kernels: factorization, enqueueing, launch latency, the final wait) and
+        ``overhead_ms`` (everything but the compositing and warp kernels: ``host_ms`` plus the
+        table kernel and the gaps between kernels). With
+        ``method="raycast"`` it holds ``raycast_ms`` (profiling event) and ``frame_ms``.
         """
         start = time.perf_counter()
+        dtype = validate_dtype(dtype)
         view, size = self.factorize(camera, size)
         if out is not None:
-            check_out_array(out, size)
+            check_out_array(out, size, dtype)
         if self.method == "raycast":
+            if dtype != np.float32:
+                raise InputError("method='raycast' renders float32 only; convert with "
+                                 "shearwarp_cl.io.to_uint8 or use method='shear-warp'")
             if self._raycaster is None:
                 self._raycaster = RayCaster(
                     self.runtime, self.volume, self.transfer_function, self.shading,
@@ -185,25 +200,28 @@ class Renderer:
                             "frame_ms": (time.perf_counter() - start) * 1e3}
             self.last_view = view
             return image
-        compositor = self._compositor(view.axis)
+        prepare_start = time.perf_counter()
+        compositor = self._compositor(view.axis)  # builds the encoding on first use
         host_start = time.perf_counter()
         factors = self._factors(view.axis)
         if factors != (1, 1, 1):
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
-        shade = None
-        if self.shading is not None:
-            shade = shade_table(self.shading, view.normal_to_eye)
-        result = compositor.composite(view, shade, max_ray_opacity=self.max_ray_opacity)
-        if self._warper is None:
-            self._warper = Warper(self.runtime, compositor.channels)
-        host_ms = (time.perf_counter() - host_start) * 1e3
-        image, warp_event = self._warper.warp(result, view.warp, size, self.background,
-                                              wait_for=[result.event], out=out)
+        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity)
+        warper = self._warpers.get(dtype.name)
+        if warper is None:
+            warper = self._warpers[dtype.name] = Warper(self.runtime, compositor.channels, dtype)
+        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out)
+        done = time.perf_counter()
+        frame_ms = (done - start) * 1e3
+        # The frame's own cost, without any preprocessing it triggered.
+        own_ms = frame_ms - (host_start - prepare_start) * 1e3
         self.timings = {
             "composite_ms": _event_ms(result.event),
+            "tables_ms": _event_ms(result.tables_event),
             "warp_ms": _event_ms(warp_event),
-            "host_ms": host_ms,
-            "frame_ms": (time.perf_counter() - start) * 1e3,
+            "host_ms": own_ms - _event_span_ms(result.tables_event, warp_event),
+            "overhead_ms": own_ms - _event_ms(result.event) - _event_ms(warp_event),
+            "frame_ms": frame_ms,
             "axis": "xyz"[view.axis],
             "intermediate_size": view.intermediate_size,
         }
@@ -213,3 +231,8 @@ class Renderer:
 
 def _event_ms(event) -> float:
     return (event.profile.end - event.profile.start) * 1e-6
+
+
+def _event_span_ms(first, last) -> float:
+    """Device time from the start of ``first`` to the end of ``last``."""
+    return (last.profile.end - first.profile.start) * 1e-6

@@ -10,7 +10,24 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Warper", "check_out_array", "inverse_affine", "validate_background"]
+__all__ = ["Warper", "OUTPUT_DTYPES", "check_out_array", "inverse_affine", "validate_background",
+           "validate_dtype"]
+
+#: Output pixel types: float32 premultiplied RGBA in [0, 1], or 8-bit premultiplied RGBA
+#: (each value rounded to the nearest of 0..255 by the warp kernel itself).
+OUTPUT_DTYPES = ("float32", "uint8")
+
+
+def validate_dtype(dtype) -> np.dtype:
+    """The output dtype asked for, as a NumPy dtype: float32 or uint8."""
+    try:
+        chosen = np.dtype(dtype)
+    except TypeError:
+        chosen = None
+    if chosen is None or chosen.name not in OUTPUT_DTYPES:
+        raise InputError(f"dtype={dtype!r} is not an output type; use 'float32' (the default) "
+                         "or 'uint8' (8-bit premultiplied RGBA)")
+    return chosen
 
 
 def inverse_affine(warp) -> np.ndarray:
@@ -37,54 +54,80 @@ def validate_background(background) -> np.ndarray:
     return values.astype(np.float32)
 
 
-def check_out_array(out, size) -> None:
-    """Check an array a frame of ``size`` ``(W, H)`` is to be written into."""
+def check_out_array(out, size, dtype=np.float32) -> None:
+    """Check an array a frame of ``size`` ``(W, H)`` and ``dtype`` is to be written into."""
     width, height = size
-    if not (isinstance(out, np.ndarray) and out.dtype == np.float32 and out.shape == (height, width, 4)
+    dtype = np.dtype(dtype)
+    if not (isinstance(out, np.ndarray) and out.dtype == dtype and out.shape == (height, width, 4)
             and out.flags.c_contiguous and out.flags.writeable):
         shape = getattr(out, "shape", None)
-        raise InputError(f"out must be a writable C-contiguous float32 array of shape "
-                         f"({height}, {width}, 4), not {type(out).__name__} {shape}; "
-                         "np.empty((H, W, 4), np.float32) makes one")
+        kind = getattr(out, "dtype", type(out).__name__)
+        raise InputError(f"out must be a writable C-contiguous {dtype.name} array of shape "
+                         f"({height}, {width}, 4), not {kind} {shape}; "
+                         f"np.empty((H, W, 4), np.{dtype.name}) makes one")
 
 
 class Warper:
     """Launches the warp kernel on one device for intermediate images of ``channels``."""
 
-    def __init__(self, runtime, channels: int):
+    def __init__(self, runtime, channels: int, dtype="float32"):
+        import pyopencl as cl
+
         self.runtime = runtime
         self.channels = channels
+        self.dtype = validate_dtype(dtype)
         self.row_loop = runtime.is_cpu
-        self._kernel = runtime.kernel("warp.cl", "warp", CHANNELS=channels, ROW_LOOP=self.row_loop)
+        program = runtime.program("warp.cl", CHANNELS=channels, ROW_LOOP=self.row_loop,
+                                  UINT8=self.dtype == np.uint8)
+        # Own kernel object, so arguments that do not change between frames stay set.
+        self._kernel = cl.Kernel(program, "warp")
+        self._target = None       # (array, buffer) of the last frame's output
+        self._last_args = None
+
+    def _output_buffer(self, image):
+        """A USE_HOST_PTR buffer over ``image``: the kernel writes straight into its memory
+        (zero-copy on CPU devices; one transfer back on the final map elsewhere). Reused
+        while the caller renders into the same array."""
+        import pyopencl as cl
+
+        if self._target is None or self._target[0] is not image:
+            buffer = cl.Buffer(self.runtime.context,
+                               cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=image)
+            self._target = (image, buffer)
+            self._kernel.set_arg(7, buffer)
+        return self._target[1]
 
     def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None):
-        """Warp ``intermediate`` (a CompositeResult) to a float32 ``[H, W, 4]`` image of
-        ``size`` ``(W, H)``, waiting for ``wait_for`` events first; returns ``(image, event)``.
-        ``out``, when given, is the array to fill (validated by the caller).
-
-        The kernel writes straight into the returned array's memory (a USE_HOST_PTR buffer):
-        zero-copy on CPU devices, and one transfer back on the final map elsewhere.
+        """Warp ``intermediate`` (a CompositeResult) to a ``[H, W, 4]`` image of ``size``
+        ``(W, H)`` and this warper's dtype, after ``wait_for`` events (the queue is in order,
+        so none are needed for work enqueued before); returns ``(image, event)``. ``out``, when
+        given, is the array to fill (validated by the caller). The only wait of a frame is the
+        final map, which makes the host copy current.
         """
         import pyopencl as cl
-        from pyopencl import cltypes
 
         width, height = size
-        self.runtime.check_allocation(width * height * 16, "the output image")
-        image = np.empty((height, width, 4), dtype=np.float32) if out is None else out
-        out = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR,
-                        hostbuf=image)
+        self.runtime.check_allocation(width * height * 4 * self.dtype.itemsize, "the output image")
+        image = np.empty((height, width, 4), dtype=self.dtype) if out is None else out
+        buffer = self._output_buffer(image)
         inv = inverse_affine(warp_matrix).ravel()
-        inverse = cltypes.make_float8(*inv, 0.0, 0.0)
-        bg = cltypes.make_float4(*[float(b) for b in background])
+        inverse = np.zeros(8, np.float32)
+        inverse[:6] = inv
         iw, ih = intermediate.size
+        k = self._kernel
+        k.set_arg(0, intermediate.image)
+        k.set_arg(1, np.int32(iw))
+        k.set_arg(2, np.int32(ih))
+        k.set_arg(3, inverse)
+        k.set_arg(4, np.asarray(background, dtype=np.float32))
+        k.set_arg(5, np.int32(width))
+        k.set_arg(6, np.int32(height))
         global_size = (height,) if self.row_loop else (width, height)
-        event = self._kernel(
-            self.runtime.queue, global_size, None,
-            intermediate.image, np.int32(iw), np.int32(ih), inverse, bg,
-            np.int32(width), np.int32(height), out,
-            wait_for=wait_for)
-        # Mapping synchronises the host copy with what the kernel wrote.
-        mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, out, cl.map_flags.READ, 0,
+        event = cl.enqueue_nd_range_kernel(self.runtime.queue, k, global_size, None,
+                                           wait_for=wait_for)
+        mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, buffer, cl.map_flags.READ, 0,
                                           image.shape, image.dtype, wait_for=[event], is_blocking=True)
         mapped.base.release()
+        if out is None:
+            self._target = None  # a fresh array each frame: do not keep it alive
         return image, event

@@ -62,10 +62,14 @@ def test_background_and_general_matrix_match_golden(demo):
                           0.05, 0.95, background=(0.2, 0.3, 0.4, 1.0))
 
 
-def test_skips_change_speed_not_the_image(demo):
+@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8"])
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_skips_change_speed_not_the_image(demo, tf, precision):
+    """Bit for bit: the skips (lazy decoding, run unions, skip links) and the vector paths they
+    route pixels through round exactly as the dense scalar walk does."""
     camera = Camera.orbit(30, 20)
-    images = [Renderer(demo, RGB, skip_runs=runs, skip_opaque=opaque).render(camera, (96, 96))
-              for runs in (True, False) for opaque in (True, False)]
+    images = [Renderer(demo, tf, skip_runs=runs, skip_opaque=opaque, voxel_precision=precision)
+              .render(camera, (96, 96)) for runs in (True, False) for opaque in (True, False)]
     for image in images[1:]:
         np.testing.assert_array_equal(image, images[0])
 

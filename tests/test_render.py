@@ -100,3 +100,41 @@ def test_tiny_volume_and_image(rng):
     reference = golden.render(volume, GRAY, Camera.orbit(20, 10), (1, 1), shading=None)
     np.testing.assert_allclose(image, reference, atol=1e-6)
     assert image[0, 0, 3] > 0
+
+
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+@pytest.mark.parametrize("background", [(0, 0, 0, 0), (0.2, 0.4, 0.6, 0.5)], ids=["clear", "translucent"])
+def test_uint8_output_is_the_float_frame_rounded(demo, tf, background):
+    """dtype="uint8": the warp kernel rounds each premultiplied value itself, within 0.5 LSB."""
+    renderer = Renderer(demo, tf, background=background)
+    camera, size = Camera.orbit(30, 20), (72, 64)
+    exact = renderer.render(camera, size).astype(np.float64)
+    eight = renderer.render(camera, size, dtype="uint8")
+    assert eight.dtype == np.uint8 and eight.shape == (64, 72, 4)
+    error = np.abs(eight.astype(np.float64) - np.clip(exact, 0, 1) * 255.0)
+    assert error.max() <= 0.5 + 1e-3
+    assert eight.max() > 0  # not an empty frame
+    out = np.zeros((64, 72, 4), np.uint8)
+    assert renderer.render(camera, size, out=out, dtype="uint8") is out
+    np.testing.assert_array_equal(out, eight)
+
+
+def test_bad_dtype_and_out_are_refused(demo):
+    renderer = Renderer(demo, GRAY)
+    with pytest.raises(InputError, match="dtype='float64'.*'uint8'"):
+        renderer.render(Camera.orbit(0, 0), (32, 32), dtype="float64")
+    with pytest.raises(InputError, match="uint8 array of shape"):
+        renderer.render(Camera.orbit(0, 0), (32, 32), out=np.zeros((32, 32, 4), np.float32),
+                        dtype="uint8")
+
+
+def test_frame_overhead_is_reported(demo):
+    renderer = Renderer(demo, GRAY)
+    renderer.render(Camera.orbit(30, 20), (64, 48))
+    renderer.render(Camera.orbit(31, 20), (64, 48))
+    t = renderer.timings
+    assert t["tables_ms"] > 0
+    # overhead is what the frame cost beyond the two kernels; host the part no kernel overlaps
+    own = t["frame_ms"] - t["composite_ms"] - t["warp_ms"]  # no preprocessing in a second frame
+    assert own - 0.05 <= t["overhead_ms"] <= own
+    assert 0 < t["host_ms"] <= t["overhead_ms"] + 1e-9

@@ -13,8 +13,11 @@ from shearwarp_cl.warp import Warper, inverse_affine, validate_background
 
 def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0)):
     height, width, channels = intermediate.shape
+    # The intermediate image as the compositing stage leaves it: inside a zero border.
+    padded = np.zeros((height + 2, width + 2, channels), np.float32)
+    padded[1:-1, 1:-1] = intermediate
     buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                       hostbuf=np.ascontiguousarray(intermediate, dtype=np.float32))
+                       hostbuf=padded)
     result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1, event=None)
     image, event = Warper(runtime, channels - 1).warp(result, matrix, size, validate_background(background))
     return image

@@ -1,0 +1,71 @@
+"""The per-frame tables built on the device against their float64 definitions."""
+
+import math
+
+import numpy as np
+import pytest
+
+from shearwarp_cl import Shading
+from shearwarp_cl.shading import Light, shade_table
+from shearwarp_cl.tables import CORRECTION_SIZE, DeviceTables, correction_table
+
+ROTATION = np.array([[0.36, 0.48, -0.8], [-0.8, 0.6, 0.0], [0.48, 0.64, 0.6]])
+#: An anisotropic, non-orthogonal normal_to_eye, as a CT's spacing and a tilted view give.
+SKEWED = ROTATION @ np.diag([0.957, 0.957, 1.5]) + 0.1 * np.eye(3)
+
+SHADINGS = {
+    "default": Shading(),
+    "two-sided": Shading(two_sided=True, normal_bits=10),
+    "two lights, fractional shininess": Shading(
+        shininess=7.5, lights=(Light((-0.4, -0.5, -0.77)), Light((0.6, 0.1, -0.3), 0.5))),
+    "no specular": Shading(specular=0.0, normal_bits=8),
+    "light behind": Shading(lights=(Light((0.0, 0.0, 1.0)),), normal_bits=12),
+}
+
+
+@pytest.mark.parametrize("name", SHADINGS)
+@pytest.mark.parametrize("matrix", [np.eye(3), SKEWED], ids=["identity", "skewed"])
+def test_device_shade_table_matches_the_definition(runtime, name, matrix):
+    shading = SHADINGS[name]
+    tables = DeviceTables(runtime, shading)
+    tables.build(matrix, 1.0).wait()
+    diffuse, specular, _ = tables.read()
+    want_d, want_s = shade_table(shading, matrix)
+    assert diffuse.shape == want_d.shape
+    # float32 arithmetic against float64: a few ulp of the largest term
+    np.testing.assert_allclose(diffuse, want_d, rtol=0, atol=2e-6)
+    np.testing.assert_allclose(specular, want_s, rtol=0, atol=2e-6 * max(1.0, float(want_s.max())))
+    assert diffuse[-1] == np.float32(shading.ambient) and specular[-1] == 0.0
+
+
+@pytest.mark.parametrize("path", [1.0, 1.07, 1.4, math.sqrt(3.0)])
+def test_device_correction_table_matches_the_definition(runtime, path):
+    tables = DeviceTables(runtime, None)
+    tables.build(np.eye(3), path).wait()
+    _, _, correction = tables.read()
+    want = correction_table(path)
+    assert correction.shape == (CORRECTION_SIZE + 1,)
+    np.testing.assert_allclose(correction, want, rtol=3e-7, atol=0)
+    assert correction[0] == np.float32(path) and correction[-1] == 1.0
+
+
+def test_tables_follow_each_frame(runtime):
+    """A second build with another view overwrites the first (nothing cached by mistake)."""
+    shading = Shading()
+    tables = DeviceTables(runtime, shading)
+    tables.build(np.eye(3), 1.0)
+    tables.build(SKEWED, 1.5).wait()
+    diffuse, _, correction = tables.read()
+    np.testing.assert_allclose(diffuse, shade_table(shading, SKEWED)[0], atol=2e-6)
+    np.testing.assert_allclose(correction, correction_table(1.5), rtol=3e-7)
+
+
+def test_interpolated_correction_error_is_below_its_bound():
+    """What the kernel does with the table -- linear interpolation -- errs by < 1e-5 in alpha'."""
+    for path in (1.0, 1.2, math.sqrt(3.0)):
+        ratio = correction_table(path).astype(np.float64)
+        nodes = np.linspace(0.0, 1.0, ratio.size)
+        a = np.linspace(0.0, 1.0, 200001)
+        with np.errstate(divide="ignore"):
+            exact = -np.expm1(path * np.log1p(-a))
+        assert np.abs(a * np.interp(a, nodes, ratio) - exact).max() < 1e-5
