@@ -10,18 +10,18 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
 
 import numpy as np
 
+from .preprocess import DevicePreprocessor
 from .shading import Shading, gradient_magnitude, gradients, quantize_normals
 from .transfer import TransferFunction
 from .errors import InputError
 from .volume import Volume
 
 __all__ = ["ClassifiedVolume", "check_scene", "classify_volume", "validate_thresholds",
-           "VOXEL_PRECISIONS",
-           "validate_precision", "pack_voxels", "stored_voxel_values"]
+           "VOXEL_PRECISIONS", "PACKED_DTYPES",
+           "validate_precision", "pack_voxels", "unpack_voxels", "stored_voxel_values"]
 
 #: Storage of classified voxels on the device, and the kernels' VOXEL_FORMAT code for each.
 #: float16 halves and unorm8 quarters the bytes the compositing kernel streams, at a
@@ -36,8 +36,32 @@ def validate_precision(precision) -> str:
     return precision
 
 
+#: NumPy dtype of one stored component at each precision.
+PACKED_DTYPES = {"float32": np.dtype(np.float32), "float16": np.dtype(np.float16),
+                 "unorm8": np.dtype(np.uint8)}
+
+
+def unpack_voxels(voxels: np.ndarray) -> np.ndarray:
+    """Voxels as float32 values: unorm8 (uint8) read as ``q / 255``, float16 widened, float32
+    and float64 as they are (rounded to float32)."""
+    if voxels.dtype == np.uint8:
+        return voxels.astype(np.float32) * np.float32(1.0 / 255.0)
+    return np.asarray(voxels, dtype=np.float32)
+
+
 def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
-    """Classified voxels ``(..., C + 1)`` in float32 as stored at ``precision``."""
+    """Classified voxels ``(..., C + 1)`` as stored at ``precision``.
+
+    ``voxels`` may be float (float32 or float64) or already packed at some precision (uint8
+    unorm8 or float16, as :func:`shearwarp_cl.rle.encode_axis` hands them out): voxels already
+    at ``precision`` come back as they are (no copy when contiguous), others are read as
+    their values (:func:`unpack_voxels`) and stored again.
+    """
+    target = PACKED_DTYPES[validate_precision(precision)]
+    if voxels.dtype == target:
+        return np.ascontiguousarray(voxels)
+    if voxels.dtype == np.uint8 or voxels.dtype == np.float16:
+        voxels = unpack_voxels(voxels)
     if precision == "float32":
         return np.ascontiguousarray(voxels, dtype=np.float32)
     if precision == "float16":
@@ -47,10 +71,7 @@ def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
 
 def stored_voxel_values(voxels: np.ndarray, precision: str) -> np.ndarray:
     """What a kernel reads back from ``pack_voxels(voxels, precision)``, as float32."""
-    packed = pack_voxels(voxels, precision)
-    if precision == "unorm8":
-        return packed.astype(np.float32) * np.float32(1.0 / 255.0)
-    return packed.astype(np.float32)
+    return unpack_voxels(pack_voxels(voxels, precision))
 
 
 #: The largest early-termination threshold actually applied: float32 opacity approaching 1
@@ -91,9 +112,14 @@ def check_scene(volume, transfer_function, shading) -> None:
         raise InputError(f"shading must be a Shading or None, not {type(shading).__name__}")
 
 
-@dataclass
 class ClassifiedVolume:
     """Classified voxels, indexed ``[z, y, x]`` like the volume.
+
+    Either held as arrays (the NumPy definition, :func:`classify_volume` without a runtime,
+    and resampled volumes), or backed by a :class:`~shearwarp_cl.preprocess.
+    DevicePreprocessor` that keeps only the raw volume on the device: its encodings are then
+    built there straight from the raw voxels (:func:`shearwarp_cl.rle.encode_axis`), and the
+    dense arrays below are computed only if something asks for them.
 
     Attributes
     ----------
@@ -106,22 +132,54 @@ class ClassifiedVolume:
     normal_bits : int or None
     spacing : tuple of float
     timings : dict of str to float
-        Seconds spent on ``gradients``, ``normals`` and ``classification``.
+        Seconds spent: ``gradients``, ``classification`` and ``normals`` on the NumPy path;
+        on the device, ``upload_volume`` (the raw volume and tables), ``gradients`` (the
+        pass that finds the largest gradient, when the normals need it) and ``dense`` (if the
+        dense arrays were asked for).
+    device : DevicePreprocessor or None
     """
 
-    voxels: np.ndarray
-    normals: np.ndarray | None
-    normal_bits: int | None
-    spacing: tuple
-    timings: dict = field(default_factory=dict)
+    def __init__(self, voxels=None, normals=None, normal_bits=None, spacing=(1.0, 1.0, 1.0),
+                 timings=None, *, device=None):
+        if voxels is None and device is None:
+            raise InputError("ClassifiedVolume needs its voxels or a device preprocessor")
+        self._voxels = voxels
+        self._normals = normals
+        self.normal_bits = normal_bits
+        self.spacing = tuple(spacing)
+        self.timings = {} if timings is None else timings
+        self.device = device
+        if device is not None:
+            self._shape, self._channels = tuple(device.shape), device.channels
+        else:
+            self._shape, self._channels = tuple(voxels.shape[:3]), voxels.shape[-1] - 1
+
+    def _materialize(self) -> None:
+        start = time.perf_counter()
+        self._voxels, self._normals = self.device.dense()
+        self.timings["dense"] = time.perf_counter() - start
+
+    @property
+    def voxels(self) -> np.ndarray:
+        if self._voxels is None:
+            self._materialize()
+        return self._voxels
+
+    @property
+    def normals(self) -> np.ndarray | None:
+        if self.normal_bits is None:
+            return None
+        if self._normals is None and self.device is not None:
+            self._materialize()
+        return self._normals
 
     @property
     def channels(self) -> int:
-        return self.voxels.shape[-1] - 1
+        return self._channels
 
     @property
     def shape(self) -> tuple:
-        return self.voxels.shape[:3]
+        return self._shape
 
     @property
     def opacity(self) -> np.ndarray:
@@ -137,10 +195,21 @@ class ClassifiedVolume:
 
 
 def classify_volume(volume: Volume, transfer_function: TransferFunction,
-                    shading: Shading | None = None) -> ClassifiedVolume:
+                    shading: Shading | None = None, *, runtime=None) -> ClassifiedVolume:
     """Classify ``volume`` with ``transfer_function`` and, when ``shading`` is given, quantise
-    its normals. See :class:`ClassifiedVolume` for the result's layout."""
+    its normals. See :class:`ClassifiedVolume` for the result's layout.
+
+    Without ``runtime`` this is the NumPy definition, computed at once (the golden oracle and
+    the tests use it). With a :class:`~shearwarp_cl.device.Runtime` the raw volume goes to
+    that device and the result is computed there, lazily, by the same arithmetic
+    (:mod:`shearwarp_cl.preprocess`).
+    """
     check_scene(volume, transfer_function, shading)
+    bits = None if shading is None else shading.normal_bits
+    if runtime is not None:
+        device = DevicePreprocessor(runtime, volume.data, volume.spacing, transfer_function, bits)
+        return ClassifiedVolume(normal_bits=bits, spacing=volume.spacing,
+                                timings=dict(device.timings), device=device)
     timings = {}
     grads = None
     if shading is not None or transfer_function.needs_gradient:
@@ -168,10 +237,5 @@ def classify_volume(volume: Volume, transfer_function: TransferFunction,
         normals = quantize_normals(grads, shading.normal_bits)
         timings["normals"] = time.perf_counter() - start
     del grads
-    return ClassifiedVolume(
-        voxels=voxels,
-        normals=normals,
-        normal_bits=None if shading is None else shading.normal_bits,
-        spacing=tuple(volume.spacing),
-        timings=timings,
-    )
+    return ClassifiedVolume(voxels=voxels, normals=normals, normal_bits=bits,
+                            spacing=tuple(volume.spacing), timings=timings)

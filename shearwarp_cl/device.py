@@ -172,22 +172,24 @@ class Runtime:
     def description(self) -> str:
         return f"{self.device.name.strip()} ({self.device.platform.name.strip()})"
 
-    def program(self, name: str, **defines):
-        """``kernels/<name>`` built with ``-D KEY=VALUE`` for each define, once per process."""
-        key = (name, tuple(sorted(defines.items())))
+    def program(self, name: str, options=(), **defines):
+        """``kernels/<name>`` built with ``-D KEY=VALUE`` for each define and the extra build
+        ``options`` (a sequence of strings), once per process."""
+        key = (name, tuple(options), tuple(sorted(defines.items())))
         if key not in self._programs:
             cl = _cl()
-            options = [f"-D{k}={int(v) if isinstance(v, (bool, np.bool_)) else v}"
-                       for k, v in sorted(defines.items())]
+            flags = [f"-D{k}={int(v) if isinstance(v, (bool, np.bool_)) else v}"
+                     for k, v in sorted(defines.items())]
+            flags.extend(options)
             # Shared headers (#include "...") sit beside the kernels.
-            options.append(f"-I{kernel_directory()}")
+            flags.append(f"-I{kernel_directory()}")
             with warnings.catch_warnings():
                 # PyOpenCL warns with the full build log when the compiler says anything.
                 warnings.simplefilter("ignore", cl.CompilerWarning)
                 try:
-                    self._programs[key] = cl.Program(self.context, kernel_source(name)).build(options)
+                    self._programs[key] = cl.Program(self.context, kernel_source(name)).build(flags)
                 except cl.RuntimeError as exc:
-                    raise DeviceError(f"building kernels/{name} with {' '.join(options)} failed "
+                    raise DeviceError(f"building kernels/{name} with {' '.join(flags)} failed "
                                       f"on {self.description}: {exc}") from exc
         return self._programs[key]
 
@@ -207,7 +209,7 @@ class Runtime:
         """
         if not self.is_cpu:
             return None
-        return {"composite": (1,), "raycast": (8, 1)}.get(stage)
+        return {"composite": (1,), "raycast": (8, 1), "preprocess": (8,)}.get(stage)
 
     @staticmethod
     def launch_size(global_size, local_size) -> tuple:
@@ -232,12 +234,12 @@ class Runtime:
         parallelism more."""
         return ROWS_PER_ITEM_CPU if self.is_cpu else 1
 
-    def kernel(self, name: str, function: str, **defines):
+    def kernel(self, name: str, function: str, options=(), **defines):
         """The kernel ``function`` of :meth:`program`, one object per process (retrieving a
         kernel creates a new one each time in PyOpenCL)."""
-        key = (name, function, tuple(sorted(defines.items())))
+        key = (name, function, tuple(options), tuple(sorted(defines.items())))
         if key not in self._kernels:
-            self._kernels[key] = getattr(self.program(name, **defines), function)
+            self._kernels[key] = getattr(self.program(name, options, **defines), function)
         return self._kernels[key]
 
     def check_allocation(self, nbytes: int, what: str) -> None:

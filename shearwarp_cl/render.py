@@ -108,9 +108,11 @@ class Renderer:
 
     @property
     def classified(self) -> ClassifiedVolume:
-        """The classified volume, built on first use."""
+        """The classified volume, on this renderer's device (see :func:`classify_volume`):
+        created on first use, its dense arrays computed only if asked for."""
         if self._classified is None:
-            self._classified = classify_volume(self.volume, self.transfer_function, self.shading)
+            self._classified = classify_volume(self.volume, self.transfer_function, self.shading,
+                                               runtime=self.runtime)
             self.preprocessing.update(self._classified.timings)
         return self._classified
 
@@ -128,7 +130,8 @@ class Renderer:
                 classified = upsample_classified(classified, factors)
                 self.preprocessing[f"resample_{'xyz'[axis]}"] = time.perf_counter() - start
             self._fine_grid[axis] = (classified.shape, classified.spacing)
-            encoding = encode_axis(classified, axis, self.min_voxel_opacity)
+            encoding = encode_axis(classified, axis, self.min_voxel_opacity,
+                                   precision=self.voxel_precision)
             self._encodings[axis] = encoding
             self.preprocessing[f"encoding_{'xyz'[axis]}"] = encoding.build_seconds
         return self._encodings[axis]

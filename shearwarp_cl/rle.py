@@ -6,7 +6,11 @@ voxel scanline becomes alternating run lengths -- transparent, non-transparent, 
 packed one after the other. Transparent voxels (opacity at or below ``min_voxel_opacity``) are
 not stored at all: the compositing kernel steps over a whole transparent run at once.
 
-Built with whole-array NumPy operations: no Python loop per scanline or voxel.
+Two implementations of one definition: a classified volume backed by a device (the
+renderer's) is encoded there, straight from the raw voxels, by
+:meth:`shearwarp_cl.preprocess.DevicePreprocessor.encode`; one held as arrays (the NumPy
+definition, resampled volumes) with whole-array NumPy operations, no Python loop per
+scanline or voxel. The tests hold the first to the second.
 """
 
 from __future__ import annotations
@@ -16,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .classify import ClassifiedVolume
+from .classify import ClassifiedVolume, pack_voxels, unpack_voxels, validate_precision
 from .errors import InputError
 from .factor import PERMUTATIONS, permuted_order
 
@@ -39,11 +43,13 @@ class RunLengthVolume:
         Index of each scanline's first run in ``run_lengths``.
     voxel_offsets : ndarray of int32, shape (nk * nj + 1,)
         Index of each scanline's first stored voxel in ``voxels``.
-    voxels : ndarray of float32, shape (n, C + 1)
-        The non-transparent voxels, premultiplied colour then opacity.
+    voxels : ndarray, shape (n, C + 1)
+        The non-transparent voxels, premultiplied colour then opacity, stored at
+        ``precision``: float32, float16, or uint8 (unorm8, value ``q / 255``).
     normals : ndarray of uint16, shape (n,), or None
     min_voxel_opacity : float
     build_seconds : float
+    precision : {"float32", "float16", "unorm8"}
     """
 
     axis: int
@@ -55,6 +61,7 @@ class RunLengthVolume:
     normals: np.ndarray | None
     min_voxel_opacity: float
     build_seconds: float = 0.0
+    precision: str = "float32"
 
     @property
     def channels(self) -> int:
@@ -73,14 +80,15 @@ class RunLengthVolume:
         return int(sum(p.nbytes for p in parts))
 
     def decode(self) -> tuple[np.ndarray, np.ndarray | None]:
-        """Dense ``[k, j, i]`` voxels (and normal codes) with transparent voxels zeroed."""
+        """Dense ``[k, j, i]`` voxels as float32 values (and normal codes) with transparent
+        voxels zeroed."""
         ni, nj, nk = self.counts
         scanlines = nk * nj
         runs_per_line = np.diff(self.run_offsets)
         rank = np.arange(self.run_lengths.size) - np.repeat(self.run_offsets[:-1], runs_per_line)
         stored = np.repeat(rank % 2 == 1, self.run_lengths).reshape(scanlines, ni)
         voxels = np.zeros((scanlines, ni, self.channels + 1), dtype=np.float32)
-        voxels[stored] = self.voxels
+        voxels[stored] = unpack_voxels(self.voxels)
         normals = None
         if self.normals is not None:
             normals = np.zeros((scanlines, ni), dtype=np.uint16)
@@ -89,14 +97,27 @@ class RunLengthVolume:
         return voxels.reshape(nk, nj, ni, -1), normals
 
 
-def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: float) -> RunLengthVolume:
+def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: float,
+                precision: str = "float32") -> RunLengthVolume:
     """Run-length encode ``classified`` for slices perpendicular to ``axis`` (0 = x, 1 = y, 2 = z).
 
-    Voxels whose opacity is at or below ``min_voxel_opacity`` are not stored.
+    Voxels whose opacity is at or below ``min_voxel_opacity`` are not stored; the stored
+    ones are packed at ``precision`` (:func:`shearwarp_cl.classify.pack_voxels`). A classified
+    volume backed by a device is encoded on that device.
     """
     if axis not in PERMUTATIONS:
         raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
+    validate_precision(precision)
     start = time.perf_counter()
+    if classified.device is not None:
+        fields = classified.device.encode(axis, min_voxel_opacity, precision)
+        return RunLengthVolume(axis=axis, **fields, min_voxel_opacity=float(min_voxel_opacity),
+                               build_seconds=time.perf_counter() - start, precision=precision)
+    return _encode_arrays(classified, axis, min_voxel_opacity, precision, start)
+
+
+def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> RunLengthVolume:
+    """The NumPy definition of the encoding, from the dense classified arrays."""
     order = permuted_order(axis)
     voxels = classified.voxels.transpose(order + (3,))
     nk, nj, ni = voxels.shape[:3]
@@ -127,7 +148,7 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     np.cumsum(stored.sum(axis=1), out=voxel_offsets[1:])
 
     flat_stored = stored.reshape(nk, nj, ni)
-    packed = np.ascontiguousarray(voxels[flat_stored])
+    packed = pack_voxels(voxels[flat_stored], precision)
     normals = None
     if classified.normals is not None:
         normals = np.ascontiguousarray(classified.normals.transpose(order)[flat_stored])
@@ -141,4 +162,5 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
         normals=normals,
         min_voxel_opacity=float(min_voxel_opacity),
         build_seconds=time.perf_counter() - start,
+        precision=precision,
     )

@@ -30,7 +30,8 @@ def test_timings_are_reported(demo):
     for key in ("composite_ms", "warp_ms", "host_ms", "frame_ms"):
         assert renderer.timings[key] > 0
     assert renderer.timings["frame_ms"] >= renderer.timings["composite_ms"]
-    assert {"classification", "gradients", "normals", "encoding_z"} <= set(renderer.preprocessing)
+    # classification and normals happen inside the encoding, on the device
+    assert {"upload_volume", "encoding_z", "upload_z"} <= set(renderer.preprocessing)
 
 
 def test_out_receives_the_frame(demo):

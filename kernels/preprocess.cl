@@ -1,0 +1,383 @@
+/* Per-volume preprocessing: gradients, classification, normal codes and run-length encoding.
+ *
+ * The same arithmetic, in the same order and precision, as the NumPy definitions the host
+ * keeps as the reference (shading.gradients, TransferFunction.classify, shading.
+ * quantize_normals, rle.encode_axis), so the codes and voxels agree bit for bit on a device
+ * with correctly rounded float division (CPUs; GPUs are built with
+ * -cl-fp32-correctly-rounded-divide-sqrt):
+ *
+ *   gradient   central differences / (2 h) inside, one-sided / h at the borders, 0 along an
+ *              axis of one voxel (numpy.gradient, edge_order 1, in float32);
+ *   opacity    integer data: the transfer function's float32 tables indexed by the value;
+ *              float data: numpy.interp of the control points in double; times numpy.interp
+ *              of |g| over the gradient-opacity points when there are some (double);
+ *   voxel      premultiplied colour then opacity, float32 (or stored packed: float16 / unorm8);
+ *   normal     n = -g, scaled by `unit` (a power of two of the largest |g|), projected on the
+ *              octahedron, folded, and given the code of the nearest of the four cell centres
+ *              around it ("no normal" where |g|^2 <= thr2 or g = 0).
+ *
+ * Specialised with -D:
+ *   DTYPE      uchar, ushort, short or float: the volume's own type (never widened on the host)
+ *   LUT        1: classify through tables of 2^bits entries (integer data), 0: interpolate
+ *   LUT_BIAS   added to a value to index the tables (32768 for short, else 0)
+ *   CHANNELS   1 (gray) or 3 (RGB)
+ * Everything else (shading, gradient opacity, storage format) is a uniform argument.
+ *
+ * Volume layout: [z][y][x], x fastest. A scanline of principal axis `a` runs along object
+ * axis i = PERMUTATIONS[a][0]; scanline s = k * nj + j (see shearwarp_cl/factor.py).
+ */
+
+#pragma OPENCL FP_CONTRACT OFF
+
+#ifdef cl_khr_fp64
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
+typedef double real_t;
+#else
+typedef float real_t;
+#endif
+
+#define LOAD(d, index) ((float)(d)[index])
+
+/* The volume's geometry, passed by value to every kernel. */
+typedef struct {
+    int n[3];        /* nx, ny, nz */
+    int pad0;
+    long stride[3];  /* 1, nx, nx * ny */
+    float h[3];      /* spacing along x, y, z (mm) */
+    float h2[3];     /* twice the spacing */
+} geometry_t;
+
+/* One gradient component: difference along `axis` at position p (numpy.gradient): central
+ * inside, one-sided at either end, 0 along an axis of one voxel (both neighbours are the
+ * voxel itself). */
+static float difference(__global const DTYPE *data, long index, int p, int axis,
+                        const geometry_t *g)
+{
+    const int last = g->n[axis] - 1;
+    const long s = g->stride[axis];
+    const long lo = p > 0 ? index - s : index;
+    const long hi = p < last ? index + s : index;
+    const float h = (p > 0 && p < last) ? g->h2[axis] : g->h[axis];
+    return (LOAD(data, hi) - LOAD(data, lo)) / h;
+}
+
+static float3 gradient(__global const DTYPE *data, long index, int x, int y, int z,
+                       const geometry_t *g)
+{
+    return (float3)(difference(data, index, x, 0, g), difference(data, index, y, 1, g),
+                    difference(data, index, z, 2, g));
+}
+
+/* numpy.interp(x, xp, fp) for n >= 1 points, with slopes[j] of segment j precomputed. */
+static real_t interp(real_t x, __global const real_t *xp, __global const real_t *fp,
+                     __global const real_t *slopes, int n)
+{
+    if (n == 1)
+        return fp[0];
+    if (x < xp[0])
+        return fp[0];
+    if (x >= xp[n - 1])
+        return fp[n - 1];
+    int j = 0;
+    while (xp[j + 1] <= x)
+        j++;
+    if (xp[j] == x)
+        return fp[j];
+    return slopes[j] * (x - xp[j]) + fp[j];
+}
+
+/* The transfer function: tables (LUT) or control points, optional gradient opacity. */
+typedef struct {
+    __global const float *alpha_table;   /* LUT: float32 entries */
+    __global const float *color_table;   /* LUT: CHANNELS floats an entry */
+    __global const real_t *points;       /* interpolation: x, y, slope arrays, see host */
+    int opacity_count, color_count, gradient_count;  /* point counts; gradient 0 = none */
+} transfer_t;
+
+/* Opacity of the voxel at `index` (and its gradient magnitude factor). */
+static float voxel_alpha(__global const DTYPE *data, long index, const transfer_t *tf,
+                         float3 grad)
+{
+    float alpha;
+#if LUT
+    alpha = tf->alpha_table[(int)data[index] + LUT_BIAS];
+#else
+    const int n = tf->opacity_count;
+    alpha = (float)interp((real_t)data[index], tf->points, tf->points + n, tf->points + 2 * n, n);
+#endif
+    if (tf->gradient_count > 0) {
+        const int base = 3 * (tf->opacity_count + CHANNELS * tf->color_count);
+        const int n = tf->gradient_count;
+        const float m = sqrt((grad.x * grad.x + grad.y * grad.y) + grad.z * grad.z);
+        alpha = (float)((real_t)alpha * interp((real_t)m, tf->points + base,
+                                               tf->points + base + n,
+                                               tf->points + base + 2 * n, n));
+    }
+    return alpha;
+}
+
+#if CHANNELS == 1
+typedef float2 voxel_t;
+#else
+typedef float4 voxel_t;
+#endif
+
+/* Premultiplied colour then opacity. */
+static voxel_t voxel_value(__global const DTYPE *data, long index, const transfer_t *tf,
+                           float alpha)
+{
+#if LUT
+    const int v = (int)data[index] + LUT_BIAS;
+#if CHANNELS == 1
+    return (float2)(tf->color_table[v] * alpha, alpha);
+#else
+    return (float4)(tf->color_table[3 * v] * alpha, tf->color_table[3 * v + 1] * alpha,
+                    tf->color_table[3 * v + 2] * alpha, alpha);
+#endif
+#else
+    const real_t x = (real_t)data[index];
+    const int no = tf->opacity_count, nc = tf->color_count;
+    __global const real_t *c = tf->points + 3 * no;  /* per channel: x, y, slope of nc */
+    float col[CHANNELS];
+    for (int ch = 0; ch < CHANNELS; ch++) {
+        __global const real_t *p = c + 3 * nc * ch;
+        col[ch] = (float)interp(x, p, p + nc, p + 2 * nc, nc);
+    }
+#if CHANNELS == 1
+    return (float2)(col[0] * alpha, alpha);
+#else
+    return (float4)(col[0] * alpha, col[1] * alpha, col[2] * alpha, alpha);
+#endif
+#endif
+}
+
+/* |x| and copysign(a, x) as bit operations (the builtins may become calls in PoCL). */
+static float abs_bits(float x)
+{
+    return as_float(as_uint(x) & 0x7fffffffu);
+}
+
+static float copysign_bits(float a, float x)
+{
+    return as_float((as_uint(a) & 0x7fffffffu) | (as_uint(x) & 0x80000000u));
+}
+
+/* Octahedral code of n = -grad (shading.quantize_normals, precise). `centres` holds the unit
+ * vector of each of the p * p cells; p * p is "no normal". */
+static ushort normal_code(float3 grad, real_t unit, real_t thr2, int p,
+                          __global const float4 *centres)
+{
+    const real_t cx = (real_t)grad.x * unit, cy = (real_t)grad.y * unit,
+                 cz = (real_t)grad.z * unit;
+    const float c0 = (float)cx, c1 = (float)cy, c2 = (float)cz;
+    const float l1 = (abs_bits(c0) + abs_bits(c1)) + abs_bits(c2);
+    if ((cx * cx + cy * cy) + cz * cz <= thr2 || l1 == 0.0f)
+        return (ushort)(p * p);
+    const float s = -1.0f / l1;
+    const float nx = c0 * s, ny = c1 * s, nz = c2 * s;
+    const int lower = nz < 0.0f;
+    const float px = lower ? copysign_bits(1.0f - abs_bits(ny), nx) : nx;
+    const float py = lower ? copysign_bits(1.0f - abs_bits(nx), ny) : ny;
+    const float half_p = 0.5f * (float)p;
+    const float u = (px + 1.0f) * half_p - 0.5f;
+    const float v = (py + 1.0f) * half_p - 0.5f;
+    const float top = (float)(p - 2);
+    const int iu = (int)(u < 0.0f ? 0.0f : (u > top ? top : u));
+    const int iv = (int)(v < 0.0f ? 0.0f : (v > top ? top : v));
+    const int base = iu * p + iv;
+    const float4 t0 = centres[base], t1 = centres[base + 1], t2 = centres[base + p],
+                 t3 = centres[base + p + 1];
+    const float d0 = (t0.x * nx + t0.y * ny) + t0.z * nz;
+    const float d1 = (t1.x * nx + t1.y * ny) + t1.z * nz;
+    const float d2 = (t2.x * nx + t2.y * ny) + t2.z * nz;
+    const float d3 = (t3.x * nx + t3.y * ny) + t3.z * nz;
+    /* the first strictly better candidate wins, in the order base, +1, +p, +p+1 */
+    int code = base;
+    float best = d0;
+    code = d1 > best ? base + 1 : code;
+    best = d1 > best ? d1 : best;
+    code = d2 > best ? base + p : code;
+    best = d2 > best ? d2 : best;
+    code = d3 > best ? base + p + 1 : code;
+    return (ushort)code;
+}
+
+/* ---- kernels ------------------------------------------------------------------------- */
+
+/* Largest |g|^2 (in double where the device has it) of each x row: out[z * ny + y]. */
+__kernel void gradient_max(__global const DTYPE *data, const geometry_t g,
+                           __global real_t *out)
+{
+    const int row = get_global_id(0);
+    if (row >= g.n[1] * g.n[2])
+        return;
+    const int y = row % g.n[1], z = row / g.n[1];
+    const long base = (long)row * g.n[0];
+    real_t best = 0;
+    for (int x = 0; x < g.n[0]; x++) {
+        const float3 d = gradient(data, base + x, x, y, z, &g);
+        const real_t q = ((real_t)d.x * d.x + (real_t)d.y * d.y) + (real_t)d.z * d.z;
+        best = q > best ? q : best;
+    }
+    out[row] = best;
+}
+
+/* Every voxel's classified value (float32) and, when `shaded`, normal code: one x row a
+ * work-item. */
+__kernel void classify_dense(__global const DTYPE *data, const geometry_t g,
+                             __global const float *alpha_table, __global const float *color_table,
+                             __global const real_t *points, int opacity_count, int color_count,
+                             int gradient_count, int shaded, real_t unit, real_t thr2, int p,
+                             __global const float4 *centres,
+                             __global voxel_t *voxels, __global ushort *normals)
+{
+    const int row = get_global_id(0);
+    if (row >= g.n[1] * g.n[2])
+        return;
+    const transfer_t tf = {alpha_table, color_table, points, opacity_count, color_count,
+                           gradient_count};
+    const int y = row % g.n[1], z = row / g.n[1];
+    const long base = (long)row * g.n[0];
+    const int need_gradient = shaded || gradient_count > 0;
+    for (int x = 0; x < g.n[0]; x++) {
+        const long index = base + x;
+        const float3 d = need_gradient ? gradient(data, index, x, y, z, &g) : (float3)(0.0f);
+        const float alpha = voxel_alpha(data, index, &tf, d);
+        voxels[index] = voxel_value(data, index, &tf, alpha);
+        if (shaded)
+            normals[index] = normal_code(d, unit, thr2, p, centres);
+    }
+}
+
+/* The scanlines of a principal axis: object axes (ai, aj, ak) = PERMUTATIONS[axis] become
+ * (i, j, k); scanline s = k * nj + j runs along i. Work-item (gid0, gid1) is (j, k), or (k, j)
+ * when `swap`, so that neighbouring work-items read neighbouring voxels in memory. */
+typedef struct {
+    int ai, aj, ak;
+    int ni, nj, nk;
+    int swap;
+} scan_t;
+
+/* Scanline index s of this work-item, its first voxel, and its first voxel's (x, y, z);
+ * -1 when the work-item is padding. */
+static int scanline(const scan_t *sc, const geometry_t *g, long *index, int *pos)
+{
+    const int a = get_global_id(0), b = get_global_id(1);
+    const int j = sc->swap ? b : a, k = sc->swap ? a : b;
+    if (j >= sc->nj || k >= sc->nk)
+        return -1;
+    pos[0] = pos[1] = pos[2] = 0;
+    pos[sc->aj] = j;
+    pos[sc->ak] = k;
+    *index = j * g->stride[sc->aj] + k * g->stride[sc->ak];
+    return k * sc->nj + j;
+}
+
+/* Per scanline: (stored voxels, runs, first stored i, last stored i) of the encoding with
+ * threshold min_opacity; (0, 1, ni, -1) for a scanline with nothing stored. */
+__kernel void count_runs(__global const DTYPE *data, const geometry_t g, const scan_t sc,
+                         __global const float *alpha_table, __global const float *color_table,
+                         __global const real_t *points, int opacity_count, int color_count,
+                         int gradient_count, float min_opacity, __global int4 *counts)
+{
+    int pos[3];
+    long index;
+    const int s = scanline(&sc, &g, &index, pos);
+    if (s < 0)
+        return;
+    const transfer_t tf = {alpha_table, color_table, points, opacity_count, color_count,
+                           gradient_count};
+    const long step = g.stride[sc.ai];
+    const int ni = sc.ni;
+    int stored = 0, runs = 1, previous = 0, first = ni, last = -1;
+    for (int i = 0; i < ni; i++, index += step) {
+        float3 d = (float3)(0.0f);
+        if (gradient_count > 0) {
+            pos[sc.ai] = i;
+            d = gradient(data, index, pos[0], pos[1], pos[2], &g);
+        }
+        const int keep = voxel_alpha(data, index, &tf, d) > min_opacity;
+        runs += keep != previous;
+        previous = keep;
+        stored += keep;
+        first = (keep && first == ni) ? i : first;
+        last = keep ? i : last;
+    }
+    runs += previous;  /* the closing (empty) transparent run */
+    counts[s] = (int4)(stored, runs, first, last);
+}
+
+/* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
+ * 2 unorm8) and, when `shaded`, their normal codes, at the offsets the counts implied. Only
+ * the stretch between the first and the last stored voxel is classified again. */
+__kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const scan_t sc,
+                          __global const float *alpha_table, __global const float *color_table,
+                          __global const real_t *points, int opacity_count, int color_count,
+                          int gradient_count, float min_opacity,
+                          int shaded, real_t unit, real_t thr2, int p,
+                          __global const float4 *centres, __global const int4 *counts,
+                          __global const int *run_offsets, __global const int *voxel_offsets,
+                          int format, __global ushort *run_lengths,
+                          __global uchar *voxels, __global ushort *normals)
+{
+    int pos[3];
+    long index;
+    const int s = scanline(&sc, &g, &index, pos);
+    if (s < 0)
+        return;
+    const transfer_t tf = {alpha_table, color_table, points, opacity_count, color_count,
+                           gradient_count};
+    const int4 count = counts[s];
+    int run = run_offsets[s], out = voxel_offsets[s];
+    if (count.x == 0) {
+        run_lengths[run] = (ushort)sc.ni;
+        return;
+    }
+    run_lengths[run++] = (ushort)count.z;  /* leading transparent run, maybe empty */
+    const long step = g.stride[sc.ai];
+    index += count.z * step;
+    int previous = 1, length = 0;
+    for (int i = count.z; i <= count.w; i++, index += step) {
+        pos[sc.ai] = i;
+        float3 d = (float3)(0.0f);
+        if (gradient_count > 0)
+            d = gradient(data, index, pos[0], pos[1], pos[2], &g);
+        const float alpha = voxel_alpha(data, index, &tf, d);
+        const int keep = alpha > min_opacity;
+        if (keep != previous) {
+            run_lengths[run++] = (ushort)length;
+            length = 0;
+            previous = keep;
+        }
+        length++;
+        if (!keep)
+            continue;
+        const voxel_t v = voxel_value(data, index, &tf, alpha);
+        if (format == 0) {
+            ((__global voxel_t *)voxels)[out] = v;
+        } else if (format == 1) {
+#if CHANNELS == 1
+            vstore_half2_rte(v, out, (__global half *)voxels);
+#else
+            vstore_half4_rte(v, out, (__global half *)voxels);
+#endif
+        } else {
+            /* numpy: rint(clip(v, 0, 1) * 255) */
+            voxel_t c = v < (voxel_t)(0.0f) ? (voxel_t)(0.0f) : v;
+            c = c > (voxel_t)(1.0f) ? (voxel_t)(1.0f) : c;
+#if CHANNELS == 1
+            vstore2(convert_uchar2(rint(c * 255.0f)), out, voxels);
+#else
+            vstore4(convert_uchar4(rint(c * 255.0f)), out, voxels);
+#endif
+        }
+        if (shaded) {
+            if (gradient_count == 0)
+                d = gradient(data, index, pos[0], pos[1], pos[2], &g);
+            normals[out] = normal_code(d, unit, thr2, p, centres);
+        }
+        out++;
+    }
+    run_lengths[run++] = (ushort)length;          /* the last stored run */
+    run_lengths[run] = (ushort)(sc.ni - 1 - count.w);  /* trailing transparent, maybe empty */
+}

@@ -1,0 +1,269 @@
+"""Per-volume preprocessing on the OpenCL device: classification, normal codes, encodings.
+
+:class:`DevicePreprocessor` runs ``kernels/preprocess.cl`` over the raw volume, kept on the
+device in its own dtype: nothing the size of the volume is ever widened to float on the host.
+
+* :meth:`~DevicePreprocessor.encode` builds one principal axis's run-length encoding straight
+  from the raw voxels in two passes of one work-item per voxel scanline: ``count_runs``
+  classifies each voxel and counts the stored voxels and runs of its scanline; the host turns
+  the counts into offsets (a prefix sum over scanlines); ``encode_runs`` classifies again and
+  writes the runs, the stored voxels (already at their storage precision) and, for stored
+  voxels only, their gradients and normal codes. No dense classified volume, gradient field or
+  normal array exists at any point.
+* :meth:`~DevicePreprocessor.dense` gives the whole classified volume (float32) and normal
+  codes, for the consumers that want them dense (the reference ray caster, resampling).
+
+The arithmetic is that of the NumPy definitions (:func:`shearwarp_cl.shading.gradients`,
+:meth:`~shearwarp_cl.transfer.TransferFunction.classify`,
+:func:`shearwarp_cl.shading.quantize_normals`, :func:`shearwarp_cl.rle.encode_axis`), in the
+same order and precision, and the tests hold the kernels to them voxel for voxel.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .factor import PERMUTATIONS
+from .shading import _NO_NORMAL_REL, _normal_components, no_normal_code
+from .transfer import TransferFunction
+
+__all__ = ["DevicePreprocessor", "PACKED_FORMATS"]
+
+#: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
+PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
+
+_CL_TYPES = {np.dtype(np.uint8): ("uchar", 0), np.dtype(np.uint16): ("ushort", 0),
+             np.dtype(np.int16): ("short", 32768), np.dtype(np.float32): ("float", None)}
+
+_GEOMETRY = np.dtype({"names": ["n", "pad0", "stride", "h", "h2"],
+                      "formats": [(np.int32, 3), np.int32, (np.int64, 3), (np.float32, 3),
+                                  (np.float32, 3)],
+                      "offsets": [0, 12, 16, 40, 52], "itemsize": 64})
+_SCAN = np.dtype([("ai", np.int32), ("aj", np.int32), ("ak", np.int32),
+                  ("ni", np.int32), ("nj", np.int32), ("nk", np.int32), ("swap", np.int32)])
+
+
+def _points(xp, fp):
+    """np.interp's control points and their segment slopes, as one float64 block."""
+    xp = np.asarray(xp, np.float64)
+    fp = np.asarray(fp, np.float64)
+    slopes = np.zeros(len(xp))
+    if len(xp) > 1:
+        slopes[:-1] = (fp[1:] - fp[:-1]) / (xp[1:] - xp[:-1])
+    return np.concatenate([xp, fp, slopes])
+
+
+class DevicePreprocessor:
+    """The raw volume on one device with what classifying it needs.
+
+    Parameters
+    ----------
+    runtime : shearwarp_cl.device.Runtime
+    data : ndarray, (nz, ny, nx), uint8, uint16, int16 or float32
+        The raw volume in its own dtype (a :class:`~shearwarp_cl.volume.Volume`'s data).
+    spacing : (dz, dy, dx) in mm
+    transfer_function : TransferFunction
+    normal_bits : int or None
+        Bits of the normal codes; None: unshaded, no normals.
+
+    Attributes
+    ----------
+    timings : dict of str to float
+        Seconds of the one-off steps: ``upload_volume`` (the raw volume and the tables) and
+        ``gradients`` (the pass finding the largest gradient, which scales the normals; shaded
+        volumes only).
+    """
+
+    def __init__(self, runtime, data: np.ndarray, spacing, transfer_function: TransferFunction,
+                 normal_bits: int | None):
+        import pyopencl as cl
+
+        self._cl = cl
+        self.runtime = runtime
+        self.shape = data.shape
+        self.channels = transfer_function.channels
+        self.normal_bits = normal_bits
+        self.timings: dict[str, float] = {}
+        cl_type, bias = _CL_TYPES[np.dtype(data.dtype)]
+        self._fp64 = bool(runtime.device.double_fp_config)
+        self._real = np.float64 if self._fp64 else np.float32
+        options = ()
+        if not runtime.is_cpu:
+            options = ("-cl-fp32-correctly-rounded-divide-sqrt",)
+        defines = dict(DTYPE=cl_type, LUT=int(bias is not None), LUT_BIAS=bias or 0,
+                       CHANNELS=self.channels)
+        self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
+                         for name in ("gradient_max", "classify_dense", "count_runs",
+                                      "encode_runs")}
+
+        start = time.perf_counter()
+        self._data = runtime.upload(data, "the volume")
+        nz, ny, nx = data.shape
+        dz, dy, dx = (float(s) for s in spacing)
+        self._geometry = np.zeros((), _GEOMETRY)
+        self._geometry["n"] = (nx, ny, nz)
+        self._geometry["stride"] = (1, nx, nx * ny)
+        self._geometry["h"] = np.array((dx, dy, dz), np.float32)
+        # numpy.gradient divides by 2. * h computed in double, then rounded to float32.
+        self._geometry["h2"] = np.array((2.0 * dx, 2.0 * dy, 2.0 * dz), np.float32)
+
+        tf = transfer_function
+        if bias is not None:
+            alpha_table = tf.opacity_table(data.dtype)
+            color_table = tf.color_table(data.dtype)
+        else:
+            alpha_table = color_table = np.zeros(1, np.float32)
+        opacity_x, opacity_y = zip(*tf.opacity_points)
+        color_x = [v for v, _ in tf.color_points]
+        colors = np.array([c for _, c in tf.color_points], np.float64)
+        blocks = [_points(opacity_x, opacity_y)]
+        for ch in range(self.channels):
+            blocks.append(_points(color_x, colors[:, ch]))
+        self._counts = [np.int32(len(opacity_x)), np.int32(len(color_x)), np.int32(0)]
+        if tf.needs_gradient:
+            gx, gy = zip(*tf.gradient_opacity_points)
+            blocks.append(_points(gx, gy))
+            self._counts[2] = np.int32(len(gx))
+        self._tables = [runtime.upload(alpha_table, "the opacity table"),
+                        runtime.upload(color_table, "the colour table"),
+                        runtime.upload(np.concatenate(blocks).astype(self._real),
+                                       "the transfer function's points")]
+        self.timings["upload_volume"] = time.perf_counter() - start
+
+        self._shading_args = [np.int32(0), self._real(1.0), self._real(-1.0), np.int32(2),
+                              runtime.upload(np.zeros(4, np.float32), "the normal table")]
+        if normal_bits is not None:
+            start = time.perf_counter()
+            unit, thr2 = self._normal_scale()
+            p = 1 << (normal_bits // 2)
+            centres = np.zeros((p * p, 4), np.float32)
+            centres[:, :3] = np.stack(_normal_components(normal_bits), axis=1)[:-1]
+            self._shading_args = [np.int32(1), self._real(unit), self._real(thr2), np.int32(p),
+                                  runtime.upload(centres, "the normal table")]
+            self.timings["gradients"] = time.perf_counter() - start
+
+    def _rows(self):
+        nz, ny, _ = self.shape
+        return nz * ny
+
+    def _launch(self, kernel, count, *args):
+        local = self.runtime.local_size("preprocess")
+        return kernel(self.runtime.queue, self.runtime.launch_size((count,), local), local, *args)
+
+    def _launch_scanlines(self, kernel, grid, *args):
+        local = self.runtime.local_size("preprocess")
+        local = None if local is None else local + (1,)
+        return kernel(self.runtime.queue, self.runtime.launch_size(grid, local), local, *args)
+
+    def _normal_scale(self):
+        """``unit`` and ``(1e-6 * max|g| * unit)**2`` of :func:`~shearwarp_cl.shading.
+        quantize_normals`, from the largest gradient of the volume."""
+        cl = self._cl
+        rows = self._rows()
+        out = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY,
+                        rows * np.dtype(self._real).itemsize)
+        kernel = self._kernels["gradient_max"]
+        self._launch(kernel, rows, self._data, self._geometry, out)
+        row_max = np.empty(rows, self._real)
+        cl.enqueue_copy(self.runtime.queue, row_max, out)
+        gmax = float(np.sqrt(np.float64(row_max.max())))
+        if not np.isfinite(gmax):
+            gmax = float(np.finfo(np.float64).max)
+        unit = 2.0 ** -np.floor(np.log2(gmax)) if gmax > 0 else 1.0
+        thresh = _NO_NORMAL_REL * gmax
+        return unit, (thresh * unit) ** 2
+
+    def _table_args(self):
+        return [*self._tables, *self._counts]
+
+    def dense(self) -> tuple[np.ndarray, np.ndarray | None]:
+        """The classified volume: float32 ``(nz, ny, nx, C + 1)`` voxels and uint16 normal
+        codes ``(nz, ny, nx)`` (None when unshaded), as :func:`~shearwarp_cl.classify.
+        classify_volume` defines them."""
+        cl = self._cl
+        nz, ny, nx = self.shape
+        voxels = np.empty(self.shape + (self.channels + 1,), np.float32)
+        shaded = self.normal_bits is not None
+        normals = np.empty(self.shape, np.uint16) if shaded else None
+        self.runtime.check_allocation(voxels.nbytes, "the classified volume")
+        voxel_buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY, voxels.nbytes)
+        normal_buf = cl.Buffer(self.runtime.context, cl.mem_flags.WRITE_ONLY,
+                               normals.nbytes if shaded else 2)
+        self._launch(self._kernels["classify_dense"], self._rows(), self._data, self._geometry,
+                     *self._table_args(), *self._shading_args, voxel_buf, normal_buf)
+        cl.enqueue_copy(self.runtime.queue, voxels, voxel_buf)
+        if shaded:
+            cl.enqueue_copy(self.runtime.queue, normals, normal_buf)
+        return voxels, normals
+
+    def encode(self, axis: int, min_voxel_opacity: float, precision: str = "float32") -> dict:
+        """The run-length encoding of principal ``axis`` (0 = x, 1 = y, 2 = z).
+
+        Returns a dict with the fields of :class:`~shearwarp_cl.rle.RunLengthVolume`:
+        ``counts`` ``(ni, nj, nk)``, ``run_lengths`` (uint16), ``run_offsets`` and
+        ``voxel_offsets`` (int32, one per scanline and one past), ``voxels`` ``(n, C + 1)`` at
+        ``precision`` (see :data:`PACKED_FORMATS`) and ``normals`` (uint16 ``(n,)`` or None).
+        """
+        cl = self._cl
+        queue = self.runtime.queue
+        nz, ny, nx = self.shape
+        size_xyz = (nx, ny, nz)
+        ai, aj, ak = PERMUTATIONS[axis]
+        ni, nj, nk = size_xyz[ai], size_xyz[aj], size_xyz[ak]
+        scanlines = nj * nk
+        # Neighbouring work-items take neighbouring scanlines along whichever of j, k has
+        # the smaller stride in memory (x if it is one of them).
+        swap = int(ak < aj)
+        scan = np.array((ai, aj, ak, ni, nj, nk, swap), _SCAN)
+        grid = (nk, nj) if swap else (nj, nk)
+        threshold = np.float32(min_voxel_opacity)
+
+        counts_buf = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, scanlines * 16)
+        self._launch_scanlines(self._kernels["count_runs"], grid, self._data, self._geometry,
+                               scan, *self._table_args(), threshold, counts_buf)
+        counts = np.empty((scanlines, 4), np.int32)
+        cl.enqueue_copy(queue, counts, counts_buf)
+        voxel_offsets = np.zeros(scanlines + 1, np.int64)
+        np.cumsum(counts[:, 0], out=voxel_offsets[1:])
+        run_offsets = np.zeros(scanlines + 1, np.int64)
+        np.cumsum(counts[:, 1], out=run_offsets[1:])
+        del counts
+        total_voxels, total_runs = int(voxel_offsets[-1]), int(run_offsets[-1])
+        if max(total_voxels, total_runs) >= 2**31:
+            from .errors import DeviceError
+            raise DeviceError(f"the encoding of axis {'xyz'[axis]} would hold {total_voxels} "
+                              "voxels, more than 32-bit offsets address; raise "
+                              "min_voxel_opacity or crop the volume")
+        run_offsets = run_offsets.astype(np.int32)
+        voxel_offsets = voxel_offsets.astype(np.int32)
+
+        fmt, component = PACKED_FORMATS[precision]
+        shaded = self.normal_bits is not None
+        voxels = np.empty((total_voxels, self.channels + 1), component)
+        normals = np.empty(total_voxels, np.uint16) if shaded else None
+        run_lengths = np.empty(total_runs, np.uint16)
+        self.runtime.check_allocation(voxels.nbytes, "the classified voxels")
+        flags = cl.mem_flags
+        ctx = self.runtime.context
+        offsets = [self.runtime.upload(run_offsets, "the run offsets"),
+                   self.runtime.upload(voxel_offsets, "the voxel offsets")]
+        outputs = [cl.Buffer(ctx, flags.WRITE_ONLY, max(1, run_lengths.nbytes)),
+                   cl.Buffer(ctx, flags.WRITE_ONLY, max(1, voxels.nbytes)),
+                   cl.Buffer(ctx, flags.WRITE_ONLY, max(2, normals.nbytes if shaded else 2))]
+        self._launch_scanlines(self._kernels["encode_runs"], grid, self._data, self._geometry,
+                               scan, *self._table_args(), threshold, *self._shading_args,
+                               counts_buf, *offsets, np.int32(fmt), *outputs)
+        for host, buf in ((run_lengths, outputs[0]), (voxels, outputs[1]), (normals, outputs[2])):
+            if host is not None and host.size:
+                cl.enqueue_copy(queue, host, buf)
+        for buf in [counts_buf, *offsets, *outputs]:
+            buf.release()
+        return {"counts": (ni, nj, nk), "run_lengths": run_lengths, "run_offsets": run_offsets,
+                "voxel_offsets": voxel_offsets, "voxels": voxels, "normals": normals}
+
+    def release(self) -> None:
+        """Free the device copy of the volume and tables."""
+        for buf in [self._data, *self._tables, self._shading_args[-1]]:
+            buf.release()
