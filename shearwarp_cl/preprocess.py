@@ -55,6 +55,38 @@ def _points(xp, fp):
     return np.concatenate([xp, fp, slopes])
 
 
+def _integer_normal_scale(data: np.ndarray, spacing) -> tuple[float, float] | None:
+    """``(unit, thr2)`` for :func:`normal_code` without a pass over the gradients, where the
+    data's type and spacing make the largest gradient irrelevant; else None.
+
+    The largest gradient enters the normal codes twice (:func:`~shearwarp_cl.shading.
+    quantize_normals`): as the power of two ``unit`` that scales every gradient, which leaves
+    the codes as they are unless a scaled gradient overflows or becomes subnormal, and as the
+    "no normal" threshold ``1e-6 * max|g|``. For integer data a gradient component that is not
+    0 is at least ``1 / (2 h)`` (a difference of one over twice the spacing), while
+    ``max|g| <= R * sqrt(sum 1 / h**2)`` for a value range ``R`` (one-sided differences of
+    the whole range). When that bound puts the threshold below half the smallest nonzero
+    gradient, the threshold holds back only ``g = 0``, which the codes mark anyway; then
+    ``unit = 1`` and a threshold of 0 give the same codes.
+    """
+    if data.dtype.kind not in "ui":
+        return None
+    h = np.array([s for s, n in zip(spacing, data.shape) if n > 1], np.float64)
+    if h.size == 0:
+        return 1.0, 0.0
+    smallest = 1.0 / (2.0 * h.max())
+    per_unit_range = float(np.sqrt(np.sum(1.0 / h**2)))
+
+    def holds(value_range):
+        return _NO_NORMAL_REL * value_range * per_unit_range < 0.5 * smallest
+
+    info = np.iinfo(data.dtype)
+    # The type's range first (no pass over the data), then the data's own.
+    if holds(float(info.max) - float(info.min)) or holds(float(data.max()) - float(data.min())):
+        return 1.0, 0.0
+    return None
+
+
 class DevicePreprocessor:
     """The raw volume on one device with what classifying it needs.
 
@@ -136,13 +168,15 @@ class DevicePreprocessor:
                               runtime.upload(np.zeros(4, np.float32), "the normal table")]
         if normal_bits is not None:
             start = time.perf_counter()
-            unit, thr2 = self._normal_scale()
+            scale = _integer_normal_scale(data, (dz, dy, dx))
+            unit, thr2 = scale if scale is not None else self._normal_scale()
             p = 1 << (normal_bits // 2)
             centres = np.zeros((p * p, 4), np.float32)
             centres[:, :3] = np.stack(_normal_components(normal_bits), axis=1)[:-1]
             self._shading_args = [np.int32(1), self._real(unit), self._real(thr2), np.int32(p),
                                   runtime.upload(centres, "the normal table")]
-            self.timings["gradients"] = time.perf_counter() - start
+            if scale is None:
+                self.timings["gradients"] = time.perf_counter() - start
 
     def _rows(self):
         nz, ny, _ = self.shape

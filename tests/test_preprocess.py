@@ -1,0 +1,147 @@
+"""The device preprocessing (kernels/preprocess.cl) against the NumPy definitions it replaces:
+classification, normal codes and run-length encodings agree voxel for voxel and bit for bit."""
+
+import numpy as np
+import pytest
+
+from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume
+from shearwarp_cl.classify import classify_volume, pack_voxels, stored_voxel_values
+from shearwarp_cl.preprocess import DevicePreprocessor, _integer_normal_scale
+from shearwarp_cl.rle import encode_axis
+from shearwarp_cl.shading import no_normal_code
+
+SPACING = (1.5, 0.8, 1.1)
+
+
+def random_volume(rng, dtype, shape=(9, 11, 13), spacing=SPACING):
+    """Smooth-ish random data with flat stretches (zero gradients, empty scanlines)."""
+    walk = rng.normal(size=shape).cumsum(axis=2) * 20.0 + rng.normal(size=shape)
+    walk[:, :, :3] = walk.min()  # constant, transparent stretch
+    walk[2] = walk.min()  # an empty slice
+    if np.dtype(dtype).kind in "ui":
+        info = np.iinfo(dtype)
+        walk = np.clip(np.rint(walk - walk.min() + info.min + 1), info.min, info.max)
+    return Volume(walk.astype(dtype), spacing=spacing)
+
+
+def transfer_functions(volume):
+    lo, hi = np.percentile(volume.data, [40, 90]).tolist()
+    if hi <= lo:
+        hi = lo + 1
+    gray = TransferFunction([(lo, 0.0), (hi, 0.8)], color=[(lo, 0.4), (hi, 1.0)])
+    rgb = TransferFunction([(lo, 0.0), (0.5 * (lo + hi), 0.3), (hi, 0.9)],
+                           color=[(lo, (1.0, 0.2, 0.0)), (hi, (0.1, 0.6, 1.0))],
+                           gradient_opacity=[(0.0, 0.1), (15.0, 1.0)])
+    return {"gray": gray, "rgb+gradient": rgb}
+
+
+DTYPES = [np.uint8, np.uint16, np.int16, np.float32]
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("tf_name", ["gray", "rgb+gradient"])
+@pytest.mark.parametrize("shading", [None, Shading(normal_bits=10), Shading()])
+def test_dense_classification_matches_numpy(runtime, rng, dtype, tf_name, shading):
+    volume = random_volume(rng, dtype)
+    tf = transfer_functions(volume)[tf_name]
+    expected = classify_volume(volume, tf, shading)
+    got = classify_volume(volume, tf, shading, runtime=runtime)
+    assert got.device is not None and got.shape == volume.shape
+    assert got.channels == expected.channels
+    np.testing.assert_array_equal(got.voxels, expected.voxels)
+    if shading is None:
+        assert got.normals is None
+    else:
+        assert np.any(expected.normals == no_normal_code(shading.normal_bits))  # flat parts
+        np.testing.assert_array_equal(got.normals, expected.normals)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("tf_name", ["gray", "rgb+gradient"])
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8"])
+def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
+    volume = random_volume(rng, dtype)
+    tf = transfer_functions(volume)[tf_name]
+    reference = classify_volume(volume, tf, Shading())
+    device = classify_volume(volume, tf, Shading(), runtime=runtime)
+    for threshold in (0.0, 0.05, 0.5):
+        expected = encode_axis(reference, axis, threshold, precision)
+        got = encode_axis(device, axis, threshold, precision)
+        assert got.counts == expected.counts and got.precision == precision
+        for name in ("run_lengths", "run_offsets", "voxel_offsets", "voxels", "normals"):
+            a, b = getattr(got, name), getattr(expected, name)
+            assert a.dtype == b.dtype, name
+            np.testing.assert_array_equal(a, b, err_msg=name)
+    # the renderer's path built no dense classified volume
+    assert device._voxels is None and device._normals is None
+
+
+def test_encoding_of_a_transparent_volume_and_of_single_voxel_axes(runtime):
+    tf = TransferFunction([(10, 0.0), (20, 1.0)])
+    empty = classify_volume(Volume(np.zeros((3, 4, 5), np.uint8)), tf, Shading(), runtime=runtime)
+    encoding = encode_axis(empty, 0, 0.05)
+    assert encoding.voxel_count == 0 and encoding.normals.size == 0
+    np.testing.assert_array_equal(encoding.run_lengths, np.full(3 * 5, 4))
+    thin = Volume(np.array([[[0, 30, 30, 0, 25]]], np.uint8), spacing=(2.0, 1.0, 0.5))
+    for axis in (0, 1, 2):
+        expected = encode_axis(classify_volume(thin, tf, Shading()), axis, 0.05)
+        got = encode_axis(classify_volume(thin, tf, Shading(), runtime=runtime), axis, 0.05)
+        for name in ("run_lengths", "run_offsets", "voxel_offsets", "voxels", "normals"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+
+
+def test_normal_threshold_when_the_largest_gradient_matters(runtime):
+    """Float data whose gradients span more than 1e-6 of the largest, and 16-bit data too
+    anisotropic for the integer shortcut: both need the pass over the gradients."""
+    z, y, x = np.mgrid[0:6, 0:7, 0:8].astype(np.float32)
+    tf_float = TransferFunction([(-1.0, 0.0), (1.0, 1.0)])
+    data = (1e-9 * x + 1e-3 * np.sin(y) * z).astype(np.float32)
+    data[3, 3, 3] = 1e4  # the largest gradient, 1e7 times the ramp's
+    volume = Volume(data, spacing=(1.0, 1.0, 1.0))
+    expected = classify_volume(volume, tf_float, Shading())
+    codes = expected.normals
+    none = no_normal_code(14)
+    assert np.any(codes == none) and np.any(codes != none)
+    got = classify_volume(volume, tf_float, Shading(), runtime=runtime)
+    assert "gradients" in got.timings
+    np.testing.assert_array_equal(got.normals, codes)
+
+    wide = np.zeros((6, 7, 8), np.uint16)
+    wide[..., 4:] = 1
+    wide[3, 3, 3] = 65535
+    volume = Volume(wide, spacing=(40.0, 1.0, 1.0))
+    assert _integer_normal_scale(volume.data, volume.spacing) is None
+    tf = TransferFunction([(0, 0.0), (1, 1.0)])
+    got = classify_volume(volume, tf, Shading(), runtime=runtime)
+    assert "gradients" in got.timings
+    np.testing.assert_array_equal(got.normals, classify_volume(volume, tf, Shading()).normals)
+
+
+def test_integer_shortcut_applies_to_ordinary_volumes():
+    assert _integer_normal_scale(np.zeros((4, 4, 4), np.uint8), (1.0, 1.0, 1.0)) == (1.0, 0.0)
+    ct = np.array([-1024, 3000], np.int16).reshape(1, 1, 2).repeat(4, axis=0)
+    assert _integer_normal_scale(ct, (1.5, 0.96, 0.96)) == (1.0, 0.0)
+    assert _integer_normal_scale(np.zeros((4, 4, 4), np.float32), (1.0, 1.0, 1.0)) is None
+
+
+def test_renderer_builds_only_the_encoding(demo):
+    renderer = Renderer(demo, TransferFunction([(300, 0.0), (1000, 0.9)]), shading=Shading(),
+                        voxel_precision="unorm8")
+    renderer.render(Camera.orbit(30, 20), (48, 48))
+    classified = renderer.classified
+    assert classified._voxels is None and classified._normals is None
+    encoding = renderer.encoding(2)
+    assert encoding.voxels.dtype == np.uint8 and encoding.precision == "unorm8"
+
+
+def test_pack_voxels_takes_packed_voxels_as_they_are(rng):
+    values = rng.random((50, 2)).astype(np.float32)
+    for precision in ("float32", "float16", "unorm8"):
+        packed = pack_voxels(values, precision)
+        assert pack_voxels(packed, precision) is packed  # a no-op, no copy
+        # packed at one precision, asked for another: read as values and stored again
+        np.testing.assert_array_equal(pack_voxels(packed, "float32"),
+                                      stored_voxel_values(values, precision))
+    np.testing.assert_array_equal(pack_voxels(pack_voxels(values, "unorm8"), "float16"),
+                                  stored_voxel_values(values, "unorm8").astype(np.float16))
