@@ -133,9 +133,10 @@ class ClassifiedVolume:
     spacing : tuple of float
     timings : dict of str to float
         Seconds spent: ``gradients``, ``classification`` and ``normals`` on the NumPy path;
-        on the device, ``upload_volume`` (the raw volume and tables), ``gradients`` (the
-        pass that finds the largest gradient, when the normals need it) and ``dense`` (if the
-        dense arrays were asked for).
+        on the device, ``build_preprocess``, ``upload_volume`` and ``gradients`` (see
+        :class:`~shearwarp_cl.preprocess.DevicePreprocessor`), and ``dense`` if the dense
+        arrays were asked for. There classification and normals are part of each encoding's
+        time (:attr:`shearwarp_cl.rle.RunLengthVolume.build_seconds`).
     device : DevicePreprocessor or None
     """
 

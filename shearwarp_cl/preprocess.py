@@ -103,9 +103,11 @@ class DevicePreprocessor:
     Attributes
     ----------
     timings : dict of str to float
-        Seconds of the one-off steps: ``upload_volume`` (the raw volume and the tables) and
-        ``gradients`` (the pass finding the largest gradient, which scales the normals; shaded
-        volumes only).
+        Seconds of the one-off steps: ``build_preprocess`` (building the program, from the
+        caches when warm; PoCL finishes it at the first launch, inside the first encoding),
+        ``upload_volume`` (the raw volume and the tables) and ``gradients`` (the pass finding
+        the largest gradient, which scales the normals: shaded float volumes, and integer
+        ones whose range and spacing need it, see :func:`_integer_normal_scale`).
     """
 
     def __init__(self, runtime, data: np.ndarray, spacing, transfer_function: TransferFunction,
@@ -126,9 +128,11 @@ class DevicePreprocessor:
             options = ("-cl-fp32-correctly-rounded-divide-sqrt",)
         defines = dict(DTYPE=cl_type, LUT=int(bias is not None), LUT_BIAS=bias or 0,
                        CHANNELS=self.channels)
+        start = time.perf_counter()
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
                                       "encode_runs")}
+        self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
         self._data = runtime.upload(data, "the volume")
