@@ -41,7 +41,7 @@ def test_json_reports_device_timings_and_encoding(tmp_path, capsys):
     timings = report["timings"]
     for key in ("composite_ms", "warp_ms", "frame_ms", "first_frame_ms"):
         assert timings[key] > 0
-    assert {"classification", "gradients", "normals"} <= set(timings["preprocessing_s"])
+    assert {"build_preprocess", "upload_volume"} <= set(timings["preprocessing_s"])
     assert any(k.startswith("encoding_") for k in timings["preprocessing_s"])
     assert sum(report["encoding_bytes"].values()) > 0
     assert report["view"]["principal_axis"] in "xyz"
