@@ -26,7 +26,8 @@ import time
 import numpy as np
 
 from .factor import PERMUTATIONS
-from .shading import _NO_NORMAL_REL, _normal_components, no_normal_code
+from .errors import DeviceError, InputError
+from .shading import _NO_NORMAL_REL, _normal_components
 from .transfer import TransferFunction
 
 __all__ = ["DevicePreprocessor", "PACKED_FORMATS"]
@@ -206,9 +207,11 @@ class DevicePreprocessor:
         self._launch(kernel, rows, self._data, self._geometry, out)
         row_max = np.empty(rows, self._real)
         cl.enqueue_copy(self.runtime.queue, row_max, out)
+        out.release()
         gmax = float(np.sqrt(np.float64(row_max.max())))
-        if not np.isfinite(gmax):
-            gmax = float(np.finfo(np.float64).max)
+        if not np.isfinite(gmax):  # as quantize_normals says of overflowing gradients
+            raise InputError("the volume's gradients overflow float32 (values near the float32 "
+                             "limit); rescale the data, e.g. data / data.max()")
         unit = 2.0 ** -np.floor(np.log2(gmax)) if gmax > 0 else 1.0
         thresh = _NO_NORMAL_REL * gmax
         return unit, (thresh * unit) ** 2
@@ -221,7 +224,6 @@ class DevicePreprocessor:
         codes ``(nz, ny, nx)`` (None when unshaded), as :func:`~shearwarp_cl.classify.
         classify_volume` defines them."""
         cl = self._cl
-        nz, ny, nx = self.shape
         voxels = np.empty(self.shape + (self.channels + 1,), np.float32)
         shaded = self.normal_bits is not None
         normals = np.empty(self.shape, np.uint16) if shaded else None
@@ -234,6 +236,8 @@ class DevicePreprocessor:
         cl.enqueue_copy(self.runtime.queue, voxels, voxel_buf)
         if shaded:
             cl.enqueue_copy(self.runtime.queue, normals, normal_buf)
+        voxel_buf.release()
+        normal_buf.release()
         return voxels, normals
 
     def encode(self, axis: int, min_voxel_opacity: float, precision: str = "float32") -> dict:
@@ -270,7 +274,6 @@ class DevicePreprocessor:
         del counts
         total_voxels, total_runs = int(voxel_offsets[-1]), int(run_offsets[-1])
         if max(total_voxels, total_runs) >= 2**31:
-            from .errors import DeviceError
             raise DeviceError(f"the encoding of axis {'xyz'[axis]} would hold {total_voxels} "
                               "voxels, more than 32-bit offsets address; raise "
                               "min_voxel_opacity or crop the volume")

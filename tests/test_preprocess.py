@@ -4,7 +4,7 @@ classification, normal codes and run-length encodings agree voxel for voxel and 
 import numpy as np
 import pytest
 
-from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume
+from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume
 from shearwarp_cl.classify import classify_volume, pack_voxels, stored_voxel_values
 from shearwarp_cl.preprocess import DevicePreprocessor, _integer_normal_scale
 from shearwarp_cl.rle import encode_axis
@@ -145,3 +145,14 @@ def test_pack_voxels_takes_packed_voxels_as_they_are(rng):
                                       stored_voxel_values(values, precision))
     np.testing.assert_array_equal(pack_voxels(pack_voxels(values, "unorm8"), "float16"),
                                   stored_voxel_values(values, "unorm8").astype(np.float16))
+
+
+def test_overflowing_gradients_are_refused_like_the_numpy_path(runtime):
+    data = np.zeros((3, 3, 4), np.float32)
+    data[1, 1, 1], data[1, 1, 3] = -3e38, 3e38  # central difference overflows float32
+    volume = Volume(data)
+    tf = TransferFunction([(0.0, 0.0), (1.0, 1.0)])
+    with pytest.raises(InputError, match="Inf"), np.errstate(over="ignore"):
+        classify_volume(volume, tf, Shading())
+    with pytest.raises(InputError, match="overflow"):
+        classify_volume(volume, tf, Shading(), runtime=runtime)
