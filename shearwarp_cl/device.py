@@ -205,7 +205,9 @@ class Runtime:
         2.3 ms with one work-item per group against 5-6 ms with PoCL's choice, because PoCL
         packs the divergent scanline loops of a group together; ray casting (steps 0.5 and
         0.125) varies by about 15 % between groups of 1x1 and 8x8 pixels, 8x1 never more than
-        10 % off the best. GPUs keep the driver's choice.
+        10 % off the best; the preprocessing kernels (one voxel scanline a work-item, 256³
+        phantom) count runs in 11 ms with groups of 8, against 18 ms with 1, 15 ms with 64 and
+        27 ms with PoCL's choice. GPUs keep the driver's choice.
         """
         if not self.is_cpu:
             return None

@@ -303,8 +303,3 @@ class DevicePreprocessor:
             buf.release()
         return {"counts": (ni, nj, nk), "run_lengths": run_lengths, "run_offsets": run_offsets,
                 "voxel_offsets": voxel_offsets, "voxels": voxels, "normals": normals}
-
-    def release(self) -> None:
-        """Free the device copy of the volume and tables."""
-        for buf in [self._data, *self._tables, self._shading_args[-1]]:
-            buf.release()
