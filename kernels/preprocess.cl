@@ -273,39 +273,21 @@ static int scanline(const scan_t *sc, const geometry_t *g, long *index, int *pos
     return k * sc->nj + j;
 }
 
-/* Per scanline: (stored voxels, runs, first stored i, last stored i) of the encoding with
- * threshold min_opacity; (0, 1, ni, -1) for a scanline with nothing stored. */
-__kernel void count_runs(__global const DTYPE *data, const geometry_t g, const scan_t sc,
-                         __global const float *alpha_table, __global const float *color_table,
-                         __global const real_t *points, int opacity_count, int color_count,
-                         int gradient_count, float min_opacity, __global int4 *counts)
-{
-    int pos[3];
-    long index;
-    const int s = scanline(&sc, &g, &index, pos);
-    if (s < 0)
-        return;
-    const transfer_t tf = {alpha_table, color_table, points, opacity_count, color_count,
-                           gradient_count};
-    const long step = g.stride[sc.ai];
-    const int ni = sc.ni;
-    int stored = 0, runs = 1, previous = 0, first = ni, last = -1;
-    for (int i = 0; i < ni; i++, index += step) {
-        float3 d = (float3)(0.0f);
-        if (gradient_count > 0) {
-            pos[sc.ai] = i;
-            d = gradient(data, index, pos[0], pos[1], pos[2], &g);
-        }
-        const int keep = voxel_alpha(data, index, &tf, d) > min_opacity;
-        runs += keep != previous;
-        previous = keep;
-        stored += keep;
-        first = (keep && first == ni) ? i : first;
-        last = keep ? i : last;
-    }
-    runs += previous;  /* the closing (empty) transparent run */
-    counts[s] = (int4)(stored, runs, first, last);
-}
+/* The run-counting kernel, in two builds of one text (kernels/preprocess_scan.h):
+ * count_runs walks each work-item's scanline on its own; count_runs_lockstep makes a
+ * work-group's work-items take each step along i together (a barrier per step), so one
+ * cache line of neighbouring scanlines serves them all. That pays where the step along i is
+ * a large power of two in memory: walking alone, every step then lands in the same few cache
+ * sets and each line is fetched again from far away for every scanline. (The encoding pass
+ * gained nothing from it: its per-voxel work for the stored voxels dominates.) */
+#define LOCKSTEP 0
+#define SCAN_KERNEL(name) name
+#include "preprocess_scan.h"
+#undef LOCKSTEP
+#undef SCAN_KERNEL
+#define LOCKSTEP 1
+#define SCAN_KERNEL(name) name##_lockstep
+#include "preprocess_scan.h"
 
 /* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
  * 2 unorm8) and, when `shaded`, their normal codes, at the offsets the counts implied. Only

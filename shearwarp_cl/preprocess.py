@@ -35,6 +35,11 @@ __all__ = ["DevicePreprocessor", "PACKED_FORMATS"]
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
 PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
 
+#: Work-group size (along x) of count_runs_lockstep on a CPU, and the step along a scanline,
+#: in bytes, from which it is used.
+LOCKSTEP_GROUP = 64
+LOCKSTEP_STEP_BYTES = 4096
+
 _CL_TYPES = {np.dtype(np.uint8): ("uchar", 0), np.dtype(np.uint16): ("ushort", 0),
              np.dtype(np.int16): ("short", 32768), np.dtype(np.float32): ("float", None)}
 
@@ -118,6 +123,7 @@ class DevicePreprocessor:
         self._cl = cl
         self.runtime = runtime
         self.shape = data.shape
+        self._itemsize = data.dtype.itemsize
         self.channels = transfer_function.channels
         self.normal_bits = normal_bits
         self.timings: dict[str, float] = {}
@@ -132,7 +138,7 @@ class DevicePreprocessor:
         start = time.perf_counter()
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
-                                      "encode_runs")}
+                                      "encode_runs", "count_runs_lockstep")}
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -191,9 +197,12 @@ class DevicePreprocessor:
         local = self.runtime.local_size("preprocess")
         return kernel(self.runtime.queue, self.runtime.launch_size((count,), local), local, *args)
 
-    def _launch_scanlines(self, kernel, grid, *args):
-        local = self.runtime.local_size("preprocess")
-        local = None if local is None else local + (1,)
+    def _launch_scanlines(self, name, lockstep, grid, *args):
+        if lockstep:
+            kernel, local = self._kernels[name + "_lockstep"], (LOCKSTEP_GROUP, 1)
+        else:
+            kernel, local = self._kernels[name], self.runtime.local_size("preprocess")
+            local = None if local is None else local + (1,)
         return kernel(self.runtime.queue, self.runtime.launch_size(grid, local), local, *args)
 
     def _normal_scale(self):
@@ -260,10 +269,18 @@ class DevicePreprocessor:
         swap = int(ak < aj)
         scan = np.array((ai, aj, ak, ni, nj, nk, swap), _SCAN)
         grid = (nk, nj) if swap else (nj, nk)
+        # On a CPU, scanlines whose steps are a page or more apart in memory are counted a
+        # work-group at a time (count_runs_lockstep), when neighbouring work-items are
+        # neighbours in memory (measured, 512^3 uint8, y axis: 1.16 -> 0.70 s, load 3.4 on
+        # the 2 cores; the encoding pass was slower so: 1.1 -> 1.5 s; no gain along x, whose
+        # steps are one row apart).
+        step_bytes = (1, nx, nx * ny)[ai] * self._itemsize
+        lockstep = (self.runtime.is_cpu and step_bytes >= LOCKSTEP_STEP_BYTES
+                    and (ak if swap else aj) == 0)
         threshold = np.float32(min_voxel_opacity)
 
         counts_buf = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, scanlines * 16)
-        self._launch_scanlines(self._kernels["count_runs"], grid, self._data, self._geometry,
+        self._launch_scanlines("count_runs", lockstep, grid, self._data, self._geometry,
                                scan, *self._table_args(), threshold, counts_buf)
         counts = np.empty((scanlines, 4), np.int32)
         cl.enqueue_copy(queue, counts, counts_buf)
@@ -293,7 +310,7 @@ class DevicePreprocessor:
         outputs = [cl.Buffer(ctx, flags.WRITE_ONLY, max(1, run_lengths.nbytes)),
                    cl.Buffer(ctx, flags.WRITE_ONLY, max(1, voxels.nbytes)),
                    cl.Buffer(ctx, flags.WRITE_ONLY, max(2, normals.nbytes if shaded else 2))]
-        self._launch_scanlines(self._kernels["encode_runs"], grid, self._data, self._geometry,
+        self._launch_scanlines("encode_runs", False, grid, self._data, self._geometry,
                                scan, *self._table_args(), threshold, *self._shading_args,
                                counts_buf, *offsets, np.int32(fmt), *outputs)
         for host, buf in ((run_lengths, outputs[0]), (voxels, outputs[1]), (normals, outputs[2])):

@@ -77,6 +77,34 @@ def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
     assert device._voxels is None and device._normals is None
 
 
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+@pytest.mark.parametrize("tf_name", ["gray", "rgb+gradient"])
+def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_name):
+    """count_runs_lockstep (used for scanlines with long steps in memory), forced on a small
+    volume whose work-groups are mostly padding."""
+    import shearwarp_cl.preprocess as preprocess
+
+    monkeypatch.setattr(preprocess, "LOCKSTEP_STEP_BYTES", 0)
+    launched = []
+    original = preprocess.DevicePreprocessor._launch_scanlines
+
+    def spy(self, name, lockstep, *args):
+        launched.append((name, lockstep))
+        return original(self, name, lockstep, *args)
+
+    monkeypatch.setattr(preprocess.DevicePreprocessor, "_launch_scanlines", spy)
+    volume = random_volume(rng, dtype, shape=(9, 11, 70))  # x spans two work-groups
+    tf = transfer_functions(volume)[tf_name]
+    reference = classify_volume(volume, tf, Shading())
+    device = classify_volume(volume, tf, Shading(), runtime=runtime)
+    for axis in (0, 1):
+        expected = encode_axis(reference, axis, 0.05, "unorm8")
+        got = encode_axis(device, axis, 0.05, "unorm8")
+        for name in ("run_lengths", "run_offsets", "voxel_offsets", "voxels", "normals"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+    assert launched == [("count_runs", True), ("encode_runs", False)] * 2
+
+
 def test_encoding_of_a_transparent_volume_and_of_single_voxel_axes(runtime):
     tf = TransferFunction([(10, 0.0), (20, 1.0)])
     empty = classify_volume(Volume(np.zeros((3, 4, 5), np.uint8)), tf, Shading(), runtime=runtime)
