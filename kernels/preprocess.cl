@@ -279,7 +279,7 @@ static int scanline(const scan_t *sc, const geometry_t *g, long *index, int *pos
  * cache line of neighbouring scanlines serves them all. That pays where the step along i is
  * a large power of two in memory: walking alone, every step then lands in the same few cache
  * sets and each line is fetched again from far away for every scanline. (The encoding pass
- * gained nothing from it: its per-voxel work for the stored voxels dominates.) */
+ * ran slower so, 1.1 -> 1.5 s at 512^3: its work on the stored voxels dominates there.) */
 #define LOCKSTEP 0
 #define SCAN_KERNEL(name) name
 #include "preprocess_scan.h"
