@@ -29,10 +29,20 @@ __all__ = ["ClassifiedVolume", "check_scene", "classify_volume", "validate_thres
 VOXEL_PRECISIONS = {"float32": 0, "float16": 1, "unorm8": 2}
 
 
-def validate_precision(precision) -> str:
+#: Below this ``min_voxel_opacity`` "auto" storage keeps float32: voxels that faint would lose
+#: more than a fifth of their opacity to 8-bit rounding (1/510 of error on 0.01).
+AUTO_UNORM8_MIN_OPACITY = 0.01
+
+
+def validate_precision(precision, min_voxel_opacity=None) -> str:
+    """A storage precision; ``"auto"`` (needs ``min_voxel_opacity``) picks "unorm8" -- 8-bit
+    records, 4 bytes a shaded gray voxel as VolPack's -- unless voxels fainter than
+    :data:`AUTO_UNORM8_MIN_OPACITY` are stored, where it keeps "float32"."""
+    if precision == "auto" and min_voxel_opacity is not None:
+        return "unorm8" if min_voxel_opacity >= AUTO_UNORM8_MIN_OPACITY else "float32"
     if precision not in VOXEL_PRECISIONS:
         raise InputError(f"voxel_precision={precision!r} is not a storage precision; use one of "
-                         f"{', '.join(VOXEL_PRECISIONS)}")
+                         f"auto, {', '.join(VOXEL_PRECISIONS)}")
     return precision
 
 

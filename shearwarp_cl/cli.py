@@ -60,8 +60,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         help="ray-cast sample spacing in voxels (default 0.5)")
     render.add_argument("--raycast-classification", default="pre",
                         help="pre (interpolate classified voxels, like shear-warp) or post")
-    render.add_argument("--voxel-precision", default="float32",
-                        help="storage of classified voxels: float32 (default), float16, unorm8")
+    render.add_argument("--voxel-precision", default="auto",
+                        help="storage of classified voxels: auto (default: unorm8, or float32 "
+                             "when --min-voxel-opacity < 0.01), float32, float16, unorm8")
     render.add_argument("--slice-interpolation", type=int, default=1,
                         help="samples per slice along the ray: 1 (default), 2 or 4")
     render.add_argument("--intermediate-scale", type=int, default=1,

@@ -48,16 +48,16 @@ class Compositor:
     skip_runs, skip_opaque : bool
         Step over transparent voxel runs / opaque intermediate pixels. Turning them off gives
         the same image more slowly; benchmarks measure what each buys.
-    voxel_precision : {"float32", "float16", "unorm8"}
+    voxel_precision : {"float32", "float16", "unorm8"}, optional
         How the classified voxels are stored on the device (see
-        :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`).
+        :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`); by default as the encoding holds them.
     tables : DeviceTables, optional
         The frame tables to composite with (a renderer shares one between its axes); made
         here for unshaded compositing when omitted and the encoding has no normals.
     """
 
     def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True,
-                 voxel_precision="float32", tables: DeviceTables | None = None, shading=None):
+                 voxel_precision=None, tables: DeviceTables | None = None, shading=None):
         import pyopencl as cl
 
         self.runtime = runtime
@@ -69,8 +69,9 @@ class Compositor:
         self._runs = upload(encoding.run_lengths, "the run lengths")
         self._run_offsets = upload(encoding.run_offsets, "the run offsets")
         self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
-        self.voxel_precision = validate_precision(voxel_precision)
-        self._voxels = upload(pack_voxels(encoding.voxels, voxel_precision), "the classified voxels")
+        self.voxel_precision = validate_precision(
+            encoding.precision if voxel_precision is None else voxel_precision)
+        self._voxels = upload(pack_voxels(encoding.voxels, self.voxel_precision), "the classified voxels")
         normals = encoding.normals if self.shaded else np.zeros(1, np.uint16)
         self._normals = upload(normals, "the normal codes")
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).

@@ -81,7 +81,7 @@ def warp_image(intermediate: np.ndarray, warp, size) -> np.ndarray:
 
 def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=Shading(),
            min_voxel_opacity=0.05, max_ray_opacity=0.95, background=(0.0, 0.0, 0.0, 0.0),
-           voxel_precision="float32", slice_interpolation=1, intermediate_scale=1,
+           voxel_precision="auto", slice_interpolation=1, intermediate_scale=1,
            return_ambiguous=False):
     """Render like :meth:`shearwarp_cl.Renderer.render`, in float64 NumPy.
 
@@ -104,7 +104,7 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
         classified = upsample_classified(classified, factors)
         view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
 
-    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision))
+    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision, min_voxel_opacity))
     voxels = shaded_voxels(voxels, classified.normals, shading, view.normal_to_eye)
     voxels[~classified.stored(min_voxel_opacity)] = 0.0
     slices = voxels.transpose(permuted_order(view.axis) + (3,))  # [k, j, i, C+1]

@@ -58,9 +58,10 @@ class Renderer:
     raycast_step, raycast_classification
         The ray caster's step (voxel-index units, >= 1/64) and classification ("pre": the
         shear-warp path's classified voxels, "post": classify each sample).
-    voxel_precision : {"float32", "float16", "unorm8"}
+    voxel_precision : {"auto", "float32", "float16", "unorm8"}
         Storage of the classified voxels on the device: less memory traffic for a
-        quantisation error.
+        quantisation error. "auto" (the default) stores 8-bit records unless
+        ``min_voxel_opacity`` is below 0.01, where faint voxels keep float32.
     slice_interpolation : {1, 2, 4}
         Samples per slice along each ray: 2 and 4 insert slices interpolated between
         neighbours (first order between slices instead of zeroth), at that factor in encoding
@@ -73,7 +74,7 @@ class Renderer:
                  min_voxel_opacity=0.05, max_ray_opacity=0.95, device=None,
                  background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True,
                  method="shear-warp", raycast_step=0.5, raycast_classification="pre",
-                 voxel_precision="float32", slice_interpolation=1, intermediate_scale=1):
+                 voxel_precision="auto", slice_interpolation=1, intermediate_scale=1):
         check_scene(volume, transfer_function, shading)
         if not isinstance(method, str) or method not in METHODS:
             raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
@@ -90,7 +91,7 @@ class Renderer:
         self.background = validate_background(background)
         self.skip_runs = bool(skip_runs)
         self.skip_opaque = bool(skip_opaque)
-        self.voxel_precision = validate_precision(voxel_precision)
+        self.voxel_precision = validate_precision(voxel_precision, self.min_voxel_opacity)
         upsampling_factors(2, slice_interpolation, intermediate_scale)  # validates both
         self.slice_interpolation = int(slice_interpolation)
         self.intermediate_scale = int(intermediate_scale)

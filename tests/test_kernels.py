@@ -76,7 +76,8 @@ def test_skips_change_speed_not_the_image(demo, tf, precision):
 
 def test_intermediate_image_matches_golden_compositing(demo, runtime):
     """The compositing kernel alone, before the warp, against dense float64 compositing."""
-    renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95)
+    renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95,
+                        voxel_precision="float32")
     view, _ = renderer.factorize(Camera.orbit(20, -35), (64, 64))
     compositor = Compositor(runtime, renderer.encoding(view.axis))
     got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=0.95))
