@@ -83,7 +83,66 @@ def _build_parser() -> argparse.ArgumentParser:
     devices = sub.add_parser("devices", help="list the OpenCL devices")
     devices.add_argument("--json", action="store_true")
     sub.add_parser("presets", help="list the transfer-function presets")
+    _add_batch_parser(sub)
     return parser
+
+
+def _add_batch_parser(sub) -> None:
+    batch = sub.add_parser("batch", help="render a TOML job file: camera paths, movies, resume, "
+                           "local or Dask workers")
+    batch.add_argument("job", help="the job file (.toml); see the README's job-file section")
+    batch.add_argument("--check", action="store_true",
+                       help="validate the job and print the plan; render nothing")
+    batch.add_argument("--force", action="store_true",
+                       help="render every frame, also those the manifest says are current")
+    batch.add_argument("--quiet", action="store_true", help="no plan, no progress bar")
+    batch.add_argument("--json", action="store_true", help="print the summary as JSON")
+    batch.add_argument("--workers", type=int, default=1,
+                       help="local worker processes, each with its own OpenCL context")
+    batch.add_argument("--scheduler", help="Dask distributed scheduler, e.g. tcp://HOST:8786 "
+                       "(the 'dask' extra); workers write to the shared output folder")
+    batch.add_argument("--gather", action="store_true",
+                       help="workers send the images back and this process writes them")
+    batch.add_argument("--chunk", type=int, help="frames per chunk sent to a worker")
+    batch.add_argument("--device", help="OpenCL device for every renderer ('P:D' or a name)")
+
+
+def _batch(args) -> int:
+    from .batch import describe, load_job, make_plan, run
+
+    if args.check:
+        job = load_job(args.job)
+        plan = make_plan(job)
+        if args.json:
+            print(json.dumps({"ok": True, "frames": plan.frames, "to_render": plan.todo,
+                              "plan": describe(plan, args.workers)}, indent=2))
+        else:
+            print(describe(plan, args.workers))
+            print(f"{args.job}: ok")
+        return 0
+    from .batch import BatchInterrupted
+
+    try:
+        summary = run(args.job, force=args.force, workers=args.workers,
+                      scheduler=args.scheduler, gather=args.gather, device=args.device,
+                      chunk_size=args.chunk, progress=not args.quiet)
+    except KeyboardInterrupt as exc:
+        signum = exc.signum if isinstance(exc, BatchInterrupted) else 2
+        print(f"shearwarp-cl: batch interrupted ({exc or 'SIGINT'}); every finished frame is "
+              "recorded in its manifest: run the same command again to resume", file=sys.stderr)
+        return 128 + signum
+    if args.json:
+        print(json.dumps(summary, indent=2, default=str))
+        return 0
+    print(f"batch: {summary['rendered']} frame(s) rendered, {summary['skipped']} up to date, "
+          f"{summary['seconds']:.1f} s ({summary['frames_per_second']:.2f} frames/s while "
+          f"rendering) on {', '.join(summary['device']) or 'no device used'}")
+    for name, entry in summary["renders"].items():
+        made = ", ".join(f"{k} {v['path']}" + (" (up to date)" if v["skipped"] else "")
+                         for k, v in entry["outputs"].items())
+        print(f"  {name}: {entry['rendered']} rendered, {entry['skipped']} up to date; "
+              f"manifest {entry['manifest']}" + (f"; {made}" if made else ""))
+    return 0
 
 
 def _load(args):
@@ -219,6 +278,8 @@ def main(argv=None) -> int:
             return _render(args)
         if args.command == "devices":
             return _devices(args)
+        if args.command == "batch":
+            return _batch(args)
         return _presets()
     except DeviceError as exc:
         print(f"shearwarp-cl: device error: {exc}", file=sys.stderr)

@@ -1,0 +1,113 @@
+"""Job files: parsing, defaults, relative paths, and every error reported before rendering."""
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from shearwarp_cl.batch import JobError, load_job, parse_job
+from shearwarp_cl.cli import main
+
+from batch_util import orbit_render, tiny_volume, write_job
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def test_defaults_merge_and_paths_are_relative_to_the_job_file(tmp_path):
+    tiny_volume(tmp_path)
+    b = orbit_render(name="b")
+    del b["size"]
+    job = load_job(write_job(tmp_path / "job.toml", [orbit_render(size=[30, 10]), b],
+                             defaults={"size": [16, 16], "max_ray_opacity": 0.9}))
+    a, b = job.renders
+    assert a.size == (30, 10) and b.size == (16, 16)
+    assert a.knobs["max_ray_opacity"] == b.knobs["max_ray_opacity"] == 0.9
+    assert a.volume == tmp_path / "tiny.npy"
+    assert a.frame_path(3) == tmp_path / "out" / "spin_003.png"
+    assert a.shading is None and a.bit_depth == 8
+
+
+def test_every_error_is_listed_with_its_render_and_key(tmp_path):
+    tiny_volume(tmp_path)
+    renders = [
+        orbit_render(name="one", size=[0, 10], colour=1, preset="no-such-preset"),
+        orbit_render(name="two", view={"azimuth": 3, "fov": 30}, volume="gone.nrrd",
+                     dtype="float32"),
+        orbit_render(name="one", pattern="out/same.png",
+                     orbit={"frames": 3, "zoom": -1, "elevation": "high"}),
+    ]
+    with pytest.raises(JobError) as info:
+        load_job(write_job(tmp_path / "job.toml", renders))
+    errors = info.value.errors
+    expected = [
+        ("render 'one': size:", ""), ("render 'one': colour: unknown key", ""),
+        ("render 'one': preset:", "no-such-preset"),
+        ("render 'two': volume:", "does not exist"),
+        ("render 'two': view: needs exactly one camera path", "view, orbit"),
+        ("render 'two': dtype: float32 cannot be stored in .png", ""),
+        ("render 'one': name: used by another render", ""),
+        ("render 'one': orbit: zoom:", "positive"),
+        ("render 'one': orbit: elevation:", "finite number"),
+    ]
+    for prefix, detail in expected:
+        assert any(e.startswith(prefix) and detail in e for e in errors), (prefix, errors)
+    # no {frame} in a multi-frame pattern is its own error, found once the path is valid
+    with pytest.raises(JobError, match=r"has no \{frame\}"):
+        parse_job({"render": [orbit_render(pattern="out/x.png")]}, base=tmp_path)
+
+
+def test_fov_is_refused_until_perspective_exists(tmp_path):
+    tiny_volume(tmp_path)
+    render = orbit_render(orbit={"frames": 2, "fov": 30})
+    with pytest.raises(JobError, match="perspective projection is not supported yet"):
+        parse_job({"render": [render]}, base=tmp_path)
+    render = orbit_render(orbit={"frames": 2, "fov": 0})
+    parse_job({"render": [render]}, base=tmp_path)
+
+
+def test_frames_of_two_renders_may_not_collide(tmp_path):
+    tiny_volume(tmp_path)
+    renders = [orbit_render(name="a", pattern="out/f_{frame}.png"),
+               orbit_render(name="b", pattern="out/f_{frame}.png")]
+    with pytest.raises(JobError, match="render 'a' writes too"):
+        parse_job({"render": renders}, base=tmp_path)
+
+
+def test_check_validates_without_rendering(tmp_path, capsys):
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render()])
+    assert main(["batch", "--check", str(job)]) == 0
+    out = capsys.readouterr().out
+    assert "4 frame(s): 4 to render" in out and "ok" in out
+    assert not (tmp_path / "out").exists()
+    bad = write_job(tmp_path / "bad.toml", [orbit_render(size=[1, 2, 3], method="magic")])
+    assert main(["batch", "--check", str(bad)]) == 2
+    err = capsys.readouterr().err
+    assert "2 error(s)" in err and "size:" in err and "method:" in err
+    assert "Traceback" not in err
+
+
+def test_not_toml_and_missing_job(tmp_path, capsys):
+    (tmp_path / "broken.toml").write_text("[[render]\nname = ")
+    assert main(["batch", str(tmp_path / "broken.toml")]) == 2
+    assert "not valid TOML" in capsys.readouterr().err
+    assert main(["batch", str(tmp_path / "none.toml")]) == 2
+    assert "job file not found" in capsys.readouterr().err
+
+
+def test_example_job_checks_against_the_real_data():
+    from conftest import data_file
+
+    data_file("ct_head.nrrd")
+    job = load_job(REPO / "examples" / "ct_head_orbit.toml")
+    (render,) = job.renders
+    assert render.path["frames"] == 36 and render.movie is not None
+    assert render.volume.name == "ct_head.nrrd"
+
+
+def test_example_job_without_the_data_folder_says_so(tmp_path):
+    copy = tmp_path / "examples" / "ct_head_orbit.toml"
+    copy.parent.mkdir()
+    shutil.copy(REPO / "examples" / "ct_head_orbit.toml", copy)
+    with pytest.raises(JobError, match=r"volume: .*ct_head.nrrd does not exist"):
+        load_job(copy)

@@ -1,0 +1,167 @@
+"""Running jobs: interruption by real signals, local workers, Dask, movie and contact sheet,
+the CLI summary."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from shearwarp_cl.batch import make_plan, load_job, run
+from shearwarp_cl.batch import worker as worker_module
+from shearwarp_cl.batch.manifest import file_sha256
+from shearwarp_cl.cli import main
+from shearwarp_cl.io import read_image
+
+from batch_util import frame_files, orbit_render, temporaries, tiny_volume, write_job
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def _records(manifest: Path):
+    if not manifest.exists():
+        return []
+    out = []
+    for line in manifest.read_text().splitlines():
+        try:
+            out.append(json.loads(line))
+        except ValueError:
+            pass
+    return out
+
+
+def _checksums(folder: Path):
+    return {p.name: file_sha256(p) for p in sorted(Path(folder).glob("*.png"))}
+
+
+@pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
+                         ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
+def test_a_killed_run_loses_no_finished_frame_and_leaves_no_temporary(tmp_path, signum):
+    tiny_volume(tmp_path)
+    frames = 150
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=frames, size=[48, 48],
+                                                         shading=True)])
+    manifest = tmp_path / "out" / "spin.manifest.jsonl"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "shearwarp_cl.cli", "batch", str(job),
+                             "--quiet"], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len(_records(manifest)) < 5:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "no frames recorded in 120 s"
+            time.sleep(0.01)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if signum == signal.SIGKILL:
+        assert proc.returncode == -signal.SIGKILL
+    else:
+        assert proc.returncode == 128 + signum, err
+        assert "interrupted" in err and "resume" in err and "Traceback" not in err
+        assert temporaries(tmp_path) == []
+    records = _records(manifest)
+    assert 5 <= len(records) < frames
+    for r in records:       # every recorded frame is whole
+        assert file_sha256(tmp_path / "out" / r["path"]) == r["sha256"]
+    plan = make_plan(load_job(job))
+    assert temporaries(tmp_path) == []      # the next run removes what kill -9 left
+    assert plan.todo == frames - len({r["path"] for r in records})
+    if signum == signal.SIGTERM:
+        summary = run(job, progress=False)
+        assert summary["skipped"] == len(records)
+        assert len(frame_files(tmp_path / "out")) == frames
+
+
+def _two_jobs(tmp_path, **extra):
+    """The same render in two folders, sharing the volume file."""
+    tiny_volume(tmp_path)
+    jobs = []
+    for folder in ("serial", "parallel"):
+        render = orbit_render(frames=6, size=[32, 28], shading=True,
+                              pattern=f"{folder}/{{name}}_{{frame:03d}}.png", **extra)
+        jobs.append(write_job(tmp_path / f"{folder}.toml", [render]))
+    return jobs
+
+
+def test_local_workers_write_the_same_images(tmp_path):
+    serial, parallel = _two_jobs(tmp_path)
+    run(serial, progress=False)
+    summary = run(parallel, workers=2, chunk_size=2, progress=False)
+    assert summary["rendered"] == 6 and summary["executor"] == "local"
+    assert len(summary["renders"]["spin"]["built"]) == 2      # two worker processes
+    assert _checksums(tmp_path / "serial") == _checksums(tmp_path / "parallel")
+
+
+def test_dask_cluster_of_two_workers_writes_the_same_images(tmp_path):
+    distributed = pytest.importorskip("distributed")
+    serial, parallel = _two_jobs(tmp_path)
+    run(serial, progress=False)
+    worker_module._RENDERERS.clear()
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=False,
+                                  dashboard_address=None) as cluster, \
+            distributed.Client(cluster) as client:
+        summary = run(parallel, client=client, chunk_size=2, progress=False)
+        assert summary["executor"] == "dask" and summary["rendered"] == 6
+        assert _checksums(tmp_path / "serial") == _checksums(tmp_path / "parallel")
+        # --gather: the images come back and this process writes them
+        for p in (tmp_path / "parallel").glob("*.png"):
+            p.unlink()
+        summary = run(parallel, client=client, gather=True, progress=False)
+        assert summary["rendered"] == 6
+    assert _checksums(tmp_path / "serial") == _checksums(tmp_path / "parallel")
+
+
+def test_unreachable_scheduler_is_a_clear_error(tmp_path, monkeypatch):
+    pytest.importorskip("distributed")
+    from shearwarp_cl.batch import runner
+    monkeypatch.setattr(runner, "CONNECT_TIMEOUT", "1s")
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=1)])
+    from shearwarp_cl.errors import InputError
+    with pytest.raises(InputError, match="cannot reach the Dask scheduler"):
+        run(job, scheduler="tcp://127.0.0.1:9", progress=False)
+
+
+def test_movie_and_contact_sheet(tmp_path):
+    imageio_ffmpeg = pytest.importorskip("imageio_ffmpeg")
+    tiny_volume(tmp_path)
+    render = orbit_render(frames=5, size=[33, 20], movie="out/{name}.mp4", fps=10,
+                          contact_sheet="out/{name}_sheet.png")
+    summary = run(write_job(tmp_path / "job.toml", [render]), progress=False)
+    outputs = summary["renders"]["spin"]["outputs"]
+    assert not outputs["movie"]["skipped"] and not outputs["contact_sheet"]["skipped"]
+    reader = imageio_ffmpeg.read_frames(str(tmp_path / "out" / "spin.mp4"))
+    meta = reader.__next__()
+    assert tuple(meta["size"]) == (34, 20)   # padded to even sides
+    assert sum(1 for _ in reader) == 5
+    sheet = read_image(tmp_path / "out" / "spin_sheet.png")
+    assert sheet.shape == (2 * 20, 3 * 33, 4)
+    first = read_image(tmp_path / "out" / "spin_000.png")
+    np.testing.assert_allclose(sheet[:20, :33], first, atol=1 / 255)
+    again = run(write_job(tmp_path / "job.toml", [render]), progress=False)
+    assert again["renders"]["spin"]["outputs"]["movie"]["skipped"]
+
+
+def test_cli_json_summary_and_quiet(tmp_path, capsys):
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=3)])
+    assert main(["batch", str(job), "--json", "--quiet"]) == 0
+    captured = capsys.readouterr()
+    summary = json.loads(captured.out)
+    assert summary["rendered"] == 3 and summary["frames"] == 3
+    assert summary["renders"]["spin"]["manifest"].endswith("spin.manifest.jsonl")
+    assert captured.err == ""
+    assert main(["batch", str(job)]) == 0
+    captured = capsys.readouterr()
+    assert "0 frame(s) rendered, 3 up to date" in captured.out
+    assert "plan:" in captured.err
