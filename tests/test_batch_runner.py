@@ -82,6 +82,51 @@ def test_a_killed_run_loses_no_finished_frame_and_leaves_no_temporary(tmp_path, 
         assert len(frame_files(tmp_path / "out")) == frames
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGKILL], ids=["SIGTERM", "SIGKILL"])
+def test_stopping_a_run_with_local_workers_ends_them(tmp_path, signum):
+    tiny_volume(tmp_path)
+    frames = 150
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=frames, size=[48, 48])])
+    manifest = tmp_path / "out" / "spin.manifest.jsonl"
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "shearwarp_cl.cli", "batch", str(job),
+                             "--quiet", "--workers", "2", "--chunk", "1"], env=env,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while len({r["worker"] for r in _records(manifest)}) < 2:
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, "two workers did not record frames in 120 s"
+            time.sleep(0.01)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    if signum == signal.SIGTERM:
+        assert proc.returncode == 128 + signum, err
+        assert temporaries(tmp_path) == [] and "Traceback" not in err
+    records = _records(manifest)
+    pids = {int(r["worker"].rsplit(":", 1)[1]) for r in records}
+    deadline = time.monotonic() + 10      # an orphaned worker notices within a second
+    while any(_alive(p) for p in pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(_alive(p) for p in pids)
+    for r in records:
+        assert file_sha256(tmp_path / "out" / r["path"]) == r["sha256"]
+    make_plan(load_job(job))
+    assert temporaries(tmp_path) == []
+
+
 def _two_jobs(tmp_path, **extra):
     """The same render in two folders, sharing the volume file."""
     tiny_volume(tmp_path)
@@ -116,7 +161,8 @@ def test_dask_cluster_of_two_workers_writes_the_same_images(tmp_path):
         # --gather: the images come back and this process writes them
         for p in (tmp_path / "parallel").glob("*.png"):
             p.unlink()
-        summary = run(parallel, client=client, gather=True, progress=False)
+        summary = run(parallel, scheduler=cluster.scheduler_address, gather=True,
+                      progress=False)
         assert summary["rendered"] == 6
     assert _checksums(tmp_path / "serial") == _checksums(tmp_path / "parallel")
 

@@ -17,8 +17,12 @@ import sys
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..classify import validate_precision, validate_thresholds
 from ..errors import InputError
 from ..io import IMAGE_EXTENSIONS, VOLUME_EXTENSIONS
+from ..raycast import validate_raycast_options
+from ..render import METHODS
+from ..resample import upsampling_factors
 from ..shading import Light, Shading
 from ..transfer import TransferFunction, preset
 
@@ -62,8 +66,6 @@ RENDER_KEYS = {
 }
 
 _PATH_KEYS = ("view", "orbit", "keyframes", "matrices")
-_CAMERA_KEYS = ("azimuth", "elevation", "roll", "zoom")
-_CAMERA_DEFAULTS = {"azimuth": 0.0, "elevation": 0.0, "roll": 0.0, "zoom": 1.0}
 MOVIE_EXTENSIONS = (".mp4", ".mkv", ".webm", ".mov", ".avi")
 #: File precision -> save_image bit depth, and the formats that store it.
 DTYPES = {"uint8": (8, (".png", ".tif", ".tiff")), "uint16": (16, (".png", ".tif", ".tiff")),
@@ -269,6 +271,40 @@ def _shading(value, err):
         return None
 
 
+def _knobs(t: dict, e) -> dict:
+    """The Renderer knobs of a render table, each checked by the renderer's own validator."""
+    knobs = {key: t[key] for key in ("min_voxel_opacity", "max_ray_opacity", "method",
+                                     "raycast_step", "voxel_precision", "slice_interpolation",
+                                     "intermediate_scale") if key in t}
+    if "classification" in t:
+        knobs["raycast_classification"] = t["classification"]
+    checks = [
+        (("min_voxel_opacity", "max_ray_opacity"),
+         lambda: validate_thresholds(knobs.get("min_voxel_opacity", 0.05),
+                                     knobs.get("max_ray_opacity", 0.95))),
+        (("raycast_step", "classification"),
+         lambda: validate_raycast_options(knobs.get("raycast_step", 0.5),
+                                          knobs.get("raycast_classification", "pre"))),
+        (("voxel_precision",), lambda: validate_precision(knobs.get("voxel_precision",
+                                                                    "float32"))),
+        (("slice_interpolation", "intermediate_scale"),
+         lambda: upsampling_factors(2, knobs.get("slice_interpolation", 1),
+                                    knobs.get("intermediate_scale", 1))),
+    ]
+    for keys, check in checks:
+        if any(k in t for k in keys):
+            try:
+                check()
+            except InputError as exc:
+                e(f"{'/'.join(k for k in keys if k in t)}: {exc}")
+    if "method" in knobs and knobs["method"] not in METHODS:
+        e(f"method: {knobs['method']!r} is not one of {', '.join(METHODS)}")
+    for key in ("slice_interpolation", "intermediate_scale"):
+        if isinstance(knobs.get(key), bool):
+            e(f"{key}: must be a whole number, not {knobs[key]!r}")
+    return knobs
+
+
 def _parse_render(t: dict, name: str, base: Path, err) -> RenderSpec | None:
     n_errors = [0]
 
@@ -344,30 +380,7 @@ def _parse_render(t: dict, name: str, base: Path, err) -> RenderSpec | None:
             if transfer is None and keyframes:
                 transfer, transfer_name = keyframes[0][1], "keyframes"
     shading = _shading(t.get("shading", True), e)
-    knobs = {}
-    for key, target in (("min_voxel_opacity", None), ("max_ray_opacity", None),
-                        ("raycast_step", None)):
-        if key in t:
-            value = _number(t[key], key, e)
-            if value is not None:
-                knobs[key] = value
-    for key, choices in (("method", ("shear-warp", "raycast")), ("classification", ("pre", "post")),
-                         ("voxel_precision", ("float32", "float16", "unorm8"))):
-        if key in t:
-            if t[key] not in choices:
-                e(f"{key}: {t[key]!r} is not one of {', '.join(choices)}")
-            else:
-                knobs["raycast_classification" if key == "classification" else key] = t[key]
-    for key, choices in (("slice_interpolation", (1, 2, 4)), ("intermediate_scale", (1, 2))):
-        if key in t:
-            if isinstance(t[key], bool) or t[key] not in choices:
-                e(f"{key}: {t[key]!r} is not one of {', '.join(map(str, choices))}")
-            else:
-                knobs[key] = int(t[key])
-    for key in ("min_voxel_opacity", "max_ray_opacity"):
-        if key in knobs and not 0.0 <= knobs[key] <= 1.0:
-            e(f"{key}: {knobs[key]} must lie in [0, 1]")
-
+    knobs = _knobs(t, e)
     size = (512, 512)
     if "size" in t:
         s = t["size"]

@@ -8,7 +8,8 @@ rewritten atomically (temporary file + rename).
 
 Line fields: ``kind`` ("frame", "movie" or "contact_sheet"), ``render``, ``frame``, ``path``
 (relative to the manifest's folder), ``bytes``, ``sha256``, ``settings`` (hash of every setting
-the file depends on), ``device``, ``timings`` (ms), ``written`` (UTC, ISO 8601).
+the file depends on), ``device``, ``worker`` (host:pid that rendered it), ``timings`` (ms),
+``written`` (UTC, ISO 8601).
 """
 
 from __future__ import annotations

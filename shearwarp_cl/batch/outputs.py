@@ -6,6 +6,7 @@ resumed run makes them from old and new frames alike, and both are written atomi
 from __future__ import annotations
 
 import contextlib
+import importlib.util
 import math
 import os
 import tempfile
@@ -23,11 +24,8 @@ SHEET_WIDTH = 2048
 
 
 def movie_available() -> bool:
-    try:
-        import imageio_ffmpeg  # noqa: F401
-    except ImportError:
-        return False
-    return True
+    """True when imageio-ffmpeg (the ``movie`` extra) is installed."""
+    return importlib.util.find_spec("imageio_ffmpeg") is not None
 
 
 def _rgb8(frame: np.ndarray) -> np.ndarray:

@@ -87,18 +87,12 @@ def _watch_parent(parent: int) -> None:
 
 
 def _init_local_worker(parent: int) -> None:
-    # The parent coordinates the stop: ignore terminal Ctrl-C here. SIGTERM (sent by the
-    # parent when it stops) unwinds a frame being written, so its temporary file is removed,
-    # and otherwise ends the process quietly.
-    from . import worker
+    # The parent coordinates the stop: ignore terminal Ctrl-C here; SIGTERM (sent by the
+    # parent when it stops) ends the process, after unwinding a frame being written.
+    from .worker import exit_on_sigterm
 
     signal.signal(signal.SIGINT, signal.SIG_IGN)
-
-    def handler(signum, frame):
-        if worker.BUSY.is_set():
-            raise BatchInterrupted(signum)
-        os._exit(128 + signum)
-    signal.signal(signal.SIGTERM, handler)
+    exit_on_sigterm()
     _watch_parent(parent)
 
 
@@ -126,9 +120,15 @@ def _local(work, device, gather, workers):
             future.cancel()
         if not finished:
             # Stopped early (interrupt, error): end the workers now, not after their chunks.
-            for p in list((getattr(pool, "_processes", None) or {}).values()):
+            processes = list((getattr(pool, "_processes", None) or {}).values())
+            for p in processes:
                 with contextlib.suppress(Exception):
                     p.terminate()
+            for p in processes:     # a worker stuck in a driver call gets SIGKILL
+                with contextlib.suppress(Exception):
+                    p.join(5)
+                    if p.is_alive():
+                        p.kill()
         pool.shutdown(wait=True, cancel_futures=True)
 
 
@@ -297,6 +297,7 @@ def _execute(plan: Plan, executor, workers, scheduler, client, gather, device, c
             render.manifest.add(Path(result["path"]), kind="frame", render=result["render"],
                                 frame=result["frame"], settings=result["settings"],
                                 sha256=result["sha256"], device=result["device"],
+                                worker=result["worker"],
                                 timings={k: round(v, 3) for k, v in result["timings"].items()})
             entry = per_render[result["render"]]
             entry["rendered"] += 1

@@ -9,6 +9,7 @@ many chunks of one group classifies and encodes once.
 from __future__ import annotations
 
 import os
+import signal
 import threading
 import time
 from collections import OrderedDict
@@ -35,6 +36,8 @@ _VOLUMES: OrderedDict = OrderedDict()
 _RENDERERS: OrderedDict = OrderedDict()
 #: Set while this process renders or writes a chunk.
 BUSY = threading.Event()
+#: Set when a SIGTERM arrived during a chunk: the process exits once the chunk has unwound.
+STOP = threading.Event()
 #: Counters of this process (for tests and the summary): volume loads, renderers built.
 STATS = {"volume_loads": 0, "renderers": 0}
 
@@ -138,6 +141,24 @@ def render_chunk(chunk: Chunk, write: bool = True, device=None) -> list[dict]:
             return _render_frames(chunk, write, device, results)
         finally:
             BUSY.clear()
+            if STOP.is_set():
+                os._exit(128 + signal.SIGTERM)
+
+
+class _Stopped(BaseException):
+    """Raised by SIGTERM inside a chunk, so an atomic write in progress removes its
+    temporary file before the process exits."""
+
+
+def exit_on_sigterm() -> None:
+    """Make SIGTERM end this (worker) process: at once when idle, else after the current
+    frame has unwound (a write in progress is abandoned and its temporary file removed)."""
+    def handler(signum, frame):
+        if not BUSY.is_set():
+            os._exit(128 + signum)
+        STOP.set()
+        raise _Stopped()
+    signal.signal(signal.SIGTERM, handler)
 
 
 def _render_frames(chunk: Chunk, write: bool, device, results: list) -> list:
