@@ -36,7 +36,10 @@ def test_rerun_skips_current_frames_and_redoes_damaged_ones(tmp_path):
     assert run(job, progress=False)["rendered"] == 4
     again = run(job, progress=False)
     assert again["rendered"] == 0 and again["skipped"] == 4
-    (tmp_path / "out" / "spin_001.png").write_bytes(b"not the frame")
+    damaged = tmp_path / "out" / "spin_001.png"
+    data = bytearray(damaged.read_bytes())
+    data[-20] ^= 0xFF                   # same size, other bytes
+    damaged.write_bytes(bytes(data))
     (tmp_path / "out" / "spin_002.png").unlink()
     third = run(job, progress=False)
     assert third["rendered"] == 2 and third["skipped"] == 2
@@ -117,3 +120,17 @@ def test_a_vanished_output_folder_is_a_clear_error(tmp_path, monkeypatch):
     with pytest.raises(InputError, match=r"directory .*f does not exist(.|\n)*the batch stopped"):
         run(job, progress=False)
     assert temporaries(tmp_path) == []
+
+
+def test_the_next_run_removes_what_a_killed_writer_left(tmp_path):
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render()])
+    run(job, progress=False)
+    left = [tmp_path / "out" / ".spin_002.png.tmp-k9x1.png",
+            tmp_path / "out" / ".spin.manifest.jsonl.tmp-k9x2.jsonl"]
+    for p in left:
+        p.write_bytes(b"half a file")
+    keep = tmp_path / "out" / ".other.png.tmp-1.png"      # not this job's: left alone
+    keep.write_bytes(b"x")
+    assert run(job, progress=False)["rendered"] == 0
+    assert temporaries(tmp_path) == [keep.name]
