@@ -112,7 +112,7 @@ def _batch(args) -> int:
 
     if args.check:
         job = load_job(args.job)
-        plan = make_plan(job)
+        plan = make_plan(job, tidy=False)
         if args.json:
             print(json.dumps({"ok": True, "frames": plan.frames, "to_render": plan.todo,
                               "plan": describe(plan, args.workers)}, indent=2))

@@ -111,3 +111,13 @@ def test_example_job_without_the_data_folder_says_so(tmp_path):
     shutil.copy(REPO / "examples" / "ct_head_orbit.toml", copy)
     with pytest.raises(JobError, match=r"volume: .*ct_head.nrrd does not exist"):
         load_job(copy)
+
+
+def test_an_unreadable_volume_is_a_job_error_before_anything_renders(tmp_path):
+    tiny_volume(tmp_path)
+    (tmp_path / "broken.npy").write_bytes(b"not a volume")
+    renders = [orbit_render(name="good"), orbit_render(name="bad", volume="broken.npy")]
+    from shearwarp_cl.batch import run
+    with pytest.raises(JobError, match=r"render 'bad': volume: .*broken.npy"):
+        run(write_job(tmp_path / "job.toml", renders), progress=False)
+    assert not (tmp_path / "out").exists()

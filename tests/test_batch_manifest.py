@@ -132,5 +132,8 @@ def test_the_next_run_removes_what_a_killed_writer_left(tmp_path):
         p.write_bytes(b"half a file")
     keep = tmp_path / "out" / ".other.png.tmp-1.png"      # not this job's: left alone
     keep.write_bytes(b"x")
+    from shearwarp_cl.cli import main
+    assert main(["batch", "--check", str(job)]) == 0          # --check changes no file
+    assert len(temporaries(tmp_path)) == 3
     assert run(job, progress=False)["rendered"] == 0
     assert temporaries(tmp_path) == [keep.name]

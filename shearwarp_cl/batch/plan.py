@@ -20,7 +20,8 @@ import numpy as np
 from .. import __version__
 from ..factor import factorize_view
 from ..transfer import TransferFunction
-from .job import Job, RenderSpec
+from ..errors import InputError
+from .job import Job, JobError, RenderSpec
 from .manifest import Manifest, remove_stale_temporaries, settings_hash
 from .paths import cameras, transfer_at
 from .worker import Chunk, FrameTask, GroupSpec, volume_for
@@ -117,16 +118,29 @@ def _estimate(volume, tf: TransferFunction, shading, knobs, axes, size) -> int:
     return int(total)
 
 
-def make_plan(job: Job, *, force: bool = False, device=None) -> Plan:
-    """Plan ``job``: load volumes, hash settings, consult manifests (skipped with ``force``)."""
+def make_plan(job: Job, *, force: bool = False, tidy: bool = True) -> Plan:
+    """Plan ``job``: load volumes, hash settings, consult manifests (skipped with ``force``).
+
+    With ``tidy`` (a run) it also compacts the manifests and removes the temporary files a
+    killed run left; without (``--check``) it changes no file."""
     plan = Plan(job=job)
-    for spec in job.renders:
+    volumes, errors = {}, []
+    for spec in job.renders:       # every volume first: a bad one fails before any render
         volume_spec = {"path": str(spec.volume), "reader": spec.reader, "spacing": spec.spacing}
-        identity = _volume_identity(spec)
-        volume_key = settings_hash({"volume": identity})
-        volume = volume_for(volume_key, volume_spec)
+        try:
+            identity = _volume_identity(spec)
+            volume_key = settings_hash({"volume": identity})
+            volumes[spec.name] = (volume_spec, identity, volume_key,
+                                  volume_for(volume_key, volume_spec))
+        except (InputError, OSError) as exc:
+            errors.append(f"render '{spec.name}': volume: {exc}")
+    if errors:
+        raise JobError(job.source, errors)
+    for spec in job.renders:
+        volume_spec, identity, volume_key, volume = volumes[spec.name]
         manifest = Manifest(manifest_path(spec))
-        manifest.compact()
+        if tidy:
+            manifest.compact()
         views = cameras(spec.path_kind, spec.path)
         shading = None if spec.shading is None else dataclasses.asdict(spec.shading)
         ext = "".join(spec.frame_path(0).suffixes[-1:]).lower()
@@ -149,7 +163,8 @@ def make_plan(job: Job, *, force: bool = False, device=None) -> Plan:
             task = FrameTask(render=spec.name, frame=frame, camera=camera, size=spec.size,
                              path=str(path), bit_depth=spec.bit_depth, settings=settings)
             tasks.append(task)
-            remove_stale_temporaries(path)
+            if tidy:
+                remove_stale_temporaries(path)
             if force or not manifest.is_current(path, settings):
                 todo.append(task)
         groups = []
@@ -208,17 +223,20 @@ def describe(plan: Plan, workers: int = 1) -> str:
                          "distinct functions, each classified by its own Renderer (the octree "
                          "renderer of issue 8 will take over)")
         for g in r.groups:
+            post = s.knobs.get("raycast_classification") == "post"
             if s.knobs.get("method") == "raycast":
-                built = "ray caster (no encodings)"
+                built = (f"ray caster, {'post' if post else 'pre'}-classified, no encodings")
             else:
                 built = "encode axis " + ", ".join("xyz"[a] for a in g.spec.axes)
             normals = "normals" if s.shading is not None else "no normals"
+            if not (post and s.knobs.get("method") == "raycast"):
+                normals = "classify, " + normals
             if len(r.groups) > 1:
                 first, last = g.frames[0].frame, g.frames[-1].frame
                 head = f"frames {first}-{last}" if first != last else f"frame {first}"
             else:
                 head = f"{len(g.frames)} frame(s)"
-            lines.append(f"    {head}: classify, {normals}, {built}; est. {_mb(g.estimate_bytes)}")
+            lines.append(f"    {head}: {normals}, {built}; est. {_mb(g.estimate_bytes)}")
             peak = max(peak, g.estimate_bytes)
         outputs = [str(p) for p in (s.movie, s.contact_sheet) if p is not None]
         if outputs:
