@@ -62,11 +62,14 @@ def test_a_shaded_orbit_builds_normals_once_and_only_the_axes_it_visits(tmp_path
 
 def test_each_volume_is_loaded_once_and_frames_group_by_transfer_function(tmp_path, spies):
     tiny_volume(tmp_path)
+    for i in range(3):
+        tiny_volume(tmp_path, size=16 + i, name=f"v{i}.npy")
     renders = [orbit_render(name="bone", frames=2),
                orbit_render(name="skin", frames=2, preset="ct-skin")]
+    renders += [orbit_render(name=f"v{i}", frames=1, volume=f"v{i}.npy") for i in range(3)]
     summary = run(write_job(tmp_path / "job.toml", renders), progress=False)
-    assert summary["rendered"] == 4
-    assert spies["loads"] == 1
+    assert summary["rendered"] == 7
+    assert spies["loads"] == 4
 
 
 def test_transfer_keyframes_classify_per_distinct_function_and_say_so(tmp_path):

@@ -211,3 +211,28 @@ def test_cli_json_summary_and_quiet(tmp_path, capsys):
     captured = capsys.readouterr()
     assert "0 frame(s) rendered, 3 up to date" in captured.out
     assert "plan:" in captured.err
+
+
+def test_example_job_renders_the_ct_head_and_its_movie(tmp_path):
+    """The example job as shipped, shortened to 4 small frames written into tmp_path."""
+    import tomllib
+
+    from conftest import data_file
+    from shearwarp_cl.batch import parse_job
+
+    data_file("ct_head.nrrd")
+    pytest.importorskip("imageio_ffmpeg")
+    example = REPO / "examples" / "ct_head_orbit.toml"
+    data = tomllib.loads(example.read_text())
+    data["defaults"]["size"] = [96, 96]
+    (render,) = data["render"]
+    render["orbit"]["frames"] = 4
+    for key in ("pattern", "movie", "contact_sheet"):
+        render[key] = str(tmp_path / Path(render[key]).name)
+    summary = run(parse_job(data, base=example.parent, source=str(example)), progress=False)
+    assert summary["rendered"] == 4
+    outputs = summary["renders"]["ct_head_orbit"]["outputs"]
+    assert set(outputs) == {"movie", "contact_sheet"}
+    assert (tmp_path / "ct_head_orbit.mp4").stat().st_size > 0
+    frame = read_image(tmp_path / "ct_head_orbit_0000.png")
+    assert frame.shape == (96, 96, 4) and frame[..., 3].max() > 0.5

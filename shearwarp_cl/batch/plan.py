@@ -24,7 +24,7 @@ from ..errors import InputError
 from .job import Job, JobError, RenderSpec
 from .manifest import Manifest, remove_stale_temporaries, settings_hash
 from .paths import cameras, transfer_at
-from .worker import Chunk, FrameTask, GroupSpec, volume_for
+from .worker import Chunk, FrameTask, GroupSpec, reserve_volumes, volume_for
 
 __all__ = ["Plan", "RenderPlan", "make_plan", "describe", "transfer_groups", "chunks"]
 
@@ -125,6 +125,7 @@ def make_plan(job: Job, *, force: bool = False, tidy: bool = True) -> Plan:
     killed run left; without (``--check``) it changes no file."""
     plan = Plan(job=job)
     volumes, errors = {}, []
+    reserve_volumes(len({(str(s.volume), str(s.reader), s.spacing) for s in job.renders}))
     for spec in job.renders:       # every volume first: a bad one fails before any render
         volume_spec = {"path": str(spec.volume), "reader": spec.reader, "spacing": spec.spacing}
         try:

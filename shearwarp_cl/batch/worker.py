@@ -24,8 +24,8 @@ from ..transfer import TransferFunction
 from ..volume import Volume
 from .manifest import file_sha256
 
-__all__ = ["GroupSpec", "FrameTask", "Chunk", "render_chunk", "volume_for", "make_renderer",
-           "STATS"]
+__all__ = ["GroupSpec", "FrameTask", "Chunk", "render_chunk", "volume_for", "reserve_volumes",
+           "make_renderer", "STATS"]
 
 #: How many volumes and renderers a process keeps.
 KEEP_VOLUMES = 2
@@ -70,6 +70,13 @@ class FrameTask:
 class Chunk:
     group: GroupSpec
     frames: tuple
+
+
+def reserve_volumes(n: int) -> None:
+    """Keep at least ``n`` volumes in this process (the planner, which loads every volume of
+    a job, calls it so that rendering in this process loads none again)."""
+    global KEEP_VOLUMES
+    KEEP_VOLUMES = max(KEEP_VOLUMES, int(n))
 
 
 def volume_for(key: str, spec: dict) -> Volume:
