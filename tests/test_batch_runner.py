@@ -236,3 +236,16 @@ def test_example_job_renders_the_ct_head_and_its_movie(tmp_path):
     assert (tmp_path / "ct_head_orbit.mp4").stat().st_size > 0
     frame = read_image(tmp_path / "ct_head_orbit_0000.png")
     assert frame.shape == (96, 96, 4) and frame[..., 3].max() > 0.5
+
+
+def test_bad_run_options_and_an_output_folder_that_cannot_exist(tmp_path, capsys):
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=1)])
+    assert main(["batch", str(job), "--workers", "0"]) == 2
+    assert "workers=0" in capsys.readouterr().err
+    assert main(["batch", str(job), "--chunk", "0"]) == 2
+    assert "chunk_size=0" in capsys.readouterr().err
+    (tmp_path / "out").write_text("a file where the folder should be")
+    assert main(["batch", str(job), "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "cannot create the output folder" in err and "Traceback" not in err

@@ -164,9 +164,9 @@ def parse_job(data: dict, base=None, source="job") -> Job:
     for i, table in enumerate(renders):
         merged = {**defaults, **table}
         name = merged.get("name")
-        if not isinstance(name, str) or not name or any(c in name for c in "/\\\0"):
+        if not isinstance(name, str) or not name or any(c in name for c in "/\\\0{}"):
             label = f"render #{i + 1}"
-            errors.append(f"{label}: name: needs a name, a non-empty string without slashes")
+            errors.append(f"{label}: name: needs a name, a non-empty string without slashes or braces")
             name = f"#{i + 1}"
         else:
             label = f"render '{name}'"

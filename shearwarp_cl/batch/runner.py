@@ -16,6 +16,7 @@ temporary file removed), every finished frame stays recorded.
 
 from __future__ import annotations
 
+import collections
 import contextlib
 import os
 import signal
@@ -24,7 +25,7 @@ import threading
 import time
 from pathlib import Path
 
-from ..errors import InputError, ShearWarpError
+from ..errors import DeviceError, InputError, ShearWarpError
 from .job import Job, load_job, parse_job
 from .manifest import remove_stale_temporaries, settings_hash
 from .outputs import write_contact_sheet, write_movie
@@ -105,11 +106,11 @@ def _local(work, device, gather, workers):
     pending = set()
     finished = False
     try:
-        queue = list(work)
+        queue = collections.deque(work)
         # Keep each worker two chunks ahead, no more: a stop then abandons little.
         while queue or pending:
             while queue and len(pending) < 2 * workers:
-                pending.add(pool.submit(render_chunk, queue.pop(0), not gather, device))
+                pending.add(pool.submit(render_chunk, queue.popleft(), not gather, device))
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
                 for result in future.result():
@@ -174,7 +175,7 @@ def _as_job(job) -> Job:
     raise InputError(f"job must be a job file path, a dict or a Job, not {type(job).__name__}")
 
 
-def _finish_outputs(render, device, log) -> dict:
+def _finish_outputs(render, device) -> dict:
     """Movie and contact sheet of a render whose frames are all done; skipped when the manifest
     says they are current."""
     spec, manifest = render.spec, render.manifest
@@ -251,6 +252,9 @@ def run(job, *, force=False, workers=1, scheduler=None, client=None, gather=Fals
             lambda text: None)
     if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
         raise InputError(f"workers={workers!r} must be a whole number >= 1")
+    if chunk_size is not None and (not isinstance(chunk_size, int) or isinstance(chunk_size, bool)
+                                   or chunk_size < 1):
+        raise InputError(f"chunk_size={chunk_size!r} must be a whole number of frames >= 1")
     if scheduler is not None and workers > 1:
         raise InputError("give either --workers (local processes) or --scheduler (Dask), not both")
     job = _as_job(job)
@@ -272,9 +276,13 @@ def _execute(plan: Plan, executor, workers, scheduler, client, gather, device, c
     from tqdm import tqdm
 
     work = chunks(plan, chunk_size, workers)
-    for render in plan.renders:
-        for task in render.todo:
-            Path(task.path).parent.mkdir(parents=True, exist_ok=True)
+    for folder in sorted({Path(t.path).parent for r in plan.renders for t in r.todo}):
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise InputError(f"{folder}: cannot create the output folder "
+                             f"({exc.strerror or exc}); change the pattern or fix the "
+                             "folder") from None
     if executor == "serial":
         results = _serial(work, device, gather)
     elif executor == "local":
@@ -312,13 +320,14 @@ def _execute(plan: Plan, executor, workers, scheduler, client, gather, device, c
         bar.close()
         for render in plan.renders:
             device_name = next(iter(devices), None)
-            per_render[render.spec.name]["outputs"] = _finish_outputs(render, device_name, None)
+            per_render[render.spec.name]["outputs"] = _finish_outputs(render, device_name)
     except ShearWarpError as exc:
         bar.close()
         done = sum(e["rendered"] for e in per_render.values())
-        raise type(exc)(f"{exc}\nthe batch stopped: {done} frame(s) finished in this run are "
-                        "recorded in the manifests; fix the cause and run the job again to "
-                        "resume") from None
+        kind = DeviceError if isinstance(exc, DeviceError) else InputError
+        raise kind(f"{exc}\nthe batch stopped: {done} frame(s) finished in this run are "
+                   "recorded in the manifests; fix the cause and run the job again to "
+                   "resume") from None
     except BaseException:
         bar.close()
         raise
