@@ -215,7 +215,7 @@ def test_cli_json_summary_and_quiet(tmp_path, capsys):
 
 def test_example_job_renders_the_ct_head_and_its_movie(tmp_path):
     """The example job as shipped, shortened to 4 small frames written into tmp_path."""
-    import tomllib
+    from shearwarp_cl.batch.job import tomllib  # tomli on Python 3.10
 
     from conftest import data_file
     from shearwarp_cl.batch import parse_job
