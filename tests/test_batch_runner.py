@@ -196,6 +196,14 @@ def test_movie_and_contact_sheet(tmp_path):
     np.testing.assert_allclose(sheet[:20, :33], first, atol=1 / 255)
     again = run(write_job(tmp_path / "job.toml", [render]), progress=False)
     assert again["renders"]["spin"]["outputs"]["movie"]["skipped"]
+    render["fps"] = 5                # the movie depends on it, the frames and sheet do not
+    again = run(write_job(tmp_path / "job.toml", [render]), progress=False)["renders"]["spin"]
+    assert again["rendered"] == 0 and again["outputs"]["contact_sheet"]["skipped"]
+    assert not again["outputs"]["movie"]["skipped"]
+    render["min_voxel_opacity"] = 0.2    # new frames: a new movie and sheet
+    again = run(write_job(tmp_path / "job.toml", [render]), progress=False)["renders"]["spin"]
+    assert again["rendered"] == 5
+    assert not any(o["skipped"] for o in again["outputs"].values())
 
 
 def test_cli_json_summary_and_quiet(tmp_path, capsys):

@@ -185,8 +185,8 @@ def _finish_outputs(render, device) -> dict:
     for kind, target in (("movie", spec.movie), ("contact_sheet", spec.contact_sheet)):
         if target is None:
             continue
-        settings = settings_hash({"kind": kind, "frames": checksums, "fps": spec.fps,
-                                  "bit_depth": spec.bit_depth})
+        settings = settings_hash({"kind": kind, "frames": checksums,
+                                  **({"fps": spec.fps} if kind == "movie" else {})})
         remove_stale_temporaries(target)
         if manifest.is_current(target, settings):
             made[kind] = {"path": str(target), "skipped": True}
