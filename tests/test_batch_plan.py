@@ -2,7 +2,6 @@
 
 import pytest
 
-import shearwarp_cl.classify as classify_module
 import shearwarp_cl.render as render_module
 from shearwarp_cl.batch import describe, load_job, make_plan, run
 from shearwarp_cl.batch import worker as worker_module
@@ -12,25 +11,26 @@ from batch_util import orbit_render, tiny_volume, write_job
 
 @pytest.fixture
 def spies(monkeypatch):
-    """Count encodings built (by axis), normal quantisations and volume loads."""
+    """Count encodings built (by axis), classifications that model normals (the normal codes
+    are computed with the encodings from there on) and volume loads."""
     calls = {"encode": [], "normals": 0, "loads": 0}
-    encode, quantize, load = (render_module.encode_axis, classify_module.quantize_normals,
+    encode, classify, load = (render_module.encode_axis, render_module.classify_volume,
                               worker_module.load_volume)
 
     def spy_encode(classified, axis, *args, **kwargs):
         calls["encode"].append(axis)
         return encode(classified, axis, *args, **kwargs)
 
-    def spy_quantize(*args, **kwargs):
-        calls["normals"] += 1
-        return quantize(*args, **kwargs)
+    def spy_classify(volume, transfer_function, shading, *args, **kwargs):
+        calls["normals"] += shading is not None
+        return classify(volume, transfer_function, shading, *args, **kwargs)
 
     def spy_load(*args, **kwargs):
         calls["loads"] += 1
         return load(*args, **kwargs)
 
     monkeypatch.setattr(render_module, "encode_axis", spy_encode)
-    monkeypatch.setattr(classify_module, "quantize_normals", spy_quantize)
+    monkeypatch.setattr(render_module, "classify_volume", spy_classify)
     monkeypatch.setattr(worker_module, "load_volume", spy_load)
     return calls
 
