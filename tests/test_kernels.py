@@ -62,17 +62,22 @@ def test_background_and_general_matrix_match_golden(demo):
                           0.05, 0.95, background=(0.2, 0.3, 0.4, 1.0))
 
 
-def test_skips_change_speed_not_the_image(demo):
+@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8"])
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_skips_change_speed_not_the_image(demo, tf, precision):
+    """Bit for bit: the skips (lazy decoding, run unions, skip links) and the vector paths they
+    route pixels through round exactly as the dense scalar walk does."""
     camera = Camera.orbit(30, 20)
-    images = [Renderer(demo, RGB, skip_runs=runs, skip_opaque=opaque).render(camera, (96, 96))
-              for runs in (True, False) for opaque in (True, False)]
+    images = [Renderer(demo, tf, skip_runs=runs, skip_opaque=opaque, voxel_precision=precision)
+              .render(camera, (96, 96)) for runs in (True, False) for opaque in (True, False)]
     for image in images[1:]:
         np.testing.assert_array_equal(image, images[0])
 
 
 def test_intermediate_image_matches_golden_compositing(demo, runtime):
     """The compositing kernel alone, before the warp, against dense float64 compositing."""
-    renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95)
+    renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95,
+                        voxel_precision="float32")
     view, _ = renderer.factorize(Camera.orbit(20, -35), (64, 64))
     compositor = Compositor(runtime, renderer.encoding(view.axis))
     got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=0.95))
