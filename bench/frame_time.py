@@ -307,7 +307,8 @@ def prepare_axes(renderer, cameras, size, dtype) -> str:
     return "".join(axes)
 
 
-TIMING_KEYS = ("frame_ms", "composite_ms", "warp_ms", "host_ms")
+#: ``renderer.timings`` kept per frame (a key the checkout's Renderer lacks is NaN)
+TIMING_KEYS = ("frame_ms", "composite_ms", "warp_ms", "host_ms", "tables_ms", "overhead_ms")
 
 
 def sweep_ours(renderer, cameras, size, dtype) -> dict:
@@ -354,6 +355,8 @@ def summarize_ours(sweeps) -> dict:
         "composite_ms": statistics.median(s["composite_median_ms"] for s in sweeps),
         "warp_ms": statistics.median(s["warp_median_ms"] for s in sweeps),
         "host_ms": statistics.median(s["host_median_ms"] for s in sweeps),
+        "tables_ms": statistics.median(s["tables_median_ms"] for s in sweeps),
+        "overhead_ms": statistics.median(s["overhead_median_ms"] for s in sweeps),
         "median_by_axis": _by_axis((r["axis"], r["frame_ms"]) for r in frames),
         "warmup_ms": [s["warmup_ms"] for s in sweeps],
         "axes": _axes_runs(sweeps[0]["axes"]),
@@ -393,10 +396,13 @@ def summarize_workers(workers) -> dict:
     def warm(w):
         return w["warm"]["preprocessing"]
 
+    keys = sorted({k for w in workers for k in warm(w)})
+    per_axis = {f"{stage}_{a}" for stage in ("encoding", "upload", "resample") for a in "xyz"}
     out = {
-        "gradients_s": med(lambda w: warm(w).get("gradients")),
-        "classification_s": med(lambda w: warm(w).get("classification")),
-        "normals_s": med(lambda w: warm(w).get("normals")),
+        # every stage but the per-axis ones: NumPy path gradients / classification / normals,
+        # device path build_preprocess / upload_volume (/ gradients); encoding_<axis> holds the
+        # device path's classification and normals
+        "stages_s": {k: med(lambda w, k=k: warm(w).get(k)) for k in keys if k not in per_axis},
         "encoding_s": {a: med(lambda w, a=a: warm(w).get(f"encoding_{a}")) for a in "xyz"},
         "upload_s": med(lambda w: warm(w).get(f"upload_{w['first_axis']}")),
         "kernel_build_s": med(lambda w: w["kernel_build_s"]),
@@ -546,9 +552,14 @@ def _f(x, fmt=".3f"):
     return "-" if x is None else format(x, fmt)
 
 
+def _stages(p) -> str:
+    """'gradients 0.11, classification 0.11, ...' from a preprocessing summary."""
+    return ", ".join(f"{k} {v:.3f}" for k, v in p.get("stages_s", {}).items() if v is not None)
+
+
 def print_preprocessing(results):
     print("\nPreprocessing (fresh process, fresh Renderer; median of the repeats; seconds)")
-    print(f"{'volume':16s} {'colour':6s} {'gradients':>9s} {'classify':>8s} {'normals':>8s} "
+    print(f"{'volume':16s} {'colour':6s} {'stages':>34s} "
           f"{'encode':>16s} {'upload':>7s} {'build':>6s} {'1st image':>9s} {'peak RSS':>9s} "
           f"{'encoding':>9s} {'VolPack':>8s}")
     for c in results["cases"]:
@@ -561,13 +572,13 @@ def print_preprocessing(results):
             enc = f"{_f(p['encoding_s'][ax])} ({ax}; 3: {p['encoding_all_axes_s']:.2f})"
             enc_b = sum(p["encoding_bytes_all_axes"][a] for a in p["axes_used"])
             vpre = [r["volpack"]["preprocess_s"]["total"] for r in col["rows"] if "volpack" in r]
-            print(f"{c['name']:16s} {col['color']:6s} {_f(p['gradients_s']):>9s} "
-                  f"{_f(p['classification_s']):>8s} {_f(p['normals_s']):>8s} {enc:>16s} "
+            print(f"{c['name']:16s} {col['color']:6s} {_stages(p):>34s} {enc:>16s} "
                   f"{_f(p['upload_s']):>7s} {_f(p['kernel_build_s']):>6s} {_f(p['first_image_s']):>9s} "
                   f"{_fmt_mb(p['peak_rss_delta_bytes']):>6s} MB {_fmt_mb(enc_b):>6s} MB "
                   f"{_f(statistics.median(vpre) if vpre else None):>8s}")
-    print("  upload = encoding to the device; build = kernel build (warm PoCL cache) = cold upload - warm "
-          "upload; 1st image = Renderer() to first image;\n  peak RSS = VmHWM delta over the Renderer "
+    print("  stages = the volume-wide stages (seconds); encode = the first view's axis (device path: "
+          "classification and normals included);\n  upload = encoding to the compositor; build = kernel "
+          "build (warm PoCL cache) = cold upload - warm upload; 1st image = Renderer() to first image;\n  peak RSS = VmHWM delta over the Renderer "
           "and its first frame per principal axis used; encoding = bytes of the axes used;\n  VolPack = "
           "pack + normals + classify/RLE of all 3 axes (median over its runs).")
 
@@ -578,6 +589,7 @@ def _row_lines(label, row):
         sp, ratio = s["spread_ms"], s.get("ratio_to_volpack")
         lines.append(f"{label:34s} {vname:11s} {s['median_ms']:7.2f} {sp['p10']:6.2f}-{sp['p90']:<6.2f} "
                      f"{s['composite_ms']:6.2f} {s['warp_ms']:5.2f} {s['host_ms']:5.2f} "
+                     f"{s.get('overhead_ms', float('nan')):5.2f} "
                      f"{_fmt_mb(row['encoding_bytes_used_axes']):>6s}  {s['axes']:9s} "
                      f"{'-' if ratio is None else f'{ratio:.2f}':>6s}")
         label = ""
@@ -585,7 +597,7 @@ def _row_lines(label, row):
         s = row["volpack"]
         sp = s["spread_ms"]
         lines.append(f"{'':34s} {'VolPack 1.0':11s} {s['median_ms']:7.2f} {sp['p10']:6.2f}-{sp['p90']:<6.2f} "
-                     f"{'-':>6s} {'-':>5s} {s['shade_table_ms']:5.2f} {_fmt_mb(s['rle_bytes']):>6s}  "
+                     f"{'-':>6s} {'-':>5s} {s['shade_table_ms']:5.2f} {'-':>5s} {_fmt_mb(s['rle_bytes']):>6s}  "
                      f"{s['axes']:9s} {'1.00':>6s}")
     if "skip_gains" in row:
         g = row["skip_gains"]
@@ -597,7 +609,7 @@ def print_frames(results):
     print("\nFrame time (ms; median of the per-sweep medians; p10-p90 over all frames; composite/warp: "
           "OpenCL events)")
     hdr = (f"{'case':34s} {'variant':11s} {'median':>7s} {'p10-p90':>13s} {'comp':>6s} {'warp':>5s} "
-           f"{'host':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s}")
+           f"{'host':>5s} {'ovhd':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s}")
     print(hdr)
     print("-" * len(hdr))
     for c in results["cases"]:
@@ -606,9 +618,11 @@ def print_frames(results):
                 label = (f"{c['name']} {col['color']} {row['size'][0]} "
                          f"az{row['azimuth']:g} el{row['elevation']:g}")
                 print("\n".join(_row_lines(label, row)))
-    print("host: factorization + per-frame tables (VolPack row: vpShadeTable per frame); enc MB: our "
-          "encodings of the axes the sweep uses\n(VolPack row: its RLE of all 3 axes); axes: principal "
-          "axis per frame, run-length; ratio: ours / VolPack (target <= 0.5).")
+    print("host, ovhd: renderer.timings host_ms (the device ran none of our kernels) and overhead_ms "
+          "(all but the compositing and warp kernels;\ntarget <= 0.1 ms); VolPack row: vpShadeTable per "
+          "frame in the host column; enc MB: our encodings of the axes the sweep uses (VolPack row:\n"
+          "its RLE of all 3 axes); axes: principal axis per frame, run-length; ratio: ours / VolPack "
+          "(target <= 0.5).")
 
 
 def markdown_summary(results) -> str:
@@ -626,6 +640,7 @@ def markdown_summary(results) -> str:
                              f"az {row['azimuth']:g} el {row['elevation']:g}",
                              f"{s['median_ms']:.2f} ({sp['p10']:.2f}–{sp['p90']:.2f})",
                              f"{s['composite_ms']:.2f} / {s['warp_ms']:.2f} / {s['host_ms']:.2f}",
+                             _f(s.get("overhead_ms"), ".2f"),
                              "-" if vpk is None else f"{vpk['median_ms']:.2f}",
                              "-" if vpk is None else f"{s['ratio_to_volpack']:.2f}"])
     rec = results["run"]
@@ -633,7 +648,8 @@ def markdown_summary(results) -> str:
             f"{rec['date_utc']}; {results['environment'].get('device')}; output "
             f"{results['conditions']['output_dtype']})\n\n")
     return (head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
-                             "composite / warp / host", "VolPack, ms", "ours / VolPack"], rows)
+                             "composite / warp / host", "overhead", "VolPack, ms", "ours / VolPack"],
+                            rows)
             + "\nPreprocessing (fresh process; median of the repeats; seconds)\n\n"
             + markdown_preprocessing(results))
 
@@ -651,13 +667,12 @@ def markdown_preprocessing(results) -> str:
             runs = [r["volpack"] for r in col["rows"] if "volpack" in r]
             ax = p["first_axis"]
             vpre = statistics.median(r["preprocess_s"]["total"] for r in runs) if runs else None
-            rows.append([c["name"], col["preset"], _f(p["gradients_s"]), _f(p["classification_s"]),
-                         _f(p["normals_s"]), f"{_f(p['encoding_s'][ax])} ({ax})",
+            rows.append([c["name"], col["preset"], _stages(p), f"{_f(p['encoding_s'][ax])} ({ax})",
                          _f(p["encoding_all_axes_s"]), _f(p["upload_s"]), _f(p["first_image_s"]),
                          _fmt_mb(p["peak_rss_delta_bytes"]),
                          _fmt_mb(p["encoding_bytes_all_axes"].get(ax)),
                          _f(vpre), "-" if not runs else _fmt_mb(runs[0]["rle_bytes"])])
-    return md_table(["case", "preset", "gradients", "classify", "normals", "encode 1 axis",
+    return md_table(["case", "preset", "stages", "encode 1 axis",
                      "encode 3 axes", "upload", "1st image", "peak RSS, MB", "encoding 1 axis, MB",
                      "VolPack (3 axes), s", "VolPack RLE 3 axes, MB"], rows)
 

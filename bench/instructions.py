@@ -2,7 +2,7 @@
 
     .venv/bin/python bench/instructions.py                  # CT head, ct-bone gray, 512^2: ~4 min
     .venv/bin/python bench/instructions.py --colors gray rgb --cases ct_head mri_colin27
-    .venv/bin/python bench/instructions.py --quick          # 64^3 demo phantom, 128^2 (< 1 min... ~2)
+    .venv/bin/python bench/instructions.py --quick          # 64^3 demo phantom, 128^2 (< 1 min)
 
 Both sides run under ``valgrind --tool=callgrind`` (instruction counts, ``Ir``, do not depend on
 the machine's load), on the same scene as ``frame_time.py``: the same volume, transfer function
@@ -21,13 +21,18 @@ image size, thresholds and shading.
   ``bench/callgrind_markers.c``, loaded with ctypes), renders the frames and dumps the counters
   (``CALLGRIND_DUMP_STATS_AT``): the dump holds exactly the frames, on every thread.  Grouped by
   PoCL's JIT-compiled work-group functions, ``_pocl_kernel_<kernel>_workgroup`` in PoCL's kernel
-  cache: *compositing* (kernel names containing "composite"), *warp* ("warp"), *other kernels*;
+  cache: *compositing* (kernel names containing "composite"), *warp* ("warp"), *shade table*
+  ("table": the per-frame shading and opacity-correction tables, VolPack's vpShadeTable),
+  *other kernels*;
   *host (main thread)*: the inclusive cost of the interpreter's ``Py_BytesMain`` -- Python,
   NumPy (factorization, shade table), PyOpenCL, launches and waits.  The total is the sum of
   those.  The rest of the dump, PoCL's worker threads outside the kernels (scheduling and
   spin-waiting for work), is reported apart (``pocl_threads_outside_kernels_per_frame``) and
   left out: under valgrind only one thread runs at a time, so a spinning worker's count grows
   with however long the other threads run (on the CT frame it was 5x the kernels' count).
+  PoCL runs one worker thread under valgrind (``POCL_MAX_PTHREAD_COUNT=1``, ``--pocl-threads``):
+  the kernels' counts are the same with two (checked on the smoke case: 1.55 / 0.89 / 3.33 M
+  either way) and the run is 4x faster.
 
 Composited voxels: the stored (non-transparent: opacity > min_voxel_opacity) voxels of the
 slices, counted the same way on both sides -- ours ``Renderer.encoding(axis).voxel_count`` of
@@ -67,7 +72,7 @@ QUICK_CASE = ft.Case("demo_head_64", "demo:64", {"gray": "ct-bone", "rgb": "ct-b
 VOLPACK_GROUPS = [("compositing", r"^VPComp"), ("warp", r"^VPWarp"), ("shade table", r"^vpShadeTable$")]
 VOLPACK_ROOTS = [r"^vpRenderClassifiedVolume$", r"^vpShadeTable$"]
 OURS_GROUPS = [("compositing", r"^_pocl_kernel_.*composite"), ("warp", r"^_pocl_kernel_.*warp"),
-               ("other kernels", r"^_pocl_kernel_")]
+               ("shade table", r"^_pocl_kernel_.*table"), ("other kernels", r"^_pocl_kernel_")]
 
 
 # --------------------------------------------------------------------------------------------
@@ -222,12 +227,17 @@ def _frames_dump(workdir: Path) -> Path:
     raise RuntimeError(f"no 'frames' dump in {workdir}: {sorted(p.name for p in workdir.iterdir())}")
 
 
-def count_ours(case, preset_name, view, size, frames, dtype, workdir: Path) -> dict:
+def count_ours(case, preset_name, view, size, frames, dtype, workdir: Path, pocl_threads=1) -> dict:
+    """Our instructions for ``frames`` frames, PoCL limited to ``pocl_threads`` worker threads
+    (None: PoCL's default) -- the kernels' counts do not depend on it, the run time does."""
     marker_library()
+    env = dict(os.environ)
+    if pocl_threads is not None:
+        env["POCL_MAX_PTHREAD_COUNT"] = str(pocl_threads)
     cmd = callgrind_command(workdir / "ours.callgrind") + [
         sys.executable, str(Path(__file__).resolve()), "--_target", case.source, preset_name,
         json.dumps(list(view)), str(size[0]), str(size[1]), str(frames), dtype]
-    r = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, cwd=str(REPO))
+    r = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, cwd=str(REPO), env=env)
     if r.returncode != 0:
         raise RuntimeError(f"our renderer under callgrind failed (exit {r.returncode}):\n{r.stderr[-3000:]}")
     info = json.loads(r.stdout.strip().splitlines()[-1])
@@ -255,6 +265,7 @@ def count_ours(case, preset_name, view, size, frames, dtype, workdir: Path) -> d
         "dtype": info["dtype"],
         "device": info["device"],
         "kernel_functions": {f: funcs[f] / frames for f in kernels},
+        "pocl_max_pthread_count": env.get("POCL_MAX_PTHREAD_COUNT"),
     }
 
 
@@ -338,6 +349,9 @@ def parse_args(argv):
     ap.add_argument("--quick", action="store_true", help="64^3 demo phantom, 128^2, 2 frames")
     ap.add_argument("--out", default=None, help=f"results folder (default {RESULTS}; --quick: a temp dir)")
     ap.add_argument("--no-volpack", action="store_true")
+    ap.add_argument("--pocl-threads", type=int, default=1,
+                    help="PoCL worker threads under valgrind (default 1; 0: PoCL's default). The "
+                         "kernels' counts do not depend on it; spinning workers make valgrind slow")
     ap.add_argument("--_target", nargs=7, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.frames < 1:
@@ -345,7 +359,7 @@ def parse_args(argv):
     return args
 
 
-def measure_scene(case, color, size, view, frames, dtype, use_volpack, log) -> dict:
+def measure_scene(case, color, size, view, frames, dtype, use_volpack, log, pocl_threads=1) -> dict:
     from shearwarp_cl import preset
 
     preset_name = case.presets[color]
@@ -362,7 +376,7 @@ def measure_scene(case, color, size, view, frames, dtype, use_volpack, log) -> d
                 scene["volpack_error"] = str(e)
         log(f"{case.name} {color}: ours under callgrind (PoCL's program build alone takes a minute)")
         try:
-            scene["ours"] = count_ours(case, preset_name, view, size, frames, dtype, tmp)
+            scene["ours"] = count_ours(case, preset_name, view, size, frames, dtype, tmp, pocl_threads)
         except Exception as e:  # noqa: BLE001
             scene["ours_error"] = str(e)
     return scene
@@ -407,7 +421,8 @@ def main(argv=None) -> int:
             log(f"{case.name}: skipped: {reason}")
             continue
         for color in args.colors:
-            scene = measure_scene(case, color, size, view, frames, plan.dtype, plan.volpack, log)
+            scene = measure_scene(case, color, size, view, frames, plan.dtype, plan.volpack, log,
+                                  args.pocl_threads or None)
             results["scenes"].append(scene)
             print_scene(scene)
     results["wall_s"] = time.perf_counter() - t0

@@ -15,8 +15,10 @@ elevation 20), 8-bit output where the Renderer has it (``--dtype``).
 * One core against two: every point is measured in a fresh process, once under
   ``taskset -c 0`` (PoCL's threads are then left unpinned, ``device._pin_pocl_threads``) and
   once on both cores.
-* Preprocessing: ``Renderer.preprocessing`` (gradients, classification, normals, encoding of
-  the first view's axis, upload) and the wall time from ``Renderer(...)`` to the first image.
+* Preprocessing: the sum of ``Renderer.preprocessing`` but the program builds (the volume's
+  upload, gradients, classification, normals, the encoding of the first view's axis and its
+  upload, whichever the checkout's path reports) and the wall time from ``Renderer(...)`` to
+  the first image.
 * Frame time: median of ``frame_ms`` over ``--frames`` frames after one untimed frame per
   principal axis and a warm-up frame; composite / warp / host from ``renderer.timings``.
 * Bandwidth bound: the bytes a frame must move -- the encoding of its principal axis read
@@ -133,7 +135,8 @@ def worker(n: int, sizes, frames: int, dtype: str) -> dict:
     pre = dict(renderer.preprocessing)
     return {
         "n": n, "generate_s": generate_s, "first_image_s": first_image_s, "preprocessing": pre,
-        "preprocessing_s": sum(v for k, v in pre.items() if not k.startswith("upload")),
+        # every stage (NumPy or device path) but the program builds
+        "preprocessing_s": sum(v for k, v in pre.items() if not k.startswith("build")),
         "stored_voxels": ft.stored_voxels(renderer),
         "frames": [time_frames(renderer, tuple(s), frames, dtype) for s in sizes],
         "bandwidth": copy_bandwidth(),

@@ -147,7 +147,7 @@ def test_parse_annotate_refuses_other_text():
 def test_groups_first_match_wins():
     _, funcs = instructions.parse_annotate(ANNOTATE)
     ours = instructions.group_counts(funcs, instructions.OURS_GROUPS)
-    assert ours == {"compositing": 42_000, "warp": 0, "other kernels": 3_000}
+    assert ours == {"compositing": 42_000, "warp": 0, "shade table": 3_000, "other kernels": 0}
     theirs = instructions.group_counts(funcs, instructions.VOLPACK_GROUPS)
     assert theirs == {"compositing": 90_000, "warp": 9_000, "shade table": 0}
 
