@@ -52,6 +52,7 @@ typedef uchar4 unorm8_t;
 #endif
 
 #include "shade_voxel.h"
+#include "frame.h"
 
 /* The stored voxel record, as the host packed it. */
 #if VOXEL_FORMAT == 0
@@ -96,10 +97,6 @@ typedef float16 group_t;
 #endif
 #endif
 #endif
-
-/* The frame's per-slice translation, in compositing order: (floor t_i, floor t_j, frac t_i,
- * frac t_j), the integer parts stored exactly as floats. */
-typedef float4 slice_t;
 
 /* The first pixel at or after x of one intermediate row that is not opaque, pointing every
  * link on the way at it (path compression): a run of opaque pixels costs one step next time. */
@@ -281,19 +278,21 @@ __kernel void composite(
     __global const voxel_t *voxels,       /* stored voxels, premultiplied colour then opacity */
     __global const ushort *normals,       /* per stored voxel (unused when unshaded) */
     __global const float2 *shade,         /* per normal code: (diffuse factor, specular) */
-    __global const slice_t *slices,       /* per slice, in compositing order */
-    __global const float *correction,     /* ratio alpha'/alpha over alpha in [0, 1] */
-    const int ni, const int nj, const int nk,
-    const int k_first, const int k_step,
-    const int width, const int height,
-    const float max_ray_opacity,
+    __global const frame_t *frame,        /* sizes, slice order, threshold, slice and
+                                             opacity-correction tables */
     __global sample_t *image,             /* (width + 2) * (height + 2) intermediate pixels:
                                              a zero border (the warp's padding) around the
-                                             width * height this kernel writes */
+                                             width * height composited */
     __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque */
     __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2 */
     __global int2 *scratch_spans)         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
 {
+    const int ni = frame->ni, nj = frame->nj, nk = frame->nk;
+    const int k_first = frame->k_first, k_step = frame->k_step;
+    const int width = frame->width, height = frame->height;
+    const float max_ray_opacity = frame->max_ray_opacity;
+    __global const float4 *slices = FRAME_SLICES(frame);
+    __global const float *correction = FRAME_CORRECTION(frame);  /* alpha'/alpha, alpha in [0, 1] */
     const int item = get_global_id(0);
     const int y_first = item * ROWS;
     if (y_first >= height)
@@ -304,11 +303,17 @@ __kernel void composite(
     __global int2 *spans = scratch_spans + (size_t)item * (ROWS + 1) * span_stride;
     int span_count[ROWS + 1];
 
-    for (int t = 0; t < rows; ++t) {
-        __global sample_t *row = image + (size_t)(y_first + t + 1) * (width + 2) + 1;
-        __global int *links = skip + (size_t)(y_first + t) * (width + 1);
-        for (int x = 0; x < width; ++x)
+    /* The image's layout follows the frame's size, so each frame clears its own border too:
+     * the first work-item the row above the image, the last the row below, every work-item
+     * the first and last pixel of its rows. */
+    const int pitch = width + 2;
+    for (int t = -(y_first == 0); t < rows + (y_first + rows == height); ++t) {
+        __global sample_t *row = image + (size_t)(y_first + t + 1) * pitch;
+        for (int x = 0; x < pitch; ++x)
             row[x] = ZERO_SAMPLE;
+    }
+    for (int t = 0; t < rows; ++t) {
+        __global int *links = skip + (size_t)(y_first + t) * (width + 1);
         for (int x = 0; x <= width; ++x)
             links[x] = 0;
     }
@@ -317,7 +322,7 @@ __kernel void composite(
 
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
-        const slice_t slice = slices[s];
+        const float4 slice = slices[s];  /* floor t_i, floor t_j, frac t_i, frac t_j */
         const int shift_i = (int)slice.x, shift_j = (int)slice.y;
         const float wl = slice.z, wr = 1.0f - slice.z;   /* left (i - 1), right (i) */
         const float w0 = slice.w, w1 = 1.0f - slice.w;   /* row j0, row j1 */
@@ -347,7 +352,7 @@ __kernel void composite(
             if (span_count[t] == 0 && span_count[t + 1] == 0)
                 continue;
 #endif
-            __global sample_t *row = image + (size_t)(y_first + t + 1) * (width + 2) + 1;
+            __global sample_t *row = image + (size_t)(y_first + t + 1) * pitch + 1;
             __global int *links = skip + (size_t)(y_first + t) * (width + 1);
             __global const sample_t *d0 = dense + t * row_stride;
             __global const sample_t *d1 = d0 + row_stride;

@@ -1,6 +1,6 @@
-/* The per-frame lookup tables of the compositing stage, built on the device so a frame needs
- * no table upload: work-item n fills shade-table entry n (when n < codes) and
- * opacity-correction entry n (when n <= CORRECTION_SIZE).
+/* The per-frame shade table of the compositing stage, built on the device so a frame needs
+ * no table upload: work-item n fills entry n. (The opacity-correction table, 4097 entries of
+ * expm1/log1p, is cheaper on the host into the frame record than through PoCL's calls.)
  *
  * Shade table (Phong over octahedrally quantised normals, as shearwarp_cl.shading.shade_table
  * defines it in float64): for code n with unit object normal N_n, the eye-space normal is
@@ -9,14 +9,12 @@
  *     S = specular * sum_l I_l * max(0, n_e . H_l) ^ shininess
  * The last code (no normal) is (ambient, 0).
  *
- * Correction table: entry n holds alpha'/alpha at alpha = n / CORRECTION_SIZE for a path of
- * `path_length` slices, alpha' = 1 - (1 - alpha)^p = -expm1(p * log1p(-alpha)) (no
- * cancellation for small alpha); entry 0 is the limit p.
- *
- *   CORRECTION_SIZE   intervals of the correction table
  *   TWO_SIDED         0/1
  *   SHININESS         integer Phong exponent (repeated squaring), or 0: use `shininess`
+ *   LIGHTS            number of lights (at least 1)
  */
+
+#include "frame.h"
 
 /* x^SHININESS by repeated squaring for an integer exponent: a few multiplications. */
 static float phong_power(float x, float shininess)
@@ -45,44 +43,48 @@ static float facing(float d)
 #endif
 }
 
-__kernel void frame_tables(
+/* 1/sqrt(x) in plain arithmetic (a bit-level first guess, three Newton steps: full float
+ * precision), because PoCL compiles sqrt to a call that keeps the work-items from
+ * vectorising. For x in the normal float range. */
+static float inverse_sqrt(float x)
+{
+    float y = as_float(0x5f3759df - (as_int(x) >> 1));
+    y = y * (1.5f - 0.5f * x * y * y);
+    y = y * (1.5f - 0.5f * x * y * y);
+    y = y * (1.5f - 0.5f * x * y * y);
+    return y;
+}
+
+__kernel void shade_table(
     __global const float4 *normals,    /* codes unit normals (x, y, z, 0) in object space */
     const int codes,                   /* codes with a normal; entry `codes` is "no normal" */
-    __global const float8 *lights,     /* per light: (L.xyz, I, H.xyz, has H) in eye space */
-    const int light_count,
+    __global const float8 *lights,     /* LIGHTS of them: (L.xyz, I, H.xyz, has H) in eye space */
     const float4 coefficients,         /* ambient, diffuse, specular, shininess */
-    const float16 normal_to_eye,       /* row-major 3x3 in s0..s8 */
-    __global float2 *shade,            /* codes + 1 entries: (D, S) */
-    const float path_length,
-    __global float *correction)        /* CORRECTION_SIZE + 1 entries */
+    __global const frame_t *frame,     /* normal_to_eye */
+    __global float2 *shade)            /* codes + 1 entries: (D, S) */
 {
     const int n = get_global_id(0);
-    if (n < codes) {
-        const float4 o = normals[n];
-        const float16 m = normal_to_eye;
-        float ex = m.s0 * o.x + m.s1 * o.y + m.s2 * o.z;
-        float ey = m.s3 * o.x + m.s4 * o.y + m.s5 * o.z;
-        float ez = m.s6 * o.x + m.s7 * o.y + m.s8 * o.z;
-        const float norm = sqrt(ex * ex + ey * ey + ez * ez);
-        ex /= norm;
-        ey /= norm;
-        ez /= norm;
-        float d = 0.0f, s = 0.0f;
-        for (int l = 0; l < light_count; ++l) {
-            const float8 light = lights[l];
-            d += light.s3 * facing(ex * light.s0 + ey * light.s1 + ez * light.s2);
-            if (light.s7 != 0.0f)
-                s += light.s3 * phong_power(facing(ex * light.s4 + ey * light.s5 + ez * light.s6),
-                                            coefficients.w);
-        }
-        shade[n] = (float2)(coefficients.x + coefficients.y * d, coefficients.z * s);
-    } else if (n == codes) {
-        shade[n] = (float2)(coefficients.x, 0.0f);
+    if (n > codes)
+        return;
+    /* The "no normal" code gets D = ambient, S = 0 from a zero normal and weight. */
+    const float4 o = n < codes ? normals[n] : (float4)(0.0f, 0.0f, 1.0f, 0.0f);
+    const float has_normal = n < codes ? 1.0f : 0.0f;
+    __global const float *m = frame->normal_to_eye;
+    float ex = m[0] * o.x + m[1] * o.y + m[2] * o.z;
+    float ey = m[3] * o.x + m[4] * o.y + m[5] * o.z;
+    float ez = m[6] * o.x + m[7] * o.y + m[8] * o.z;
+    const float scale = inverse_sqrt(ex * ex + ey * ey + ez * ez);
+    ex *= scale;
+    ey *= scale;
+    ez *= scale;
+    float d = 0.0f, s = 0.0f;
+    /* A fixed light count and no branch: the loop unrolls and the work-items vectorise. */
+    for (int l = 0; l < LIGHTS; ++l) {
+        const float8 light = lights[l];
+        d += light.s3 * facing(ex * light.s0 + ey * light.s1 + ez * light.s2);
+        s += light.s3 * light.s7
+             * phong_power(facing(ex * light.s4 + ey * light.s5 + ez * light.s6), coefficients.w);
     }
-    if (n <= CORRECTION_SIZE) {
-        const float alpha = (float)n / (float)CORRECTION_SIZE;
-        correction[n] = n == 0 ? path_length
-                      : n == CORRECTION_SIZE ? 1.0f
-                      : -expm1(path_length * log1p(-alpha)) / alpha;
-    }
+    shade[n] = (float2)(coefficients.x + has_normal * coefficients.y * d,
+                        has_normal * coefficients.z * s);
 }

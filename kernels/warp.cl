@@ -11,6 +11,8 @@
  *              per-work-item overhead dominates a per-pixel launch); 0: one pixel each (GPUs)
  */
 
+#include "frame.h"
+
 #if CHANNELS == 1
 typedef float2 sample_t;
 #define ZERO_SAMPLE ((float2)(0.0f, 0.0f))
@@ -96,12 +98,15 @@ static int2 covered_span(float8 inverse, int width, int height, int v, int out_w
 
 __kernel void warp(
     __global const sample_t *image,   /* intermediate image, (width + 2) * (height + 2) */
-    const int width, const int height,
-    const float8 inverse,             /* (x, y) = (s0 u + s1 v + s2, s3 u + s4 v + s5) */
+    __global const frame_t *frame,    /* width, height, inverse, out_width, out_height */
     const float4 background,          /* premultiplied RGBA */
-    const int out_width, const int out_height,
     __global pixel_t *out)
 {
+    const int width = frame->width, height = frame->height;
+    const int out_width = frame->out_width, out_height = frame->out_height;
+    __global const float *m = frame->inverse;
+    /* (x, y) = (s0 u + s1 v + s2, s3 u + s4 v + s5) */
+    const float8 inverse = (float8)(m[0], m[1], m[2], m[3], m[4], m[5], 0.0f, 0.0f);
 #if ROW_LOOP
     const int v = get_global_id(0);
     if (v >= out_height)

@@ -16,14 +16,14 @@ import numpy as np
 from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .factor import ViewFactorization
 from .rle import RunLengthVolume
+from .frame import FrameRecords
 from .tables import CORRECTION_SIZE, DeviceTables, correction_table
 
 __all__ = ["Compositor", "CompositeResult", "correction_table", "CORRECTION_SIZE"]
 
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
-_ARG_SHADE, _ARG_SLICES, _ARG_CORRECTION = 5, 6, 7
-_ARG_FRAME = 8  # ni, nj, nk, k_first, k_step, width, height, max_ray_opacity
-_ARG_IMAGE = 16  # image, skip, scratch, scratch_spans
+_ARG_SHADE, _ARG_FRAME = 5, 6
+_ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
 
 
 @dataclass
@@ -35,7 +35,7 @@ class CompositeResult:
     size: tuple            # (width, height)
     channels: int
     event: object          # the compositing kernel
-    tables_event: object = None
+    tables_event: object = None   # the shade table's kernel (None when unshaded)
 
 
 class Compositor:
@@ -93,73 +93,70 @@ class Compositor:
                                         self._voxels, self._normals)):
             self._kernel.set_arg(index, buffer)
         self._kernel.set_arg(_ARG_SHADE, tables.shade)
-        self._kernel.set_arg(_ARG_CORRECTION, tables.correction)
-        self._image_size = None
-        self._slices = None
-        self._slice_host = None
+        self._buffers: dict = {}
+        self._bound = None
+        self._records = None  # frame records of its own, when the caller passes none
 
-    def _frame_buffers(self, width, height, nk):
+    def _buffer(self, name, nbytes, what):
+        """Device buffer ``name``, grown (never shrunk) to ``nbytes``: a sweep's intermediate
+        size changes every frame, and allocating per frame costs more than the frame's tables."""
         import pyopencl as cl
 
-        if self._image_size != (width, height):
-            pixel_bytes = 4 * (self.channels + 1)
-            self.runtime.check_allocation((width + 2) * (height + 2) * pixel_bytes,
-                                          "the intermediate image")
-            mf = cl.mem_flags
-            # A border of zero pixels around the image, written once: the warp's taps then
-            # need no bounds tests.
-            padded = (width + 2) * (height + 2) * pixel_bytes
-            self._image = cl.Buffer(self.runtime.context, mf.READ_WRITE, padded)
-            cl.enqueue_fill_buffer(self.runtime.queue, self._image, np.zeros(1, np.float32), 0, padded)
-            self._skip = cl.Buffer(self.runtime.context, mf.READ_WRITE, (width + 1) * height * 4)
-            items = -(-height // self.rows)
-            ni = self.encoding.counts[0]
-            self._scratch = cl.Buffer(self.runtime.context, mf.READ_WRITE,
-                                      items * (self.rows + 1) * (ni + 2) * pixel_bytes)
-            self._spans = cl.Buffer(self.runtime.context, mf.READ_WRITE,
-                                    items * (self.rows + 1) * (ni // 2 + 1) * 8)
-            for offset, buffer in enumerate((self._image, self._skip, self._scratch, self._spans)):
-                self._kernel.set_arg(_ARG_IMAGE + offset, buffer)
-            self._image_size = (width, height)
-        if self._slices is None or self._slice_host.shape[0] != nk:
-            self._slice_host = np.empty((nk, 4), np.float32)
-            self._slices = cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY,
-                                     self._slice_host.nbytes)
-            self._kernel.set_arg(_ARG_SLICES, self._slices)
+        buffer = self._buffers.get(name)
+        if buffer is None or buffer.size < nbytes:
+            self.runtime.check_allocation(nbytes, what)
+            # Room for growth, so a slowly widening sweep does not reallocate every frame.
+            buffer = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, int(nbytes * 1.25) + 64)
+            self._buffers[name] = buffer
+        return buffer
 
-    def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
+    def _frame_buffers(self, width, height, nk):
+        """The intermediate image, skip links and scratch for a frame, bound to the kernel."""
+        pixel_bytes = 4 * (self.channels + 1)
+        items = -(-height // self.rows)
+        ni = self.encoding.counts[0]
+        buffers = (
+            self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
+            self._buffer("skip", (width + 1) * height * 4, "the skip links"),
+            self._buffer("scratch", items * (self.rows + 1) * (ni + 2) * pixel_bytes,
+                         "the compositing scratch rows"),
+            self._buffer("spans", items * (self.rows + 1) * (ni // 2 + 1) * 8,
+                         "the compositing scratch runs"),
+        )
+        if buffers != self._bound:
+            for offset, buffer in enumerate(buffers):
+                self._kernel.set_arg(_ARG_IMAGE + offset, buffer)
+            self._bound = buffers
+        return buffers[0]
+
+    def composite(self, view: ViewFactorization, *, max_ray_opacity: float, frame=None,
                   build_tables: bool = True) -> CompositeResult:
         """Enqueue one frame's tables and compositing; returns without waiting for either.
 
-        ``build_tables=False`` composites with the tables already on the device (the caller
-        built them for this view).
+        ``frame`` is the frame's record (:meth:`FrameRecords.write` for ``view``), which the
+        caller shares with the warp; without it the compositor writes one of its own.
+        ``build_tables=False`` composites with the tables already on the device.
         """
         import pyopencl as cl
 
         if view.axis != self.encoding.axis:
             raise ValueError("the view's principal axis does not match this encoding")
-        ni, nj, nk = view.counts
         width, height = view.intermediate_size
-        self._frame_buffers(width, height, nk)
-        queue = self.runtime.queue
-        # The slice translations, front to back: one small write, not waited for. The host
-        # array is reused, so the write is blocking on PoCL's side only as long as a memcpy.
-        shift, frac = view.slice_tables()
-        self._slice_host[:, :2] = shift
-        self._slice_host[:, 2:] = frac
-        write = cl.enqueue_copy(queue, self._slices, self._slice_host, is_blocking=True)
-        tables_event = None
-        if build_tables:
-            tables_event = self.tables.build(view.normal_to_eye, view.path_length)
-        k = self._kernel
-        for offset, value in enumerate((ni, nj, nk, view.k_first, view.k_step, width, height)):
-            k.set_arg(_ARG_FRAME + offset, np.int32(value))
-        k.set_arg(_ARG_FRAME + 7, np.float32(max_ray_opacity))
+        image = self._frame_buffers(width, height, view.counts[2])
+        own = frame is None
+        if own:
+            if self._records is None:
+                self._records = FrameRecords(self.runtime)
+            frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
+        tables_event = self.tables.build(frame) if build_tables else None
+        self._kernel.set_arg(_ARG_FRAME, frame)
         local = self.runtime.local_size("composite")
         event = cl.enqueue_nd_range_kernel(
-            queue, k, self.runtime.launch_size((-(-height // self.rows),), local), local)
-        del write
-        return CompositeResult(image=self._image, size=(width, height), channels=self.channels,
+            self.runtime.queue, self._kernel,
+            self.runtime.launch_size((-(-height // self.rows),), local), local)
+        if own:
+            self._records.used(event)
+        return CompositeResult(image=image, size=(width, height), channels=self.channels,
                                event=event, tables_event=tables_event)
 
     def read_intermediate(self, result: CompositeResult) -> np.ndarray:

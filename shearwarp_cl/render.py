@@ -25,7 +25,8 @@ from .shading import Shading
 from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
-from .warp import Warper, check_out_array, validate_background, validate_dtype
+from .frame import FrameRecords
+from .warp import Warper, check_out_array, inverse_affine, validate_background, validate_dtype
 
 __all__ = ["Renderer", "METHODS"]
 
@@ -102,6 +103,7 @@ class Renderer:
         self._compositors: dict[int, Compositor] = {}
         self._warpers: dict = {}
         self._tables = None
+        self._records = FrameRecords(self.runtime)
         self.preprocessing: dict[str, float] = {}
         self.timings: dict[str, float] = {}
 
@@ -210,20 +212,25 @@ class Renderer:
         factors = self._factors(view.axis)
         if factors != (1, 1, 1):
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
-        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity)
+        # One record holds every number the frame's kernels need: no per-kernel arguments.
+        frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
+                                    inverse_warp=inverse_affine(view.warp), out_size=size)
+        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
         warper = self._warpers.get(dtype.name)
         if warper is None:
             warper = self._warpers[dtype.name] = Warper(self.runtime, compositor.channels, dtype)
-        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out)
+        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out,
+                                        frame=frame)
+        self._records.used(warp_event)
         done = time.perf_counter()
         frame_ms = (done - start) * 1e3
         # The frame's own cost, without any preprocessing it triggered.
         own_ms = frame_ms - (host_start - prepare_start) * 1e3
         self.timings = {
             "composite_ms": _event_ms(result.event),
-            "tables_ms": _event_ms(result.tables_event),
+            "tables_ms": _event_ms(result.tables_event) if result.tables_event else 0.0,
             "warp_ms": _event_ms(warp_event),
-            "host_ms": own_ms - _event_span_ms(result.tables_event, warp_event),
+            "host_ms": own_ms - _event_span_ms(result.tables_event or result.event, warp_event),
             "overhead_ms": own_ms - _event_ms(result.event) - _event_ms(warp_event),
             "frame_ms": frame_ms,
             "axis": "xyz"[view.axis],

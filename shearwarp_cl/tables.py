@@ -1,13 +1,17 @@
-"""The compositing stage's per-frame lookup tables, built on the device.
+"""The compositing stage's per-frame lookup tables.
 
 A frame needs two tables: the shade table (Phong per quantised normal, for the frame's view of
 the lights) and the opacity-correction table (``alpha'/alpha`` for the frame's path length per
-slice). Both are computed by one small kernel (``kernels/frame_tables.cl``) into buffers that
-stay on the device, so a frame uploads no table and waits for nothing. The float64 definitions
-they reproduce are :func:`shearwarp_cl.shading.shade_table` and :func:`correction_table`.
+slice). The shade table (16385 entries at 14 bits) is computed by a small kernel
+(``kernels/frame_tables.cl``) into a buffer that stays on the device; the correction table
+(4097 entries) by :func:`correction_table` on the host into the frame record, which costs a
+tenth of PoCL's expm1/log1p. The float64 definitions are
+:func:`shearwarp_cl.shading.shade_table` and :func:`correction_table`.
 """
 
 from __future__ import annotations
+
+import functools
 
 import numpy as np
 
@@ -20,20 +24,28 @@ __all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table"]
 CORRECTION_SIZE = 4096
 
 
-def correction_table(path_length: float, size: int = CORRECTION_SIZE) -> np.ndarray:
+@functools.lru_cache(maxsize=4)
+def _log1p_table(size: int) -> tuple[np.ndarray, np.ndarray]:
+    alpha = np.linspace(0.0, 1.0, size + 1)
+    with np.errstate(divide="ignore"):
+        return alpha[1:], np.log1p(-alpha[1:])
+
+
+def correction_table(path_length: float, size: int = CORRECTION_SIZE, out=None) -> np.ndarray:
     """``alpha' / alpha`` at ``alpha = 0, 1/size, ..., 1`` for a ray crossing ``path_length``
     voxel-index units per slice, where ``alpha' = 1 - (1 - alpha) ** path_length``.
 
     Tabulating the ratio instead of ``alpha'`` keeps colour and opacity scaled alike and is
-    smooth at 0, where the ratio tends to ``path_length``. float32, ``size + 1`` entries.
+    smooth at 0, where the ratio tends to ``path_length``. float32, ``size + 1`` entries,
+    written into ``out`` when given. Evaluated in float64 as ``-expm1(p * log1p(-alpha))``
+    (no cancellation for small alpha), the logarithms cached per size.
     """
-    alpha = np.linspace(0.0, 1.0, size + 1)
-    ratio = np.empty_like(alpha)
+    alpha, log1p = _log1p_table(size)
+    ratio = np.empty(size + 1, np.float32) if out is None else out
     ratio[0] = path_length
-    # -expm1(p * log1p(-a)) is 1 - (1 - a) ** p without cancellation for small a.
-    with np.errstate(divide="ignore"):
-        ratio[1:] = -np.expm1(path_length * np.log1p(-alpha[1:])) / alpha[1:]
-    return ratio.astype(np.float32)
+    # p * log1p(-1) = -inf, and -expm1(-inf) = 1: the last entry is exact.
+    ratio[1:] = -np.expm1(path_length * log1p) / alpha
+    return ratio
 
 
 def _light_records(shading: Shading) -> np.ndarray:
@@ -52,13 +64,14 @@ def _light_records(shading: Shading) -> np.ndarray:
 
 
 class DeviceTables:
-    """The shade and correction tables of one renderer's frames, on one device.
+    """The shade table of one renderer's frames, on one device.
 
     Parameters
     ----------
     runtime : shearwarp_cl.device.Runtime
     shading : Shading or None
-        None builds only the correction table (an unshaded frame has no shade table).
+        None builds no table: an unshaded frame has none (``shade`` is then a one-entry
+        placeholder the unshaded kernels never read).
     """
 
     def __init__(self, runtime, shading: Shading | None):
@@ -66,62 +79,53 @@ class DeviceTables:
 
         self.runtime = runtime
         self.shading = shading
-        integer = shading is not None and float(shading.shininess).is_integer() and shading.shininess <= 1024
-        program = runtime.program("frame_tables.cl", CORRECTION_SIZE=CORRECTION_SIZE,
-                                  TWO_SIDED=bool(shading and shading.two_sided),
-                                  SHININESS=int(shading.shininess) if integer else 0)
-        # Own kernel object: its arguments are set once here and stay set.
-        self._kernel = cl.Kernel(program, "frame_tables")
-        if shading is None:
-            normals = np.zeros((1, 4), np.float32)
-            lights = np.zeros((1, 8), np.float32)
-            self.codes = 0
-            coefficients = np.zeros(4, np.float32)
-        else:
+        self.codes = 0
+        self._kernel = None
+        if shading is not None:
+            integer = float(shading.shininess).is_integer() and shading.shininess <= 1024
+            program = runtime.program("frame_tables.cl", TWO_SIDED=shading.two_sided,
+                                      SHININESS=int(shading.shininess) if integer else 0,
+                                      LIGHTS=len(shading.lights))
+            # Own kernel object: its arguments are set once here and stay set.
+            self._kernel = cl.Kernel(program, "shade_table")
             table = normal_table(shading.normal_bits)[:-1]
             normals = np.zeros((table.shape[0], 4), np.float32)
             normals[:, :3] = table
-            lights = _light_records(shading)
             self.codes = table.shape[0]
-            coefficients = np.array([shading.ambient, shading.diffuse, shading.specular,
-                                     shading.shininess], np.float32)
-        self._normals = runtime.upload(normals, "the normal table")
-        self._lights = runtime.upload(lights, "the lights")
-        mf = cl.mem_flags
-        #: (D, S) per normal code, the frame's shade table (one entry when unshaded).
-        self.shade = cl.Buffer(runtime.context, mf.READ_WRITE, (self.codes + 1) * 8)
-        #: alpha'/alpha, the frame's opacity-correction table.
-        self.correction = cl.Buffer(runtime.context, mf.READ_WRITE, (CORRECTION_SIZE + 1) * 4)
-        k = self._kernel
-        k.set_arg(0, self._normals)
-        k.set_arg(1, np.int32(self.codes))
-        k.set_arg(2, self._lights)
-        k.set_arg(3, np.int32(lights.shape[0] if shading is not None else 0))
-        k.set_arg(4, coefficients)
-        k.set_arg(6, self.shade)
-        k.set_arg(8, self.correction)
-        self._global = (max(self.codes + 1, CORRECTION_SIZE + 1),)
-        self._identity = np.zeros(16, np.float32)
+            self._normals = runtime.upload(normals, "the normal table")
+            self._lights = runtime.upload(_light_records(shading), "the lights")
+        #: (D, S) per normal code, the frame's shade table.
+        self.shade = cl.Buffer(runtime.context, cl.mem_flags.READ_WRITE, (self.codes + 1) * 8)
+        if self._kernel is not None:
+            k = self._kernel
+            k.set_arg(0, self._normals)
+            k.set_arg(1, np.int32(self.codes))
+            k.set_arg(2, self._lights)
+            k.set_arg(3, np.array([shading.ambient, shading.diffuse, shading.specular,
+                                   shading.shininess], np.float32))
+            k.set_arg(5, self.shade)
+        self._frame = None
 
-    def build(self, normal_to_eye, path_length: float, wait_for=None):
-        """Enqueue the tables for a frame; returns the event (nothing waits on the host)."""
+    def build(self, frame, wait_for=None):
+        """Enqueue the shade table for the frame whose record
+        (:class:`~shearwarp_cl.frame.FrameRecords`) is ``frame``; returns its event, or None
+        when unshaded. Nothing waits."""
         import pyopencl as cl
 
-        m = self._identity
-        m[:9] = np.asarray(normal_to_eye, dtype=np.float32).ravel()
-        self._kernel.set_arg(5, m)
-        self._kernel.set_arg(7, np.float32(path_length))
+        if self._kernel is None:
+            return None
+        if frame is not self._frame:  # buffer arguments are cheap to set, but not free
+            self._kernel.set_arg(4, frame)
+            self._frame = frame
         local = self.runtime.local_size("tables")
         return cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel,
-                                          self.runtime.launch_size(self._global, local), local,
-                                          wait_for=wait_for)
+                                          self.runtime.launch_size((self.codes + 1,), local),
+                                          local, wait_for=wait_for)
 
     def read(self):
-        """The tables as host arrays ``(diffuse, specular, correction)`` (for tests)."""
+        """The shade table as host arrays ``(diffuse, specular)`` (for tests)."""
         import pyopencl as cl
 
         shade = np.empty((self.codes + 1, 2), np.float32)
-        correction = np.empty(CORRECTION_SIZE + 1, np.float32)
         cl.enqueue_copy(self.runtime.queue, shade, self.shade)
-        cl.enqueue_copy(self.runtime.queue, correction, self.correction)
-        return shade[:, 0], shade[:, 1], correction
+        return shade[:, 0], shade[:, 1]

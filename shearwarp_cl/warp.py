@@ -32,9 +32,12 @@ def validate_dtype(dtype) -> np.dtype:
 
 def inverse_affine(warp) -> np.ndarray:
     """The 2x3 inverse of a 2x3 affine map ``(x, y, 1) -> (u, v)``."""
-    warp = np.asarray(warp, dtype=np.float64)
-    linear = np.linalg.inv(warp[:, :2])
-    return np.concatenate([linear, (-linear @ warp[:, 2])[:, None]], axis=1)
+    (a, b, c), (d, e, f) = np.asarray(warp, dtype=np.float64).tolist()
+    det = a * e - b * d  # closed form: np.linalg.inv costs more than the rest of a frame's host work
+    if det == 0.0:
+        raise InputError("the warp is singular: the view collapses the intermediate image")
+    ia, ib, id_, ie = e / det, -b / det, -d / det, a / det
+    return np.array([[ia, ib, -(ia * c + ib * f)], [id_, ie, -(id_ * c + ie * f)]])
 
 
 def validate_background(background) -> np.ndarray:
@@ -82,7 +85,8 @@ class Warper:
         # Own kernel object, so arguments that do not change between frames stay set.
         self._kernel = cl.Kernel(program, "warp")
         self._target = None       # (array, buffer) of the last frame's output
-        self._last_args = None
+        self._bound = {}          # argument index -> what is set there
+        self._records = None      # frame records of its own, when the caller passes none
 
     def _output_buffer(self, image):
         """A USE_HOST_PTR buffer over ``image``: the kernel writes straight into its memory
@@ -94,15 +98,25 @@ class Warper:
             buffer = cl.Buffer(self.runtime.context,
                                cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=image)
             self._target = (image, buffer)
-            self._kernel.set_arg(7, buffer)
         return self._target[1]
 
-    def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None):
+    def _set(self, index, value, key=None):
+        """Set argument ``index`` unless it already holds ``key`` (default: ``value``)."""
+        key = value if key is None else key
+        bound = self._bound.get(index)
+        if bound is None or bound[0] != key:
+            self._kernel.set_arg(index, value)
+            self._bound[index] = (key, value)  # holding the value keeps its handle unique
+
+    def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None,
+             frame=None):
         """Warp ``intermediate`` (a CompositeResult) to a ``[H, W, 4]`` image of ``size``
         ``(W, H)`` and this warper's dtype, after ``wait_for`` events (the queue is in order,
         so none are needed for work enqueued before); returns ``(image, event)``. ``out``, when
-        given, is the array to fill (validated by the caller). The only wait of a frame is the
-        final map, which makes the host copy current.
+        given, is the array to fill (validated by the caller). ``frame`` is the frame's record
+        (:class:`~shearwarp_cl.frame.FrameRecords`) holding ``size``, the intermediate size and
+        the inverse of ``warp_matrix``; without it the warper writes one of its own. The only
+        wait of a frame is the final map, which makes the host copy current.
         """
         import pyopencl as cl
 
@@ -110,21 +124,24 @@ class Warper:
         self.runtime.check_allocation(width * height * 4 * self.dtype.itemsize, "the output image")
         image = np.empty((height, width, 4), dtype=self.dtype) if out is None else out
         buffer = self._output_buffer(image)
-        inv = inverse_affine(warp_matrix).ravel()
-        inverse = np.zeros(8, np.float32)
-        inverse[:6] = inv
-        iw, ih = intermediate.size
-        k = self._kernel
-        k.set_arg(0, intermediate.image)
-        k.set_arg(1, np.int32(iw))
-        k.set_arg(2, np.int32(ih))
-        k.set_arg(3, inverse)
-        k.set_arg(4, np.asarray(background, dtype=np.float32))
-        k.set_arg(5, np.int32(width))
-        k.set_arg(6, np.int32(height))
+        own = frame is None
+        if own:
+            if self._records is None:
+                from .frame import FrameRecords
+
+                self._records = FrameRecords(self.runtime)
+            frame = self._records.write(inverse_warp=inverse_affine(warp_matrix), out_size=size,
+                                        intermediate_size=intermediate.size)
+        self._set(0, intermediate.image)
+        self._set(1, frame)
+        background = np.asarray(background, dtype=np.float32)
+        self._set(2, background, key=background.tobytes())
+        self._set(3, buffer)
         global_size = (height,) if self.row_loop else (width, height)
-        event = cl.enqueue_nd_range_kernel(self.runtime.queue, k, global_size, None,
+        event = cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel, global_size, None,
                                            wait_for=wait_for)
+        if own:
+            self._records.used(event)
         mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, buffer, cl.map_flags.READ, 0,
                                           image.shape, image.dtype, wait_for=[event], is_blocking=True)
         mapped.base.release()

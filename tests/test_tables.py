@@ -1,4 +1,5 @@
-"""The per-frame tables built on the device against their float64 definitions."""
+"""The per-frame tables -- the shade table built on the device, the correction table in the
+frame record -- against their float64 definitions."""
 
 import math
 
@@ -6,8 +7,18 @@ import numpy as np
 import pytest
 
 from shearwarp_cl import Shading
+from shearwarp_cl.frame import FrameRecords
 from shearwarp_cl.shading import Light, shade_table
 from shearwarp_cl.tables import CORRECTION_SIZE, DeviceTables, correction_table
+
+def build(runtime, tables, normal_to_eye, path_length):
+    """Build the tables for a frame record holding only what they read."""
+    records = FrameRecords(runtime)
+    frame = records.write(normal_to_eye=normal_to_eye, path_length=path_length)
+    event = tables.build(frame)
+    records.used(event)
+    event.wait()
+
 
 ROTATION = np.array([[0.36, 0.48, -0.8], [-0.8, 0.6, 0.0], [0.48, 0.64, 0.6]])
 #: An anisotropic, non-orthogonal normal_to_eye, as a CT's spacing and a tilted view give.
@@ -28,8 +39,8 @@ SHADINGS = {
 def test_device_shade_table_matches_the_definition(runtime, name, matrix):
     shading = SHADINGS[name]
     tables = DeviceTables(runtime, shading)
-    tables.build(matrix, 1.0).wait()
-    diffuse, specular, _ = tables.read()
+    build(runtime, tables, matrix, 1.0)
+    diffuse, specular = tables.read()
     want_d, want_s = shade_table(shading, matrix)
     assert diffuse.shape == want_d.shape
     # float32 arithmetic against float64: a few ulp of the largest term
@@ -39,25 +50,32 @@ def test_device_shade_table_matches_the_definition(runtime, name, matrix):
 
 
 @pytest.mark.parametrize("path", [1.0, 1.07, 1.4, math.sqrt(3.0)])
-def test_device_correction_table_matches_the_definition(runtime, path):
-    tables = DeviceTables(runtime, None)
-    tables.build(np.eye(3), path).wait()
-    _, _, correction = tables.read()
-    want = correction_table(path)
+def test_frame_record_correction_table_is_the_closed_form(runtime, path):
+    records = FrameRecords(runtime)
+    records.write(normal_to_eye=np.eye(3), path_length=path)
+    correction = records._current.correction
     assert correction.shape == (CORRECTION_SIZE + 1,)
-    np.testing.assert_allclose(correction, want, rtol=3e-7, atol=0)
+    alpha = np.linspace(0.0, 1.0, CORRECTION_SIZE + 1)[1:]
+    exact = (1.0 - (1.0 - alpha) ** path) / alpha  # the plain formula: fine away from alpha = 0
+    np.testing.assert_allclose(correction[1:], exact, rtol=2e-7 if path == 1.0 else 1e-6)
     assert correction[0] == np.float32(path) and correction[-1] == 1.0
+    np.testing.assert_array_equal(correction, correction_table(path))
 
 
 def test_tables_follow_each_frame(runtime):
     """A second build with another view overwrites the first (nothing cached by mistake)."""
     shading = Shading()
     tables = DeviceTables(runtime, shading)
-    tables.build(np.eye(3), 1.0)
-    tables.build(SKEWED, 1.5).wait()
-    diffuse, _, correction = tables.read()
+    build(runtime, tables, np.eye(3), 1.0)
+    build(runtime, tables, SKEWED, 1.5)
+    diffuse, _ = tables.read()
     np.testing.assert_allclose(diffuse, shade_table(shading, SKEWED)[0], atol=2e-6)
-    np.testing.assert_allclose(correction, correction_table(1.5), rtol=3e-7)
+
+
+def test_unshaded_builds_no_table(runtime):
+    tables = DeviceTables(runtime, None)
+    records = FrameRecords(runtime)
+    assert tables.build(records.write(normal_to_eye=np.eye(3), path_length=1.0)) is None
 
 
 def test_interpolated_correction_error_is_below_its_bound():

@@ -1,0 +1,114 @@
+"""One frame's parameters for all its kernels, as one record on the device.
+
+Setting a by-value kernel argument costs about 12 us on PoCL 3.0 here (a blocking write, 60 us;
+a map, 100 us), more than the frame's table kernel. So every per-frame number -- sizes, slice
+order, thresholds, the shading frame, the inverse warp, the slice table -- goes into one record
+(``kernels/frame.h``), with the frame's opacity-correction table, that the kernels read: in fine-grained shared virtual memory where the
+device has it (CPUs through PoCL: the host writes it in place, nothing is enqueued), else in a
+buffer written once a frame without waiting.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .factor import ViewFactorization
+from .tables import CORRECTION_SIZE, correction_table
+
+__all__ = ["FRAME_DTYPE", "FrameRecords"]
+
+#: The record's layout: kernels/frame.h's frame_t.
+FRAME_DTYPE = np.dtype([
+    ("ni", "<i4"), ("nj", "<i4"), ("nk", "<i4"), ("k_first", "<i4"), ("k_step", "<i4"),
+    ("width", "<i4"), ("height", "<i4"), ("out_width", "<i4"), ("out_height", "<i4"),
+    ("max_ray_opacity", "<f4"), ("path_length", "<f4"),
+    ("normal_to_eye", "<f4", (9,)), ("inverse", "<f4", (6,)), ("unused", "<i4", (2,)),
+])
+assert FRAME_DTYPE.itemsize == 112
+
+
+class _Record:
+    """One record's host view, its device handle and the last work that read it."""
+
+    def __init__(self, runtime, slices: int, shared: bool):
+        import pyopencl as cl
+
+        nbytes = FRAME_DTYPE.itemsize + 16 * slices + 4 * (CORRECTION_SIZE + 1)
+        self.slices = slices
+        if shared:
+            flags = cl.svm_mem_flags.READ_ONLY | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
+            self.host = cl.svm_empty(runtime.context, flags, nbytes, np.uint8)
+            self.handle = cl.SVM(self.host)
+        else:
+            self.host = np.zeros(nbytes, np.uint8)
+            self.handle = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY, nbytes)
+        self.header = self.host[:FRAME_DTYPE.itemsize].view(FRAME_DTYPE)
+        tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
+        self.table = tail[:4 * slices].reshape(slices, 4)
+        self.correction = tail[4 * slices:]
+        self.last_use = None
+
+
+class FrameRecords:
+    """Two frame records used in turn, so a frame can be written while the one before it may
+    still be read. ``write(view, ...)`` fills one and returns its device handle, to be passed
+    to the frame's kernels; ``used(event)`` records the last kernel that reads it."""
+
+    def __init__(self, runtime):
+        self.runtime = runtime
+        caps = getattr(runtime.device, "svm_capabilities", 0)
+        import pyopencl as cl
+
+        self.shared = bool(caps & cl.device_svm_capabilities.FINE_GRAIN_BUFFER)
+        self._records = [None, None]
+        self._turn = 0
+        self._current = None
+
+    def write(self, view: ViewFactorization | None = None, *, max_ray_opacity: float = 1.0,
+              inverse_warp=None, out_size=(0, 0), intermediate_size=None,
+              normal_to_eye=None, path_length=None):
+        """Fill the next record and return its device handle: the compositing fields from
+        ``view`` (when given), the warp's from ``inverse_warp``, ``out_size`` ``(W, H)`` and
+        the intermediate size (``view``'s unless given); ``normal_to_eye`` and
+        ``path_length`` override the view's (the tables alone need only those)."""
+        import pyopencl as cl
+
+        side = self._turn
+        self._turn ^= 1
+        nk = view.counts[2] if view is not None else 0
+        record = self._records[side]
+        if record is None or record.slices != nk:
+            record = self._records[side] = _Record(self.runtime, nk, self.shared)
+        elif record.last_use is not None:
+            record.last_use.wait()  # the frame before last: long finished in a render loop
+        h = record.header[0]
+        if view is not None:
+            h["ni"], h["nj"], h["nk"] = view.counts
+            h["k_first"], h["k_step"] = view.k_first, view.k_step
+            h["max_ray_opacity"] = max_ray_opacity
+            h["path_length"] = view.path_length
+            h["normal_to_eye"] = np.asarray(view.normal_to_eye).ravel()
+            shift, frac = view.slice_tables()
+            record.table[:, :2] = shift
+            record.table[:, 2:] = frac
+            intermediate_size = intermediate_size or view.intermediate_size
+        if intermediate_size is not None:
+            h["width"], h["height"] = intermediate_size
+        h["out_width"], h["out_height"] = out_size
+        if inverse_warp is not None:
+            h["inverse"] = np.asarray(inverse_warp).ravel()
+        if normal_to_eye is not None:
+            h["normal_to_eye"] = np.asarray(normal_to_eye).ravel()
+        if path_length is not None:
+            h["path_length"] = path_length
+        path = path_length if path_length is not None else view.path_length if view else None
+        if path is not None:
+            correction_table(path, out=record.correction)
+        if not self.shared:
+            cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)
+        self._current = record
+        return record.handle
+
+    def used(self, event) -> None:
+        """The last kernel that reads the record just written."""
+        self._current.last_use = event
