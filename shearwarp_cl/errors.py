@@ -15,3 +15,8 @@ class InputError(ShearWarpError, ValueError):
 
 class DeviceError(ShearWarpError, RuntimeError):
     """No usable OpenCL platform or device, or the device cannot hold the scene."""
+
+
+class ShearWarpWarning(UserWarning):
+    """Something the package did that the user may not expect (data changed on loading, an
+    option that has no effect); the CLI prints these as one line each."""

@@ -12,16 +12,19 @@ file, and an existing file at the destination stays untouched unless the write s
 from __future__ import annotations
 
 import contextlib
+import errno
 import math
 import os
 import stat
 import tempfile
+import warnings
 from numbers import Integral
 from pathlib import Path
 
 import numpy as np
 
-from .errors import InputError
+from .errors import InputError, ShearWarpWarning
+from .memory import check_fits, describe_bytes
 from .volume import SUPPORTED_DTYPES, Volume
 
 __all__ = ["load_volume", "save_image", "check_output_path", "read_image", "atomic_write_bytes",
@@ -72,19 +75,45 @@ def _extension(p: Path) -> str:
     return Path(name).suffix
 
 
+def _path_error(p: Path, exc: OSError) -> InputError:
+    """An OSError about path `p` (too long, permission denied, ...) as a one-line InputError."""
+    reason = exc.strerror or str(exc)
+    if exc.errno == errno.ENAMETOOLONG:
+        fix = "use a shorter file name (at most 255 bytes a name)"
+    elif exc.errno in (errno.EACCES, errno.EPERM):
+        fix = "fix its permissions or those of the directories above it, or use another path"
+    else:
+        fix = "check the path"
+    return InputError(f"{_short(p)}: {reason}; {fix}")
+
+
+def _short(p: Path) -> str:
+    """`p` for a message, shortened in the middle when absurdly long."""
+    text = str(p)
+    return text if len(text) <= 200 else f"{text[:90]}...{text[-90:]} ({len(text)} characters)"
+
+
 def _check_readable(p: Path) -> None:
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory, not a file; give the path of a file inside it")
-    if not p.exists():
-        hint = ""
-        if p.parent.is_dir():
-            near = sorted(q.name for q in p.parent.iterdir()
-                          if q.is_file() and q.name.lower().startswith(p.name[:3].lower()))[:5]
-            if near:
-                hint = f"; files with a similar name there: {', '.join(near)}"
-        elif not p.parent.exists():
-            hint = f"; the directory {p.parent} does not exist either"
-        raise InputError(f"{p}: no such file{hint}")
+    try:
+        if p.is_dir():
+            raise InputError(f"{p}: is a directory, not a file; give the path of a file inside it")
+        if not p.exists():
+            hint = ""
+            if p.parent.is_dir():
+                near = sorted(q.name for q in p.parent.iterdir()
+                              if q.is_file() and q.name.lower().startswith(p.name[:3].lower()))[:5]
+                if near:
+                    hint = f"; files with a similar name there: {', '.join(near)}"
+            elif not p.parent.exists():
+                hint = f"; the directory {p.parent} does not exist either"
+            raise InputError(f"{p}: no such file{hint}")
+        if not stat.S_ISREG(os.stat(p).st_mode):
+            raise InputError(f"{p}: is not a regular file (a device, pipe or socket); give "
+                             "the path of a file")
+        with open(p, "rb"):
+            pass
+    except OSError as exc:
+        raise _path_error(p, exc) from None
 
 
 def _native(arr: np.ndarray) -> np.ndarray:
@@ -93,10 +122,49 @@ def _native(arr: np.ndarray) -> np.ndarray:
     return arr
 
 
+_FLOAT32 = np.finfo(np.float32)
+
+
+def _check_float32_range(p: Path, data: np.ndarray) -> None:
+    """Float64 data narrowed to float32: refuse values beyond its range, and report values so
+    small that they become subnormal or zero (kernels may flush subnormals to zero)."""
+    magnitude = np.abs(data)
+    finite = np.isfinite(magnitude)
+    if not finite.all():
+        return  # Volume names the NaN and Inf voxels
+    top = float(magnitude.max())
+    if top > float(_FLOAT32.max):
+        count = int(np.count_nonzero(magnitude > _FLOAT32.max))
+        raise InputError(f"{p}: float64 values up to {top:.3g} exceed the float32 range "
+                         f"(±{float(_FLOAT32.max):.3g}) the renderer works in ({count} voxel(s)); "
+                         "rescale the data (e.g. divide by its maximum) and save it again")
+    tiny = (magnitude < _FLOAT32.tiny) & (magnitude > 0)
+    count = int(np.count_nonzero(tiny))
+    if count == 0:
+        return
+    if count == int(np.count_nonzero(magnitude)):
+        raise InputError(f"{p}: every nonzero float64 value is below {float(_FLOAT32.tiny):.3g} "
+                         f"(largest {top:.3g}), which float32 holds only as subnormals or zero; "
+                         "rescale the data (e.g. divide by its maximum) and save it again")
+    warnings.warn(f"{p}: {count} float64 value(s) below {float(_FLOAT32.tiny):.3g} in magnitude "
+                  "become subnormal or zero in float32; rescale the data if they matter",
+                  ShearWarpWarning, stacklevel=4)
+
+
+def _check_volume_memory(p: Path, nbytes: int, shape, dtype: np.dtype) -> None:
+    """Refuse a volume whose voxels (and their float32 copy, for float64) will not fit."""
+    need = nbytes * (1.5 if np.dtype(dtype) == np.float64 else 1.0)
+    shape_text = "x".join(str(int(n)) for n in shape)
+    check_fits(need, f"{p}: its {shape_text} {np.dtype(dtype).name} voxels",
+               "crop or downsample the volume first, or check that the header's sizes are right")
+
+
 def _make_volume(p: Path, data: np.ndarray, spacing) -> Volume:
     data = _native(np.asarray(data))
     target = _LOAD_CONVERSIONS.get(data.dtype)
     if target is not None:
+        if data.dtype == np.float64:
+            _check_float32_range(p, data)
         data = data.astype(target)
     try:
         return Volume(data, spacing=spacing, name=p.name)
@@ -196,7 +264,47 @@ def load_volume(path, *, raw_shape=None, raw_dtype=None, raw_byte_order="little"
     return _load_nifti(p)
 
 
+#: What a file starts with, for naming a volume saved under the wrong extension.
+_MAGIC = ((b"NRRD", "an NRRD file", ".nrrd"), (b"\x1f\x8b", "a gzip file (e.g. .nii.gz)", ".nii.gz"),
+          (b"PK", "a zip archive (e.g. .npz)", ".npz"), (b"\x89PNG", "a PNG image", ".png"))
+
+
+def _npy_header(p: Path):
+    """``(shape, dtype)`` from a .npy header, refusing files that are not .npy at all."""
+    with open(p, "rb") as f:
+        magic = f.read(6)
+        if magic != b"\x93NUMPY":
+            f.seek(0)
+            head = f.read(512)
+            for start, kind, ext in _MAGIC:
+                if head.startswith(start):
+                    raise InputError(f"{p}: is {kind}, not a NumPy .npy file; rename it to {ext}")
+            if len(head) >= 348 and head[344:347] in (b"n+1", b"ni1"):
+                raise InputError(f"{p}: is a NIfTI file, not a NumPy .npy file; rename it to .nii")
+            raise InputError(f"{p}: is not a NumPy .npy file (it does not start with the .npy "
+                             "magic bytes); save the array with np.save, or give the file its "
+                             "format's extension")
+        f.seek(0)
+        version = np.lib.format.read_magic(f)
+        if version == (1, 0):
+            shape, _, dtype = np.lib.format.read_array_header_1_0(f)
+        else:
+            shape, _, dtype = np.lib.format.read_array_header_2_0(f)
+    return shape, dtype
+
+
 def _load_npy(p: Path, spacing) -> Volume:
+    try:
+        shape, dtype = _npy_header(p)
+    except InputError:
+        raise
+    except Exception as exc:
+        if isinstance(exc, ValueError) and "pickle" in str(exc).lower():
+            shape, dtype = None, None
+        else:
+            raise _read_error(p, "a NumPy .npy file", exc) from exc
+    if dtype is not None and not dtype.hasobject:
+        _check_volume_memory(p, math.prod(shape) * dtype.itemsize, shape, dtype)
     try:
         data = np.load(p, allow_pickle=False)
     except MemoryError:
@@ -234,16 +342,201 @@ def _nrrd_spacing(header: dict, ndim: int) -> tuple:
     return tuple(reversed(spacing))
 
 
-def _load_nrrd(p: Path) -> Volume:
+#: Longest NRRD header read, in bytes; real headers are a few hundred.
+NRRD_MAX_HEADER = 1 << 20
+#: Chunk of compressed NRRD data inflated at a time.
+_INFLATE_CHUNK = 1 << 20
+_NRRD_TEXT = ("ascii", "text", "txt")
+_NRRD_GZIP = ("gzip", "gz")
+_NRRD_BZIP2 = ("bzip2", "bz2")
+
+
+def _nrrd_header(p: Path, fh):
+    """The parsed header of an open NRRD file and the offset of its data part.
+
+    Reads at most :data:`NRRD_MAX_HEADER` bytes: a file with no end of header within them (a
+    blank line, or the end of a detached header) is refused instead of read line by line."""
     import nrrd
 
+    head = fh.read(NRRD_MAX_HEADER + 1)
+    end = head.find(b"\n\n")
+    crlf = head.find(b"\r\n\r\n")
+    if crlf >= 0 and (end < 0 or crlf < end):
+        text, offset = head[:crlf], crlf + 4
+    elif end >= 0:
+        text, offset = head[:end], end + 2
+    elif len(head) <= NRRD_MAX_HEADER:
+        text, offset = head, len(head)  # a detached header is all header
+    else:
+        raise InputError(f"{p}: no end of the NRRD header (a blank line) in its first "
+                         f"{NRRD_MAX_HEADER} bytes; the file is not NRRD or is damaged")
+    lines = text.decode("ascii", errors="replace").splitlines()
+    header = nrrd.read_header(lines)
+    return header, offset
+
+
+def _nrrd_data_file(p: Path, header: dict):
+    """The detached data file a header names, as a regular file's path, or None."""
+    name = header.get("datafile", header.get("data file"))
+    if name is None:
+        return None
+    name = str(name).strip()
+    if name.upper().startswith("LIST") or len(name.split()) > 1:
+        raise InputError(f"{p}: data file {name!r} is a list of files, which is not supported; "
+                         "join them into one file")
+    data_path = Path(name) if os.path.isabs(name) else p.parent / name
     try:
-        data, header = nrrd.read(str(p), index_order="C")
+        st = os.stat(data_path)
+    except OSError as exc:
+        raise InputError(f"{p}: its data file {data_path} cannot be opened "
+                         f"({exc.strerror or exc}); keep the header beside its data") from None
+    if not stat.S_ISREG(st.st_mode):
+        raise InputError(f"{p}: its data file {data_path} is not a regular file (a device, "
+                         "pipe or directory); point 'data file' at the file holding the voxels")
+    return data_path
+
+
+def _nrrd_dtype(p: Path, header: dict) -> np.dtype:
+    from nrrd.reader import _determine_datatype
+
+    try:
+        return np.dtype(_determine_datatype(header))
+    except Exception as exc:
+        raise _read_error(p, "NRRD", exc) from exc
+
+
+def _inflate(p: Path, fh, decompressor, limit: int, what: str) -> bytearray:
+    """Decompress the rest of ``fh`` (zlib or bz2), refusing as soon as the output would pass
+    ``limit`` bytes: memory stays bounded by what the header describes."""
+    out = bytearray()
+    is_zlib = hasattr(decompressor, "unconsumed_tail")
+    pending = b""
+    while len(out) <= limit and not decompressor.eof:
+        if is_zlib:
+            if not pending:
+                pending = fh.read(_INFLATE_CHUNK)
+                if not pending:
+                    break
+            out += decompressor.decompress(pending, limit + 1 - len(out))
+            pending = decompressor.unconsumed_tail
+        else:
+            pending = fh.read(_INFLATE_CHUNK) if decompressor.needs_input else b""
+            if decompressor.needs_input and not pending:
+                break
+            out += decompressor.decompress(pending, max_length=limit + 1 - len(out))
+    if len(out) > limit:
+        raise InputError(f"{p}: the {what} data inflates to more than the {limit} bytes the "
+                         "header's sizes and type describe; the header or the data is wrong")
+    return out
+
+
+def _load_nrrd(p: Path) -> Volume:
+    """NRRD, reading no more than the header describes: sizes are checked before any voxel
+    is read, compressed data is inflated with a bound, and data files must be regular."""
+    try:
+        fh = open(p, "rb")
+    except OSError as exc:
+        raise _path_error(p, exc) from None
+    try:
+        with fh:
+            try:
+                header, offset = _nrrd_header(p, fh)
+            except InputError:
+                raise
+            except Exception as exc:
+                raise _read_error(p, "NRRD", exc) from exc
+            sizes = [int(n) for n in np.atleast_1d(header.get("sizes", []))]
+            if not sizes or any(n <= 0 for n in sizes) or \
+                    int(header.get("dimension", len(sizes))) != len(sizes):
+                raise InputError(f"{p}: NRRD sizes {sizes} do not describe a volume (dimension "
+                                 f"{header.get('dimension')}); fix the header")
+            dtype = _nrrd_dtype(p, header)
+            count = math.prod(sizes)
+            nbytes = count * dtype.itemsize
+            _check_volume_memory(p, nbytes, sizes[::-1], dtype)
+            encoding = str(header.get("encoding", "")).lower()
+            line_skip = int(header.get("lineskip", header.get("line skip", 0)))
+            byte_skip = int(header.get("byteskip", header.get("byte skip", 0)))
+            if line_skip < 0 or byte_skip < -1:
+                raise InputError(f"{p}: line skip {line_skip} / byte skip {byte_skip} are "
+                                 "invalid (line skip >= 0, byte skip >= -1)")
+            data_path = _nrrd_data_file(p, header)
+            source = open(data_path, "rb") if data_path is not None else fh
+            with contextlib.ExitStack() as stack:
+                if data_path is not None:
+                    stack.enter_context(source)
+                else:
+                    source.seek(offset)
+                for _ in range(line_skip):
+                    line = source.readline(NRRD_MAX_HEADER + 1)
+                    if len(line) > NRRD_MAX_HEADER:
+                        raise InputError(f"{p}: a skipped line is longer than "
+                                         f"{NRRD_MAX_HEADER} bytes; check 'line skip'")
+                size = os.fstat(source.fileno()).st_size
+                data = _nrrd_payload(p, source, size, encoding, byte_skip, count, dtype)
     except MemoryError:
+        raise
+    except InputError:
         raise
     except Exception as exc:
         raise _read_error(p, "NRRD", exc) from exc
+    data = data.reshape(sizes[::-1])
     return _make_volume(p, data, _nrrd_spacing(header, data.ndim))
+
+
+def _nrrd_payload(p: Path, source, size: int, encoding: str, byte_skip: int, count: int,
+                  dtype: np.dtype) -> np.ndarray:
+    """The voxels of an NRRD data part at ``source``'s position, in file order."""
+    import bz2
+    import zlib
+
+    nbytes = count * dtype.itemsize
+    if encoding == "raw":
+        if byte_skip == -1:
+            start = size - nbytes
+        else:
+            start = source.tell() + byte_skip
+        available = size - start
+        if start < 0 or available != nbytes:
+            raise InputError(f"{p}: the raw data part is {max(available, 0)} bytes but the "
+                             f"header's sizes and type need {nbytes}; the header or the data "
+                             "is wrong (or 'byte skip' is)")
+        source.seek(start)
+        data = np.fromfile(source, dtype=dtype, count=count)
+        if data.size != count:
+            raise InputError(f"{p}: read {data.size} of {count} voxels; the file is truncated")
+        return data
+    if encoding in _NRRD_TEXT:
+        if byte_skip > 0:
+            source.seek(byte_skip, os.SEEK_CUR)
+        # Each value takes at least two characters (a digit and a separator); a generous
+        # 64 each bounds what is read.
+        limit = 64 * count + 4096
+        if size - source.tell() > limit:
+            raise InputError(f"{p}: the text data part is {size - source.tell()} bytes, far "
+                             f"more than {count} values need; the header or the data is wrong")
+        text = source.read().decode("ascii", errors="replace")
+        data = np.array(text.split()[:count + 1], dtype=np.float64).astype(dtype)
+        if data.size != count:
+            raise InputError(f"{p}: the text data holds {data.size} values but the header's "
+                             f"sizes need {count}")
+        return data
+    if encoding in _NRRD_GZIP:
+        decompressor = zlib.decompressobj(zlib.MAX_WBITS | 32)  # gzip or zlib header
+    elif encoding in _NRRD_BZIP2:
+        decompressor = bz2.BZ2Decompressor()
+    else:
+        raise InputError(f"{p}: NRRD encoding {encoding!r} is not supported; use raw, gzip, "
+                         "bzip2 or ascii")
+    skip = max(byte_skip, 0)
+    limit = nbytes + skip if byte_skip >= 0 else 2 * nbytes + NRRD_MAX_HEADER
+    raw = _inflate(p, source, decompressor, limit, encoding)
+    start = skip if byte_skip >= 0 else len(raw) - nbytes
+    if start < 0 or len(raw) - start != nbytes:
+        raise InputError(f"{p}: the {encoding} data inflates to {len(raw)} bytes but the "
+                         f"header's sizes and type need {nbytes}{f' after {skip} skipped' if skip else ''}; "
+                         "the file is truncated or the header is wrong")
+    return np.frombuffer(raw, dtype=dtype, count=count, offset=start)
 
 
 def _load_nifti(p: Path) -> Volume:
@@ -262,6 +555,7 @@ def _load_nifti(p: Path) -> Volume:
         raise
     except Exception as exc:
         raise _read_error(p, "NIfTI", exc) from exc
+    _check_nifti_scaling(p, img)
 
     while data.ndim > 3 and data.shape[-1] == 1:
         data = data[..., 0]
@@ -285,6 +579,24 @@ def _load_nifti(p: Path) -> Volume:
         space_unit = "unknown"
     zooms = [z * _MM_PER_UNIT.get(space_unit, 1.0) for z in zooms]
     return _make_volume(p, data.transpose(2, 1, 0), tuple(reversed(zooms)))
+
+
+def _check_nifti_scaling(p: Path, img) -> None:
+    """Refuse a non-finite ``scl_slope`` or ``scl_inter``: nibabel reads the header with its
+    fixes applied, which turn them into "no scaling" without a word."""
+    import nibabel as nib
+
+    if "scl_slope" not in img.header:
+        return
+    with nib.openers.ImageOpener(str(p)) as f:
+        raw = type(img.header).from_fileobj(f, check=False)
+    slope, inter = float(raw["scl_slope"]), float(raw["scl_inter"])
+    if slope == 0.0:  # the standard's "no scaling"
+        return
+    if not (math.isfinite(slope) and math.isfinite(inter)):
+        raise InputError(f"{p}: NIfTI scl_slope/scl_inter are not finite ({slope}, {inter}), "
+                         "so the voxel values are undefined; fix the header (scl_slope 0 or 1 "
+                         "for no scaling, e.g. img.header.set_slope_inter(1, 0) in nibabel)")
 
 
 def _load_raw(p: Path, shape, dtype, byte_order, spacing, offset) -> Volume:
@@ -330,6 +642,7 @@ def _load_raw(p: Path, shape, dtype, byte_order, spacing, offset) -> Volume:
         raise InputError(f"{p}: file is {actual} bytes but raw_shape={shape}, raw_dtype="
                          f"{dt.name}, raw_offset={offset} need {expected} bytes"
                          f"{_raw_size_hint(shape, dt.itemsize, offset, actual)}")
+    _check_volume_memory(p, count * dt.itemsize, shape, dt)
     try:
         data = np.fromfile(p, dtype=dt, count=count, offset=offset)
     except MemoryError:
@@ -376,19 +689,56 @@ def _umask() -> int:
     return mask
 
 
+def _resolve_target(p: Path) -> Path:
+    """The file a write to `p` replaces: `p`, or the final target of a symlink at `p` (so
+    the link stays a link, as editors do it)."""
+    try:
+        if p.is_symlink():
+            return Path(os.path.realpath(p))
+    except OSError as exc:
+        raise _path_error(p, exc) from None
+    return p
+
+
 def _check_writable_target(p: Path) -> Path:
-    if p.is_dir():
-        raise InputError(f"{p}: is a directory; give a file name inside it")
-    parent = p.parent if str(p.parent) else Path(".")
-    if not parent.exists():
-        raise InputError(f"{p}: directory {parent} does not exist; create it first "
-                         "(e.g. os.makedirs(dir, exist_ok=True))")
-    if not parent.is_dir():
-        raise InputError(f"{p}: {parent} is not a directory")
+    try:
+        if p.is_dir():
+            raise InputError(f"{p}: is a directory; give a file name inside it")
+        parent = p.parent if str(p.parent) else Path(".")
+        if not parent.exists():
+            raise InputError(f"{_short(p)}: directory {_short(parent)} does not exist; create "
+                             "it first (e.g. os.makedirs(dir, exist_ok=True))")
+        if not parent.is_dir():
+            raise InputError(f"{p}: {parent} is not a directory")
+        if len(os.fsencode(p.name)) > _name_max(parent):
+            raise OSError(errno.ENAMETOOLONG, os.strerror(errno.ENAMETOOLONG))
+    except OSError as exc:
+        raise _path_error(p, exc) from None
     if not os.access(parent, os.W_OK | os.X_OK):
         raise InputError(f"{p}: directory {parent} is not writable; choose another output "
                          "directory or fix its permissions")
     return parent
+
+
+def _name_max(directory: Path) -> int:
+    try:
+        return int(os.pathconf(directory, "PC_NAME_MAX"))
+    except (OSError, ValueError):
+        return 255
+
+
+#: Characters mkstemp adds to a temporary name, and the fixed parts of ours (".", ".tmp-").
+_TEMP_OVERHEAD = 8 + 6
+
+
+def _temp_prefix(name: str, ext: str, name_max: int) -> str:
+    """``.NAME.tmp-`` with NAME cut (at a character boundary) so that the whole temporary name
+    fits in ``name_max`` bytes: a legal 250-byte output name must stay writable."""
+    room = name_max - _TEMP_OVERHEAD - len(os.fsencode(ext))
+    encoded = os.fsencode(name)
+    if len(encoded) > room:
+        name = encoded[:max(room, 1)].decode("utf-8", errors="ignore") or "x"
+    return f".{name}.tmp-"
 
 
 @contextlib.contextmanager
@@ -396,13 +746,15 @@ def _atomic_target(p: Path):
     """Yield a temporary path next to `p`; on success move it over `p`, on failure remove it.
 
     The temporary name keeps `p`'s extension because writers such as OpenImageIO choose the
-    format from it.
+    format from it. When `p` is a symlink, its target is replaced and the link kept.
     """
+    p = _resolve_target(p)
     parent = _check_writable_target(p)
     name = p.name
     ext = "".join(Path(name).suffixes[-1:])
     try:
-        fd, tmp = tempfile.mkstemp(prefix=f".{name}.tmp-", suffix=ext, dir=parent)
+        fd, tmp = tempfile.mkstemp(prefix=_temp_prefix(name, ext, _name_max(parent)),
+                                   suffix=ext, dir=parent)
     except OSError as exc:
         raise InputError(f"{p}: cannot create a file in {parent} ({exc.strerror or exc}); "
                          "choose another output directory or fix its permissions") from exc
@@ -494,7 +846,21 @@ def atomic_write_text(path, text, *, encoding="utf-8") -> None:
 # images
 
 
+#: Bytes of float32 pixels converted and written at a time: big images go out by bands of
+#: scanlines, so writing needs a few megabytes beyond the image itself.
+_WRITE_BAND_BYTES = 8 << 20
+
+
+def _bands(height: int, row_bytes: int):
+    """``(y0, y1)`` bands of rows of at most :data:`_WRITE_BAND_BYTES` (at least one row)."""
+    rows = max(1, _WRITE_BAND_BYTES // max(row_bytes, 1))
+    for y0 in range(0, height, rows):
+        yield y0, min(height, y0 + rows)
+
+
 def _check_image(p: Path, rgba) -> np.ndarray:
+    """The image as an ``[H, W, C]`` float array (not copied), checked band by band for NaN
+    and Inf without a pixel-sized temporary."""
     try:
         img = np.asarray(rgba)
     except (TypeError, ValueError) as exc:
@@ -510,11 +876,15 @@ def _check_image(p: Path, rgba) -> np.ndarray:
     if img.dtype.kind != "f":
         raise InputError(f"{p}: image dtype must be floating point in [0, 1], got "
                          f"{img.dtype}; convert e.g. with img.astype(np.float32) / 255")
-    img = img.astype(np.float32, copy=False)
-    finite = np.isfinite(img)
-    if not finite.all():
-        n_nan = int(np.count_nonzero(np.isnan(img)))
-        n_inf = int(img.size - np.count_nonzero(finite) - n_nan)
+    n_nan = n_inf = 0
+    for y0, y1 in _bands(img.shape[0], img.shape[1] * img.shape[2] * 4):
+        band = img[y0:y1]
+        finite = np.isfinite(band)
+        if not finite.all():
+            nan = int(np.count_nonzero(np.isnan(band)))
+            n_nan += nan
+            n_inf += int(band.size - np.count_nonzero(finite) - nan)
+    if n_nan or n_inf:
         raise InputError(f"{p}: image contains {n_nan} NaN and {n_inf} Inf value(s); fix the "
                          "render or replace them, e.g. np.nan_to_num(img)")
     return img
@@ -587,34 +957,41 @@ def save_image(path, rgba, *, bit_depth=None) -> None:
     img = _check_image(p, rgba)
 
     has_alpha = img.shape[2] == 4
-    unassociated = False
+    unassociated = ext == ".png" and bits != 32 and has_alpha
     if ext == ".exr":
         fmt = "half" if bits == 16 else "float"
         if bits == 16:
-            peak = float(np.max(np.abs(img)))
+            peak = max(float(np.max(np.abs(img[y0:y1])))
+                       for y0, y1 in _bands(img.shape[0], img.shape[1] * img.shape[2] * 4))
             if peak > _HALF_MAX:
                 raise InputError(f"{p}: image holds {peak:g}, beyond the half-float range "
                                  f"(±{_HALF_MAX:g}); write with bit_depth=32")
-        pixels = img
     elif bits == 32:
-        fmt, pixels = "float", img
+        fmt = "float"
     else:
-        if ext == ".png" and has_alpha:
-            alpha = img[:, :, 3:4]
+        fmt = "uint8" if bits == 8 else "uint16"
+
+    def band_pixels(band: np.ndarray) -> np.ndarray:
+        band = band.astype(np.float32, copy=False)
+        if fmt in ("half", "float"):
+            return np.ascontiguousarray(band)
+        if unassociated:
+            alpha = band[:, :, 3:4]
             with np.errstate(divide="ignore", invalid="ignore"):
-                colour = np.where(alpha > 0, img[:, :, :3] / alpha, 0.0)
-            img = np.concatenate([colour, alpha], axis=2)
-            unassociated = True
-        fmt, pixels = ("uint8" if bits == 8 else "uint16"), _quantise(img, bits)
+                colour = np.where(alpha > 0, band[:, :, :3] / alpha, 0.0)
+            band = np.concatenate([colour, alpha], axis=2)
+        return _quantise(band, bits)
 
     with _atomic_target(p) as tmp:
-        _write_oiio(p, tmp, np.ascontiguousarray(pixels), fmt, unassociated)
+        _write_oiio(p, tmp, img, band_pixels, fmt, unassociated)
 
 
-def _write_oiio(p: Path, tmp: str, pixels: np.ndarray, fmt: str, unassociated: bool) -> None:
+def _write_oiio(p: Path, tmp: str, img: np.ndarray, band_pixels, fmt: str,
+                unassociated: bool) -> None:
+    """Write ``img`` to ``tmp`` by bands of scanlines, each converted by ``band_pixels``."""
     import OpenImageIO as oiio
 
-    h, w, c = pixels.shape
+    h, w, c = img.shape
     spec = oiio.ImageSpec(w, h, c, fmt)
     if c == 4:
         spec.alpha_channel = 3
@@ -627,9 +1004,12 @@ def _write_oiio(p: Path, tmp: str, pixels: np.ndarray, fmt: str, unassociated: b
         raise InputError(f"{p}: OpenImageIO has no writer for it: {oiio.geterror()}")
     if not out.open(tmp, spec):
         raise InputError(f"{p}: cannot open for writing: {out.geterror()}")
+    ok, error = True, ""
     try:
-        ok = out.write_image(pixels)
-        error = "" if ok else out.geterror()
+        for y0, y1 in _bands(h, w * c * 4):
+            if not out.write_scanlines(y0, y1, 0, band_pixels(img[y0:y1])):
+                ok, error = False, out.geterror()
+                break
     finally:
         closed = out.close()
     if not ok:

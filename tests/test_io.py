@@ -480,7 +480,7 @@ def test_failed_write_midway_keeps_old_file_and_removes_temp(existing_png, monke
     p, before = existing_png
     seen = []
 
-    def broken_writer(target, tmp, pixels, fmt, unassociated):
+    def broken_writer(target, tmp, img, band_pixels, fmt, unassociated):
         seen.append(Path(tmp))
         Path(tmp).write_bytes(b"partial")
         raise OSError(28, "No space left on device")
@@ -569,3 +569,216 @@ def test_atomic_write_failure_keeps_old_file(tmp_path, monkeypatch):
     assert str(p) in str(err.value)
     assert p.read_text() == "old"
     assert _listing(tmp_path) == ["r.json"]
+
+
+# ----------------------------------------------------------------------------- hostile files
+# Each reader case runs in a child process under a 2 GB address-space limit: before the fixes
+# each of them read gigabytes (and died of MemoryError there) instead of refusing at once.
+
+_LIMITED_LOAD = """
+import resource, sys
+resource.setrlimit(resource.RLIMIT_AS, (2 << 30, 2 << 30))
+from shearwarp_cl.errors import InputError
+from shearwarp_cl.io import load_volume
+try:
+    load_volume(sys.argv[1])
+except InputError as exc:
+    print(exc)
+    sys.exit(2)
+except MemoryError:
+    print("MemoryError")
+    sys.exit(3)
+"""
+
+
+def _load_limited(path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-c", _LIMITED_LOAD, str(path)], capture_output=True,
+                          text=True, timeout=120)
+    return done.returncode, done.stdout + done.stderr
+
+
+_HEADER_444 = b"NRRD0004\ntype: uint8\ndimension: 3\nsizes: 4 4 4\nencoding: %s\n"
+
+
+def test_nrrd_raw_part_far_larger_than_header_is_refused_unread(tmp_path):
+    p = tmp_path / "big.nrrd"
+    with open(p, "wb") as f:
+        f.write(_HEADER_444 % b"raw" + b"\n")
+        f.truncate(6 << 30)  # sparse: 6 GB of data part for a 64-byte volume
+    rc, out = _load_limited(p)
+    assert rc == 2, out
+    assert "64" in out and "raw data part" in out
+
+
+def _gzip_bomb(inflated_gib: int) -> bytes:
+    """A gzip stream of zeros inflating to ``inflated_gib`` GiB, built from one repeated
+    full-flush block (its trailer does not match, which only the very end would notice)."""
+    import zlib
+
+    c = zlib.compressobj(9, zlib.DEFLATED, 31)
+    chunk = bytes(16 << 20)
+    first = c.compress(chunk) + c.flush(zlib.Z_FULL_FLUSH)
+    block = c.compress(chunk) + c.flush(zlib.Z_FULL_FLUSH)
+    return first + block * (inflated_gib * 64 - 1) + c.flush()
+
+
+def test_nrrd_gzip_bomb_is_refused_with_bounded_memory(tmp_path):
+    p = tmp_path / "bomb.nrrd"
+    p.write_bytes(_HEADER_444 % b"gzip" + b"\n" + _gzip_bomb(3))
+    rc, out = _load_limited(p)
+    assert rc == 2, out
+    assert "inflates to more than the 64 bytes" in out
+
+
+def test_nrrd_bzip2_part_inflating_beyond_header_is_refused(tmp_path):
+    import bz2
+
+    p = tmp_path / "b.nrrd"
+    p.write_bytes(_HEADER_444 % b"bzip2" + b"\n" + bz2.compress(bytes(10 << 20)))
+    with pytest.raises(InputError, match="inflates to more than the 64 bytes"):
+        load_volume(p)
+
+
+@pytest.mark.parametrize("encoding", [b"gzip", b"bzip2", b"raw"])
+def test_nrrd_detached_data_file_that_is_a_device_is_refused(tmp_path, encoding):
+    p = tmp_path / "v.nhdr"
+    p.write_bytes(_HEADER_444 % encoding + b"data file: /dev/urandom\n")
+    rc, out = _load_limited(p)
+    assert rc == 2, out
+    assert "not a regular file" in out
+
+
+def test_nrrd_compressed_round_trips_through_the_bounded_reader(tmp_path):
+    data = _ramp(np.int16)
+    for encoding in ("gzip", "bzip2", "raw", "ascii"):
+        p = tmp_path / f"v_{encoding}.nrrd"
+        nrrd.write(str(p), data, {"encoding": encoding}, index_order="C")
+        np.testing.assert_array_equal(load_volume(p).data, data)
+
+
+def test_nrrd_short_data_part_is_refused(tmp_path):
+    p = tmp_path / "short.nrrd"
+    p.write_bytes(_HEADER_444 % b"raw" + b"\n" + bytes(60))
+    with pytest.raises(InputError, match="60 bytes but the header's sizes and type need 64"):
+        load_volume(p)
+
+
+def test_volume_larger_than_memory_is_refused_before_reading(tmp_path, monkeypatch):
+    p = tmp_path / "huge.nrrd"
+    p.write_bytes(b"NRRD0004\ntype: uint16\ndimension: 3\nsizes: 60000 60000 60000\n"
+                  b"endian: little\nencoding: gzip\n\n")
+    with pytest.raises(InputError, match="60000x60000x60000 uint16 voxels needs about 432000 GB"):
+        load_volume(p)
+
+
+def test_float64_beyond_float32_range_is_named(tmp_path):
+    p = tmp_path / "big.npy"
+    data = np.ones((3, 4, 5))
+    data[1, 2, 3] = 1e300
+    np.save(p, data)
+    with pytest.raises(InputError, match="exceed the float32 range") as err:
+        load_volume(p)
+    assert "Inf" not in str(err.value)
+
+
+def test_float64_values_that_underflow_float32_are_reported(tmp_path):
+    p = tmp_path / "tiny.npy"
+    data = np.ones((3, 4, 5))
+    data[0, 0, :2] = 1e-300
+    np.save(p, data)
+    with pytest.warns(swio.ShearWarpWarning, match="2 float64 value.*subnormal or zero"):
+        v = load_volume(p)
+    assert v.data[0, 0, 0] == 0.0
+    np.save(p, np.full((3, 4, 5), 1e-300))
+    with pytest.raises(InputError, match="every nonzero float64 value is below"):
+        load_volume(p)
+
+
+@pytest.mark.parametrize("slope, inter", [(np.inf, 0.0), (-np.inf, 0.0), (2.0, np.inf)])
+def test_nifti_non_finite_scaling_is_refused(tmp_path, slope, inter):
+    p = tmp_path / "s.nii"
+    img = _nifti(_ramp(np.int16))
+    img.header["scl_slope"] = slope
+    img.header["scl_inter"] = inter
+    nib.save(img, p)
+    # nibabel refuses an infinite intercept itself; an infinite slope it turned into "no
+    # scaling" without a word
+    with pytest.raises(InputError, match="not finite|invalid intercept inf"):
+        load_volume(p)
+
+
+@pytest.mark.parametrize("writer, kind", [
+    (lambda p: nrrd.write(str(p), _ramp(np.uint8), index_order="C"), "an NRRD file"),
+    (lambda p: p.write_bytes(b"\x1f\x8b" + bytes(100)), "a gzip file"),
+    (lambda p: p.write_bytes(b"hello, this is text"), "is not a NumPy .npy file"),
+])
+def test_npy_name_on_another_format_says_what_it_is(tmp_path, writer, kind):
+    p = tmp_path / "renamed.npy"
+    writer(p)
+    with pytest.raises(InputError, match=kind) as err:
+        load_volume(p)
+    assert "pickle" not in str(err.value)
+
+
+def test_volume_name_too_long_is_one_line(tmp_path):
+    with pytest.raises(InputError, match="too long.*shorter file name"):
+        load_volume(tmp_path / ("a" * 300 + ".nrrd"))
+
+
+def test_output_directory_name_too_long_is_one_line(tmp_path):
+    with pytest.raises(InputError, match="too long"):
+        save_image(tmp_path / ("b" * 300) / "x.png", _image())
+
+
+def test_permission_denied_on_a_volume_path_is_one_line(tmp_path, monkeypatch):
+    p = tmp_path / "v.npy"
+    np.save(p, _ramp(np.uint8))
+
+    def denied(self, *args, **kwargs):
+        raise PermissionError(13, "Permission denied", str(self))
+
+    monkeypatch.setattr(Path, "is_dir", denied)
+    with pytest.raises(InputError, match="Permission denied; fix its permissions"):
+        load_volume(p)
+
+
+def test_longest_legal_output_name_is_writable(tmp_path):
+    p = tmp_path / ("c" * 251 + ".png")  # 255 bytes, the longest name
+    save_image(p, _image())
+    assert _listing(tmp_path) == [p.name]
+    np.testing.assert_allclose(read_image(p), _image(), atol=1 / 255)
+
+
+def test_symlinked_output_writes_through_to_its_target(tmp_path):
+    target_dir = tmp_path / "real"
+    target_dir.mkdir()
+    target = target_dir / "frame.png"
+    target.write_bytes(b"old")
+    link = tmp_path / "latest.png"
+    link.symlink_to(target)
+    save_image(link, _image())
+    assert link.is_symlink() and os.readlink(link) == str(target)
+    np.testing.assert_allclose(read_image(target), _image(), atol=1 / 255)
+    assert _listing(target_dir) == ["frame.png"]
+
+
+@pytest.mark.parametrize("name, bits", [("big.png", 8), ("big.exr", 16), ("big.tif", 16)])
+def test_big_images_are_written_by_bands(tmp_path, name, bits):
+    import tracemalloc
+
+    image = np.zeros((2048, 2048, 4), np.float32)
+    image[::7, ::5] = (0.25, 0.5, 0.75, 1.0)
+    image[1::3, ::2] = (0.1, 0.2, 0.3, 0.5)
+    tracemalloc.start()
+    try:
+        save_image(tmp_path / name, image, bit_depth=bits)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    # converting the whole 64 MB image at once took five times its size
+    assert peak < image.nbytes / 2
+    back = read_image(tmp_path / name)
+    np.testing.assert_allclose(back, image, atol=1 / 255 if bits == 8 else 1e-3)
