@@ -18,11 +18,18 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Camera", "MAX_IMAGE_SIDE", "validate_size"]
+__all__ = ["Camera", "MAX_IMAGE_SIDE", "ZOOM_RANGE", "MATRIX_SCALE_RANGE", "validate_size"]
 
 #: Largest image side accepted; larger sizes are almost always a unit mistake and would
 #: allocate gigabytes before anything fails.
 MAX_IMAGE_SIDE = 16384
+
+#: Zooms accepted by :meth:`Camera.orbit`: from a millionth of the fitting size (the whole
+#: volume far inside one pixel) to a million times it (a voxel millions of pixels wide).
+ZOOM_RANGE = (1e-6, 1e6)
+#: Pixels per voxel-index unit a matrix may scale by (its largest entry of the 3x3 block):
+#: beyond, the float32 kernels' coordinates overflow or lose every digit.
+MATRIX_SCALE_RANGE = (1e-12, 1e12)
 
 
 def validate_size(size) -> tuple[int, int]:
@@ -95,20 +102,33 @@ class Camera:
         zoom = _finite("zoom", zoom)
         if zoom <= 0:
             raise InputError(f"zoom={zoom} must be positive (1 fits the volume to the image)")
+        if not ZOOM_RANGE[0] <= zoom <= ZOOM_RANGE[1]:
+            raise InputError(f"zoom={zoom:g} is outside {ZOOM_RANGE[0]:g} to {ZOOM_RANGE[1]:g} "
+                             "(1 fits the volume to the image); beyond, the image holds only "
+                             "one voxel's inside or the whole volume inside one pixel")
         return cls(orbit=(azimuth, elevation, roll, zoom))
 
     @classmethod
     def from_matrix(cls, matrix) -> "Camera":
         """A camera from an explicit 4x4 voxel-index-to-image matrix (see the module contract)."""
         try:
-            m = np.array(matrix, dtype=np.float64)
+            given = np.asarray(matrix)
         except (TypeError, ValueError):
             raise InputError("camera matrix must be a 4x4 array of numbers") from None
+        if given.dtype.kind == "c":
+            raise InputError("camera matrix has complex entries; it must be a real 4x4 array "
+                             "(take .real if the imaginary parts are zero)")
+        if given.dtype.kind not in "biuf":
+            raise InputError(f"camera matrix must be a 4x4 array of numbers, not {given.dtype}")
+        m = given.astype(np.float64)
         if m.shape != (4, 4):
             raise InputError(f"camera matrix has shape {m.shape}; it must be 4x4")
         if not np.all(np.isfinite(m)):
             raise InputError("camera matrix contains NaN or Inf")
         last = m[3]
+        if not np.any(last):
+            raise InputError("camera matrix last row is all zeros, so it maps every point to "
+                             "infinity; a parallel view has last row 0, 0, 0, 1")
         if not (np.all(last[:3] == 0.0) and last[3] != 0.0):
             raise InputError(
                 f"camera matrix last row {last.tolist()} describes a perspective projection; "
@@ -117,16 +137,17 @@ class Camera:
         m = m / last[3]
         linear = m[:3, :3]
         scale = np.abs(linear).max()
+        if scale != 0.0 and not MATRIX_SCALE_RANGE[0] <= scale <= MATRIX_SCALE_RANGE[1]:
+            raise InputError(
+                f"camera matrix scales by up to {scale:g} pixels per voxel, outside "
+                f"{MATRIX_SCALE_RANGE[0]:g} to {MATRIX_SCALE_RANGE[1]:g}: beyond, the float32 "
+                "kernels' coordinates overflow or lose every digit; scale it into that range")
         if scale == 0.0 or abs(np.linalg.det(linear / scale)) < 1e-12:
             raise InputError(
                 "camera matrix is singular: its upper-left 3x3 block must map the three voxel "
                 "axes to independent image directions (u, v and depth)"
             )
         return cls(matrix=m)
-
-    @property
-    def is_orbit(self) -> bool:
-        return self._orbit is not None
 
     def matrix(self, shape, spacing, size) -> np.ndarray:
         """The 4x4 voxel-index-to-image matrix for a volume ``shape`` ``(nz, ny, nx)``,

@@ -7,16 +7,23 @@ trouble), never a traceback; the output file is written atomically or not at all
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
+import signal
 import sys
+import warnings
 
-from .errors import DeviceError, InputError, ShearWarpError
+from .errors import DeviceError, InputError, ShearWarpError, ShearWarpWarning
+from .factor import AXIS_NAMES
 
 __all__ = ["main"]
 
 
 def _parse_points(text: str, option: str):
     """``"V:A,V:A"`` -> [(V, A), ...]; colours may be ``V:g`` or ``V:r/g/b``."""
+    if not text.strip():
+        raise InputError(f"{option} {text!r} is empty; give at least one point VALUE:NUMBER, "
+                         "e.g. 300:0,1000:0.9")
     points = []
     for item in text.split(","):
         value, sep, rest = item.strip().partition(":")
@@ -40,10 +47,11 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("volume", nargs="?", help=".npy, .nrrd/.nhdr, .nii/.nii.gz or raw "
                         "(with --raw-shape); omit for the built-in demo head phantom")
     render.add_argument("-o", "--output", required=True, help="image file: .png, .tif/.tiff or .exr")
-    render.add_argument("--azimuth", type=float, default=30.0, help="degrees (default 30)")
-    render.add_argument("--elevation", type=float, default=20.0, help="degrees (default 20)")
-    render.add_argument("--roll", type=float, default=0.0, help="degrees (default 0)")
-    render.add_argument("--zoom", type=float, default=1.0, help="1 fits the volume (default)")
+    # None marks "not given", so that --matrix can refuse orbit options given with it.
+    render.add_argument("--azimuth", type=float, help="degrees (default 30)")
+    render.add_argument("--elevation", type=float, help="degrees (default 20)")
+    render.add_argument("--roll", type=float, help="degrees (default 0)")
+    render.add_argument("--zoom", type=float, help="1 fits the volume (default)")
     render.add_argument("--matrix", help="16 comma-separated numbers, row by row: an explicit 4x4 "
                         "voxel-index-to-pixel matrix instead of the orbit angles")
     render.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=(512, 512))
@@ -75,8 +83,9 @@ def _build_parser() -> argparse.ArgumentParser:
                         help="voxel spacing in mm, overriding the file's")
     render.add_argument("--raw-shape", type=int, nargs=3, metavar=("NZ", "NY", "NX"))
     render.add_argument("--raw-dtype", help="uint8, uint16, int16 or float32")
-    render.add_argument("--raw-byte-order", choices=("little", "big"), default="little")
-    render.add_argument("--raw-offset", type=int, default=0, help="header bytes to skip")
+    render.add_argument("--raw-byte-order", choices=("little", "big"),
+                        help="byte order of a raw file (default little)")
+    render.add_argument("--raw-offset", type=int, help="header bytes to skip (default 0)")
     render.add_argument("--json", action="store_true",
                         help="print device, timings and encoding sizes as JSON on stdout")
 
@@ -90,13 +99,22 @@ def _load(args):
     from .io import load_volume
     from .volume import Volume, demo_volume
 
+    # Only the raw options given are passed on: load_volume then refuses any that do not
+    # apply (a raw option with a self-describing file, --raw-dtype without --raw-shape).
+    raw = {name: value for name, value in (
+        ("raw_shape", args.raw_shape), ("raw_dtype", args.raw_dtype),
+        ("raw_byte_order", args.raw_byte_order), ("raw_offset", args.raw_offset))
+        if value is not None}
     if args.volume is None:
+        if raw:
+            raise InputError(f"{', '.join('--' + k.replace('_', '-') for k in raw)} describe a "
+                             "raw volume file, but none is given (the demo phantom is rendered "
+                             "without one); give the file or drop them")
         volume = demo_volume(128)
     else:
-        raw = dict(raw_shape=args.raw_shape, raw_dtype=args.raw_dtype,
-                   raw_byte_order=args.raw_byte_order, raw_offset=args.raw_offset)
-        if args.raw_shape is None:
-            raw = {}
+        if "raw_dtype" in raw and "raw_shape" not in raw:
+            raise InputError(f"--raw-dtype needs --raw-shape NZ NY NX: a raw file is only read "
+                             f"with both (for {args.volume})")
         volume = load_volume(args.volume, **raw)
     if args.spacing is not None:
         volume = Volume(volume.data, spacing=tuple(args.spacing), name=volume.name)
@@ -106,10 +124,10 @@ def _load(args):
 def _transfer_function(args, volume):
     from .transfer import TransferFunction, auto_transfer_function, preset
 
-    if args.color and not args.opacity:
+    if args.color is not None and args.opacity is None:
         raise InputError("--color needs --opacity (a preset brings its own colours)")
-    if args.opacity:
-        color = _parse_points(args.color, "--color") if args.color else None
+    if args.opacity is not None:
+        color = _parse_points(args.color, "--color") if args.color is not None else None
         return TransferFunction(_parse_points(args.opacity, "--opacity"), color=color), "custom"
     if args.preset:
         return preset(args.preset), args.preset
@@ -121,8 +139,15 @@ def _transfer_function(args, volume):
 def _camera(args):
     from .camera import Camera
 
+    orbit = {"--azimuth": args.azimuth, "--elevation": args.elevation, "--roll": args.roll,
+             "--zoom": args.zoom}
     if args.matrix is None:
-        return Camera.orbit(args.azimuth, args.elevation, args.roll, args.zoom)
+        defaults = {"--azimuth": 30.0, "--elevation": 20.0, "--roll": 0.0, "--zoom": 1.0}
+        return Camera.orbit(*[defaults[k] if v is None else v for k, v in orbit.items()])
+    given = [name for name, value in orbit.items() if value is not None]
+    if given:
+        raise InputError(f"--matrix gives the whole view; {', '.join(given)} would be ignored "
+                         "with it: drop one or the other")
     try:
         values = [float(v) for v in args.matrix.replace(" ", "").split(",")]
     except ValueError:
@@ -135,16 +160,24 @@ def _camera(args):
 def _render(args) -> int:
     import time
 
+    from .camera import validate_size
     from .io import check_output_path, save_image
+    from .memory import check_render
     from .render import Renderer
     from .shading import Shading
 
     check_output_path(args.output, args.bit_depth)
+    size = validate_size(args.size)
+    camera = _camera(args)
     start = time.perf_counter()
     volume = _load(args)
     load_s = time.perf_counter() - start
     transfer_function, tf_name = _transfer_function(args, volume)
-    camera = _camera(args)
+    # Before anything is built: the preprocessing and the frame must fit in memory.
+    check_render(volume.shape, transfer_function.channels,
+                 not args.no_shading or transfer_function.needs_gradient,
+                 args.slice_interpolation if args.method == "shear-warp" else 1,
+                 args.intermediate_scale if args.method == "shear-warp" else 1, size)
     renderer = Renderer(volume, transfer_function, shading=None if args.no_shading else Shading(),
                         min_voxel_opacity=args.min_voxel_opacity,
                         max_ray_opacity=args.max_ray_opacity, device=args.device,
@@ -154,7 +187,7 @@ def _render(args) -> int:
                         voxel_precision=args.voxel_precision,
                         slice_interpolation=args.slice_interpolation,
                         intermediate_scale=args.intermediate_scale)
-    image = renderer.render(camera, size=tuple(args.size))
+    image = renderer.render(camera, size=size)
     first = dict(renderer.timings)
     save_image(args.output, image, bit_depth=args.bit_depth)
     if args.json:
@@ -169,7 +202,8 @@ def _render(args) -> int:
             "transfer_function": tf_name,
             "shading": not args.no_shading,
             "method": renderer.method,
-            "view": {"camera": repr(camera), "principal_axis": "xyz"[renderer.last_view.axis],
+            "view": {"camera": repr(camera),
+                     "principal_axis": AXIS_NAMES[renderer.last_view.axis],
                      "intermediate_size": list(renderer.last_view.intermediate_size)},
             "size": list(args.size),
             "min_voxel_opacity": renderer.min_voxel_opacity,
@@ -191,7 +225,7 @@ def _render(args) -> int:
 
 
 def _devices(args) -> int:
-    from .device import list_devices
+    from .device import list_devices  # raises DeviceError when there is no device
 
     rows = list_devices()
     if args.json:
@@ -211,15 +245,56 @@ def _presets() -> int:
     return 0
 
 
+class _Terminated(BaseException):
+    """Raised in the main thread by SIGTERM or SIGHUP, so that an atomic write in progress
+    removes its temporary file on the way out, as it does for Ctrl-C."""
+
+    def __init__(self, signum: int):
+        super().__init__(signum)
+        self.signum = signum
+
+
+def _terminate(signum, frame):
+    raise _Terminated(signum)
+
+
+@contextlib.contextmanager
+def _termination_signals():
+    """SIGTERM and SIGHUP raise :class:`_Terminated` while the command runs."""
+    wanted = [getattr(signal, name) for name in ("SIGTERM", "SIGHUP") if hasattr(signal, name)]
+    try:
+        previous = {s: signal.signal(s, _terminate) for s in wanted}
+    except ValueError:  # not the main thread: leave the signals alone
+        previous = {}
+    try:
+        yield
+    finally:
+        for s, handler in previous.items():
+            signal.signal(s, handler)
+
+
+def _print_warning(message, category, filename, lineno, file=None, line=None):
+    """Warnings as one line each on stderr, like the errors."""
+    kind = "warning" if issubclass(category, ShearWarpWarning) else category.__name__
+    print(f"shearwarp-cl: {kind}: {message}", file=sys.stderr)
+
+
 def main(argv=None) -> int:
     parser = _build_parser()
     args = parser.parse_args(argv)
     try:
-        if args.command == "render":
-            return _render(args)
-        if args.command == "devices":
-            return _devices(args)
-        return _presets()
+        with _termination_signals(), warnings.catch_warnings():
+            warnings.showwarning = _print_warning
+            if args.command == "render":
+                return _render(args)
+            if args.command == "devices":
+                return _devices(args)
+            return _presets()
+    except _Terminated as exc:
+        name = signal.Signals(exc.signum).name
+        print(f"shearwarp-cl: {name} received; stopped, no output was written unless reported "
+              "above", file=sys.stderr)
+        return 128 + exc.signum
     except DeviceError as exc:
         print(f"shearwarp-cl: device error: {exc}", file=sys.stderr)
         return 3
@@ -229,6 +304,10 @@ def main(argv=None) -> int:
     except MemoryError:
         print("shearwarp-cl: error: out of host memory; try a smaller volume or image size",
               file=sys.stderr)
+        return 2
+    except OSError as exc:  # a file-system error no check above foresaw: still one line
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        print(f"shearwarp-cl: error: {where}{exc.strerror or exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("shearwarp-cl: interrupted; no output was written unless reported above", file=sys.stderr)

@@ -97,14 +97,61 @@ def _platforms():
     return platforms
 
 
+def _pocl_cache_dir() -> str:
+    """Where PoCL keeps its kernel cache: POCL_CACHE_DIR, else $XDG_CACHE_HOME/pocl, else
+    ~/.cache/pocl."""
+    if os.environ.get("POCL_CACHE_DIR"):
+        return os.environ["POCL_CACHE_DIR"]
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return os.path.join(base, "pocl")
+
+
+def _writable_or_creatable(directory: str) -> bool:
+    """Whether a file can be made in ``directory`` (created if missing, as PoCL would)."""
+    import tempfile
+
+    try:
+        os.makedirs(directory, exist_ok=True)
+        with tempfile.TemporaryFile(dir=directory):
+            pass
+    except OSError:
+        return False
+    return True
+
+
+def _platform_devices(platform) -> list:
+    try:
+        return list(platform.get_devices())
+    except Exception:  # a platform with no devices raises on some ICDs
+        return []
+
+
+def no_device_error(platforms) -> DeviceError:
+    """Why the platforms offer no device, naming PoCL's cache directory when that is it: PoCL
+    hides its CPU device when it cannot write its kernel cache."""
+    names = ", ".join(p.name.strip() for p in platforms) or "none"
+    if any("portable computing language" in p.name.lower() or "pocl" in p.name.lower()
+           for p in platforms):
+        cache = _pocl_cache_dir()
+        if not _writable_or_creatable(cache):
+            return DeviceError(f"PoCL offers no device because its kernel cache directory "
+                               f"{cache} is not writable; set POCL_CACHE_DIR to a writable "
+                               "directory (e.g. POCL_CACHE_DIR=/tmp/pocl-cache)")
+    return DeviceError(f"the OpenCL platform(s) ({names}) offer no device; {INSTALL_HINT}")
+
+
 def list_devices() -> list[dict]:
-    """Every OpenCL device: its ``"platform:device"`` index, name, platform and memory."""
+    """Every OpenCL device: its ``"platform:device"`` index, name, platform and memory.
+
+    Raises
+    ------
+    DeviceError
+        When there is no platform, or no platform offers a device (saying why when it can).
+    """
     rows = []
-    for p_index, platform in enumerate(_platforms()):
-        try:
-            devices = platform.get_devices()
-        except Exception:  # a platform with no devices raises on some ICDs
-            devices = []
+    platforms = _platforms()
+    for p_index, platform in enumerate(platforms):
+        devices = _platform_devices(platform)
         for d_index, device in enumerate(devices):
             rows.append({
                 "spec": f"{p_index}:{d_index}",
@@ -115,6 +162,8 @@ def list_devices() -> list[dict]:
                 "global_memory_bytes": int(device.global_mem_size),
                 "max_allocation_bytes": int(device.max_mem_alloc_size),
             })
+    if not rows:
+        raise no_device_error(platforms)
     return rows
 
 
@@ -125,7 +174,12 @@ def _pick_device(spec):
     if spec is None:
         spec = os.environ.get("PYOPENCL_CTX") or "0:0"
     spec = str(spec).strip()
+    if not spec.replace(":", "").strip():
+        raise InputError(f"device {spec!r} names no device; give 'P:D' (e.g. 0:0), a name "
+                         "substring, or leave it out for the default")
     platforms = _platforms()
+    if not any(_platform_devices(p) for p in platforms):
+        raise no_device_error(platforms)
     parts = spec.split(":")
     if all(p.strip().isdigit() for p in parts if p.strip()) and 1 <= len(parts) <= 2:
         p_index = int(parts[0]) if parts[0].strip() else 0
@@ -133,14 +187,14 @@ def _pick_device(spec):
         if p_index >= len(platforms):
             raise InputError(f"device {spec!r}: there is no platform {p_index}; "
                              f"`shearwarp-cl devices` lists {len(platforms)} platform(s)")
-        devices = platforms[p_index].get_devices()
+        devices = _platform_devices(platforms[p_index])
         if d_index >= len(devices):
             raise InputError(f"device {spec!r}: platform {p_index} has {len(devices)} device(s); "
                              "`shearwarp-cl devices` lists them")
         return devices[d_index]
     wanted = spec.lower()
     for platform in platforms:
-        for device in platform.get_devices():
+        for device in _platform_devices(platform):
             if wanted in device.name.lower() or wanted in platform.name.lower():
                 return device
     raise InputError(f"device {spec!r} matches no OpenCL device; `shearwarp-cl devices` lists them")

@@ -35,6 +35,12 @@ _UPSAMPLE_PER_RECORD_BYTE = 4.5
 _UPSAMPLE_NORMALS = 26
 #: Peak bytes per voxel of one run-length encoding without resampling (measured 6 B).
 _ENCODE = 6
+#: Fixed bytes of the tables: normal and shade tables of 2**14 entries (shaded), lookup
+#: tables (always).
+_TABLES_SHADED = 4 << 20
+_TABLES = 1 << 20
+#: Headroom over the measured models.
+_MARGIN = 1.15
 #: Bytes per pixel of a float32 RGBA frame.
 _FRAME_PIXEL = 16
 
@@ -130,8 +136,9 @@ def preprocessing_bytes(shape, channels: int, shaded: bool, factors=(1, 1, 1)) -
     classify = n * (_CLASSIFY_PER_RECORD_BYTE * record
                     + (_CLASSIFY_GRADIENTS if shaded else _CLASSIFY_PLAIN))
     kept = n * (record + (_KEPT_NORMALS if shaded else 0))
+    tables = _TABLES_SHADED if shaded else _TABLES
     if tuple(factors) == (1, 1, 1):
-        return int(max(classify, kept + n * _ENCODE))
+        return int(_MARGIN * max(classify, kept + n * _ENCODE) + tables)
     # One zero voxel at each end of every upsampled axis, then (n - 1) * f + 1 samples.
     fine = 1
     for count, f in zip(shape[::-1], factors):
@@ -139,10 +146,56 @@ def preprocessing_bytes(shape, channels: int, shaded: bool, factors=(1, 1, 1)) -
         fine *= (padded - 1) * int(f) + 1 if padded > 1 else 1
     upsample = fine * (_UPSAMPLE_PER_RECORD_BYTE * record
                        + (_UPSAMPLE_NORMALS if shaded else 0))
-    return int(max(classify, kept + upsample))
+    return int(_MARGIN * max(classify, kept + upsample) + tables)
 
 
 def frame_bytes(size) -> int:
     """Host bytes of one float32 RGBA frame of ``size`` ``(W, H)``."""
     width, height = (int(s) for s in size)
     return width * height * _FRAME_PIXEL
+
+
+def check_render(shape, channels: int, shaded: bool, slice_interpolation: int = 1,
+                 intermediate_scale: int = 1, size=None) -> None:
+    """Refuse, before anything is built, a render whose host memory will not fit.
+
+    Parameters
+    ----------
+    shape : tuple of 3 int
+        Volume ``(nz, ny, nx)``.
+    channels : int
+        1 (gray) or 3 (RGB) transfer function.
+    shaded : bool
+        Whether gradients and normals are computed.
+    slice_interpolation, intermediate_scale : int
+        The renderer's knobs; the estimate takes the principal axis that costs most.
+    size : tuple of 2 int, optional
+        ``(W, H)`` of the frame, when known.
+
+    Raises
+    ------
+    InputError
+        Naming the knobs in play, the estimate and what is available.
+    """
+    worst = 0
+    for axis in range(3):
+        factors = [int(intermediate_scale)] * 3
+        factors[axis] = int(slice_interpolation)
+        worst = max(worst, preprocessing_bytes(shape, channels, shaded, factors))
+    need = worst + (frame_bytes(size) if size is not None else 0)
+    shape_text = "x".join(str(int(n)) for n in shape)
+    knobs = [f"{name}={value}" for name, value in (("slice_interpolation", slice_interpolation),
+                                                     ("intermediate_scale", intermediate_scale))
+             if value != 1]
+    what = f"rendering the {shape_text} volume"
+    if knobs:
+        what += " with " + " and ".join(knobs)
+        fix = f"lower {' or '.join(k.split('=')[0] for k in knobs)}, or crop the volume"
+    else:
+        fix = "crop or downsample the volume"
+    if size is not None:
+        width, height = (int(s) for s in size)
+        what += f" at {width}x{height}"
+        if frame_bytes(size) > worst:
+            fix = "render a smaller image size (or tiles of it)"
+    check_fits(need, what, fix)

@@ -18,6 +18,7 @@ from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
 from .factor import factorize_view
+from .memory import check_render
 from .raycast import RayCaster, validate_raycast_options
 from .resample import resampled_view, upsample_classified, upsampling_factors
 from .rle import RunLengthVolume, encode_axis
@@ -93,6 +94,9 @@ class Renderer:
         upsampling_factors(2, slice_interpolation, intermediate_scale)  # validates both
         self.slice_interpolation = int(slice_interpolation)
         self.intermediate_scale = int(intermediate_scale)
+        check_render(volume.shape, transfer_function.channels,
+                     shading is not None or transfer_function.needs_gradient,
+                     self.slice_interpolation, self.intermediate_scale)
         self._fine_grid: dict[int, tuple] = {}
         self.runtime = get_runtime(device)
         self._classified: ClassifiedVolume | None = None

@@ -508,6 +508,11 @@ def auto_transfer_function(data):
     TransferFunction
         When the two percentiles coincide (e.g. mostly constant data) the ramp is widened to one
         unit for integer data, or a tiny relative step for float data, so it stays valid.
+
+    Raises
+    ------
+    InputError
+        If the data is empty, not real-valued, not finite, or constant (nothing to show).
     """
     if not isinstance(data, np.ndarray):
         raise InputError(f"data: expected a NumPy array, got {type(data).__name__}")
@@ -521,6 +526,10 @@ def auto_transfer_function(data):
     sample = data[(slice(None, None, stride),) * data.ndim]
     if not np.all(np.isfinite(sample)):
         raise InputError("data: contains NaN or Inf; replace them (e.g. np.nan_to_num) first")
+    if sample.min() == sample.max() and data.min() == data.max():
+        raise InputError(f"data: every voxel has the value {data.flat[0].item()!r}, so an automatic "
+                         "transfer function has nothing to tell apart and the image would be "
+                         "empty; give opacity points (CLI: --opacity VALUE:ALPHA,...)")
     lo, hi = np.percentile(sample, [70.0, 97.0]).tolist()
     if hi <= lo:
         if np.issubdtype(data.dtype, np.integer):

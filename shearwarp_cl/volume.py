@@ -15,7 +15,8 @@ import numpy as np
 
 from .errors import InputError
 
-__all__ = ["Volume", "demo_volume", "SUPPORTED_DTYPES", "MAX_DIMENSION"]
+__all__ = ["Volume", "demo_volume", "SUPPORTED_DTYPES", "MAX_DIMENSION", "SPACING_RANGE",
+           "MAX_ANISOTROPY"]
 
 #: Voxel types the renderer classifies directly; anything else must be converted by the caller,
 #: because a silent conversion would either lose values or double the memory footprint.
@@ -26,6 +27,13 @@ SUPPORTED_DTYPES = (np.dtype(np.uint8), np.dtype(np.uint16), np.dtype(np.int16),
 MAX_DIMENSION = 65535
 
 _DTYPE_NAMES = ", ".join(d.name for d in SUPPORTED_DTYPES)
+
+#: Voxel spacings accepted, in mm (a femtometre to a million kilometres): beyond them the
+#: float64 products of the camera and the float32 gradients per mm over- or underflow.
+SPACING_RANGE = (1e-12, 1e12)
+#: Largest ratio of the longest to the shortest voxel side: beyond it the view matrix cannot
+#: keep the short axis apart from zero, and the gradients along it overflow.
+MAX_ANISOTROPY = 1e6
 
 
 def _native(dtype: np.dtype) -> np.dtype:
@@ -52,7 +60,17 @@ def validate_spacing(spacing) -> tuple[float, float, float]:
         if not math.isfinite(f) or f <= 0.0:
             raise InputError(
                 f"spacing d{axis} must be finite and > 0 mm, got {f!r} in spacing={spacing!r}")
+        if not SPACING_RANGE[0] <= f <= SPACING_RANGE[1]:
+            raise InputError(
+                f"spacing d{axis}={f:g} mm is outside {SPACING_RANGE[0]:g} to "
+                f"{SPACING_RANGE[1]:g} mm; give the spacing in mm (rescale the units: only the "
+                "proportions of the voxels change the image)")
         out.append(f)
+    if max(out) / min(out) > MAX_ANISOTROPY:
+        raise InputError(
+            f"spacing {tuple(out)} has voxels {max(out) / min(out):.3g} times longer along one "
+            f"axis than another, beyond {MAX_ANISOTROPY:g}; check the spacing (the order is "
+            "dz, dy, dx in mm)")
     return tuple(out)
 
 

@@ -70,3 +70,38 @@ def test_from_matrix_normalises_homogeneous_scale():
 def test_image_size_validation(size):
     with pytest.raises(InputError, match="size"):
         validate_size(size)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("zoom", [1e200, 1e7, 1e-7, 1e-200])
+def test_zoom_beyond_float_range_is_refused(zoom):
+    """zoom 1e200 made a NaN image (with RuntimeWarnings) instead of an error."""
+    with pytest.raises(InputError, match="zoom=.* is outside 1e-06 to 1e\\+06"):
+        Camera.orbit(30, 20, zoom=zoom)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("zoom", [1e-6, 1e6])
+def test_extreme_accepted_zooms_render_finite(zoom):
+    from shearwarp_cl import Renderer, TransferFunction, Volume
+
+    data = np.random.default_rng(1).random((12, 12, 12)).astype(np.float32)
+    for method in ("shear-warp", "raycast"):
+        renderer = Renderer(Volume(data), TransferFunction([(0, 0), (1, 1)]), method=method)
+        assert np.isfinite(renderer.render(Camera.orbit(30, 20, zoom=zoom), (33, 33))).all()
+
+
+def test_from_matrix_names_zero_complex_and_out_of_range_matrices():
+    with pytest.raises(InputError, match="last row is all zeros"):
+        Camera.from_matrix(np.zeros((4, 4)))
+    with pytest.raises(InputError, match="complex"):
+        Camera.from_matrix(np.eye(4) * (1 + 0j))
+    with pytest.raises(InputError, match="numbers"):
+        Camera.from_matrix(np.array([["a"] * 4] * 4))
+    for scale in (1e200, 1e-200):
+        with pytest.raises(InputError, match="pixels per voxel"):
+            Camera.from_matrix(np.diag([scale, scale, scale, 1.0]))
+
+
+def test_orbit_cameras_have_no_dead_helpers():
+    assert not hasattr(Camera, "is_orbit")

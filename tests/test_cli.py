@@ -113,13 +113,61 @@ def bad_inputs(tmp_path):
         ("bad opacity points", ["render", "-o", out, "--opacity", "300-0"], ["--opacity"]),
         ("bad threshold", ["render", "-o", out, "--max-ray-opacity", "2"], ["max_ray_opacity"]),
         ("unknown device", ["render", "-o", out, "--device", "no-such-gpu"], ["no-such-gpu"]),
+    ] + hostile_inputs(tmp_path, npy, out)
+
+
+def hostile_inputs(tmp_path, npy, out):
+    """The cases a hostile new user found ending in a traceback or ignored without a word."""
+    import nibabel as nib
+    import nrrd
+
+    renamed = tmp_path / "renamed.npy"
+    nrrd.write(str(renamed), np.zeros((4, 4, 4), np.uint8), index_order="C")
+    header = tmp_path / "v.nrrd"
+    nrrd.write(str(header), np.arange(64, dtype=np.uint8).reshape(4, 4, 4), index_order="C")
+    huge = np.ones((4, 4, 4))
+    huge[0, 0, 0] = 1e300
+    slope = tmp_path / "slope.nii"
+    img = nib.Nifti1Image(np.arange(64, dtype=np.int16).reshape(4, 4, 4), np.eye(4))
+    img.header["scl_slope"] = np.inf
+    nib.save(img, slope)
+    identity = ",".join(str(v) for v in np.eye(4).ravel())
+    return [
+        ("volume name too long", ["render", str(tmp_path / ("a" * 300 + ".nrrd")), "-o", out],
+         ["too long", "shorter"]),
+        ("output directory too long", ["render", "-o", str(tmp_path / ("b" * 300) / "x.png")],
+         ["too long"]),
+        ("spacing underflow", ["render", "-o", out, "--spacing", "1e-200", "1e-200", "1e-200"],
+         ["dz=1e-200", "mm"]),
+        ("spacing 1e-300", ["render", "-o", out, "--spacing", "1e-300", "1", "1"], ["dz=1e-300"]),
+        ("zoom 1e200", ["render", "-o", out, "--zoom", "1e200"], ["zoom=1e+200"]),
+        ("empty opacity", ["render", "-o", out, "--opacity", ""], ["--opacity", "empty"]),
+        ("empty colour", ["render", "-o", out, "--opacity", "0:0,1:1", "--color", ""],
+         ["--color", "empty"]),
+        ("raw dtype without shape", ["render", str(header), "-o", out, "--raw-dtype", "uint8"],
+         ["--raw-dtype needs --raw-shape"]),
+        ("raw option on NRRD", ["render", str(header), "-o", out, "--raw-offset", "3"],
+         ["raw_offset", "only apply to raw files"]),
+        ("raw option on the demo", ["render", "-o", out, "--raw-byte-order", "big"],
+         ["--raw-byte-order"]),
+        ("matrix with azimuth", ["render", "-o", out, "--matrix", identity, "--azimuth", "10"],
+         ["--matrix", "--azimuth"]),
+        ("empty device", ["render", "-o", out, "--device", ""], ["device ''", "names no device"]),
+        ("colon device", ["render", "-o", out, "--device", ":"], ["device ':'"]),
+        ("zero matrix", ["render", "-o", out, "--matrix", ",".join(["0"] * 16)], ["all zeros"]),
+        ("NRRD named .npy", ["render", str(renamed), "-o", out], ["an NRRD file", ".nrrd"]),
+        ("constant volume, automatic TF", ["render", npy("constant.npy", np.full((4, 4, 4), 7, np.uint8)),
+                                          "-o", out], ["every voxel has the value 7", "--opacity"]),
+        ("float64 beyond float32", ["render", npy("huge.npy", huge), "-o", out],
+         ["float32 range"]),
+        ("NIfTI infinite slope", ["render", str(slope), "-o", out], ["scl_slope"]),
     ]
 
 
-@pytest.mark.parametrize("index", range(19))
+@pytest.mark.parametrize("index", range(37))
 def test_bad_input_gives_one_clear_line(tmp_path, capsys, index):
     cases = bad_inputs(tmp_path)
-    assert len(cases) == 19
+    assert len(cases) == 37
     name, argv, words = cases[index]
     existing = tmp_path / "out.png"
     existing.write_bytes(b"previous result")
@@ -142,3 +190,76 @@ def test_no_opencl_platform_says_how_to_install(tmp_path):
     assert "no OpenCL platform" in proc.stderr and "pocl" in proc.stderr.lower()
     assert "Traceback" not in proc.stderr
     assert not (tmp_path / "x.png").exists()
+
+
+def test_out_of_memory_options_are_refused_up_front(tmp_path, capsys, monkeypatch):
+    """With 1 GB free, in-between slices and a finer intermediate image on the 128³ demo (some
+    2 GB of resampled voxels), or a 16384² frame (4.3 GB), are refused before anything is
+    built, naming the knob and the estimate."""
+    import shearwarp_cl.memory as memory
+
+    monkeypatch.setattr(memory, "available_bytes", lambda: 10**9)
+    out = str(tmp_path / "x.png")
+    code, _, stderr = run(capsys, "render", "-o", out, "--slice-interpolation", "4",
+                          "--intermediate-scale", "2")
+    assert code == 2 and len(stderr.strip().splitlines()) == 1, stderr
+    assert "slice_interpolation=4 and intermediate_scale=2" in stderr
+    assert "needs about 2." in stderr and "GB" in stderr and "1.0 GB available" in stderr
+    code, _, stderr = run(capsys, "render", "-o", out, "--size", "16384", "16384")
+    assert code == 2 and "16384x16384" in stderr and "smaller image size" in stderr, stderr
+    assert not os.listdir(tmp_path)
+
+
+_SIGNAL_DURING_WRITE = """
+import os, signal, sys
+import shearwarp_cl.io as io
+from shearwarp_cl.cli import main
+
+def write_then_signal(p, tmp, *args):
+    open(tmp, "wb").write(b"partial")
+    os.kill(os.getpid(), getattr(signal, sys.argv[2]))
+
+io._write_oiio = write_then_signal
+sys.exit(main(["render", "-o", sys.argv[1], "--size", "32", "32"]))
+"""
+
+
+@pytest.mark.parametrize("name", ["SIGTERM", "SIGHUP"])
+def test_termination_signal_during_a_write_leaves_no_temporary(tmp_path, name):
+    import signal
+
+    out = tmp_path / "out.png"
+    out.write_bytes(b"previous result")
+    proc = subprocess.run([sys.executable, "-c", _SIGNAL_DURING_WRITE, str(out), name],
+                          capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 128 + getattr(signal, name), proc.stderr
+    assert f"{name} received" in proc.stderr and "Traceback" not in proc.stderr
+    assert os.listdir(tmp_path) == ["out.png"]
+    assert out.read_bytes() == b"previous result"
+
+
+def test_unwritable_pocl_cache_is_a_device_error(tmp_path):
+    from shearwarp_cl.device import list_devices
+
+    if not all("portable computing language" in r["platform"].lower() for r in list_devices()):
+        pytest.skip("an OpenCL platform other than PoCL is installed")
+    blocker = tmp_path / "file"
+    blocker.write_bytes(b"")
+    env = dict(os.environ, POCL_CACHE_DIR=str(blocker / "cache"))
+    for argv in (["devices"], ["render", "-o", str(tmp_path / "x.png")]):
+        proc = subprocess.run([sys.executable, "-m", "shearwarp_cl.cli", *argv], env=env,
+                              capture_output=True, text=True, timeout=120)
+        assert proc.returncode == 3, proc.stderr
+        assert "POCL_CACHE_DIR" in proc.stderr and "not writable" in proc.stderr
+        assert proc.stdout == "" and "Traceback" not in proc.stderr
+
+
+def test_loader_warnings_are_one_line(tmp_path, capsys):
+    tiny = np.ones((6, 6, 6))
+    tiny[0, 0, 0] = 1e-300
+    np.save(tmp_path / "tiny.npy", tiny)
+    code, _, stderr = run(capsys, "render", str(tmp_path / "tiny.npy"), "-o",
+                          str(tmp_path / "x.png"), "--opacity", "0:0,1:1", "--size", "16", "16")
+    assert code == 0, stderr
+    assert stderr.startswith("shearwarp-cl: warning: ") and "1 float64 value" in stderr
+    assert len(stderr.strip().splitlines()) == 1

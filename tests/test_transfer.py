@@ -285,11 +285,19 @@ def test_auto_transfer_function_subsamples_large_volume():
 
 
 def test_auto_transfer_function_degenerate_and_errors():
-    tf = auto_transfer_function(np.zeros((4, 4, 4), np.uint8))
+    mostly = np.zeros((4, 4, 4), np.uint8)
+    mostly[0, 0, 0] = 9
+    tf = auto_transfer_function(mostly)
     (lo, _), (hi, _) = tf.opacity_points
-    assert hi > lo
-    tf = auto_transfer_function(np.full((4, 4, 4), 2.5, np.float32))
+    assert hi > lo and tf.classify(np.array([9], np.uint8))[0][0] > 0
+    mostly = np.full((4, 4, 4), 2.5, np.float32)
+    mostly[1, 2, 3] = 3.0
+    tf = auto_transfer_function(mostly)
     assert tf.opacity_points[1][0] > tf.opacity_points[0][0]
+    # a constant volume has nothing to show: said, not an empty image
+    for constant in (np.zeros((4, 4, 4), np.uint8), np.full((4, 4, 4), 2.5, np.float32)):
+        with pytest.raises(InputError, match="every voxel has the value .*--opacity"):
+            auto_transfer_function(constant)
     with pytest.raises(InputError, match="empty"):
         auto_transfer_function(np.zeros((0, 3, 3)))
     with pytest.raises(InputError, match="NaN"):

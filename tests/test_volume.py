@@ -112,6 +112,37 @@ def test_bad_spacing(spacing):
         Volume(np.zeros((2, 2, 2), np.uint8), spacing=spacing)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("spacing, words", [
+    ((1e-200, 1e-200, 1e-200), "dz=1e-200 mm is outside"),
+    ((1e-300, 1.0, 1.0), "dz=1e-300 mm is outside"),
+    ((1.0, 1.0, 1e200), "dx=1e\\+200 mm is outside"),
+    ((1.0, 1.0, 1e-7), "1e\\+07 times longer"),
+])
+def test_spacing_beyond_float_range_is_refused(spacing, words):
+    """1e-200 raised ZeroDivisionError and 1e-300 an error about gradients, with
+    RuntimeWarnings on the way."""
+    with pytest.raises(InputError, match=words):
+        Volume(np.zeros((2, 2, 2), np.uint8), spacing=spacing)
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning")
+@pytest.mark.parametrize("spacing, view", [((1e-12, 1e-12, 1e-12), (30, 20)),
+                                           ((1e12, 1e12, 1e12), (30, 20)),
+                                           ((1.0, 1.0, 1e6), (90, 0, 0, 1e6)),  # along the long x
+                                           ((1e-6, 1.0, 1.0), (0, 0))])  # across the thin z
+def test_extreme_accepted_spacings_render_finite(spacing, view):
+    from shearwarp_cl import Camera, Renderer, Shading, TransferFunction
+
+    data = np.random.default_rng(2).random((10, 11, 12)).astype(np.float32)
+    volume = Volume(data, spacing=spacing)
+    for method, classification in (("shear-warp", "pre"), ("raycast", "pre"), ("raycast", "post")):
+        renderer = Renderer(volume, TransferFunction([(0, 0), (1, 1)]), shading=Shading(),
+                            method=method, raycast_classification=classification)
+        image = renderer.render(Camera.orbit(*view), (24, 24))
+        assert np.isfinite(image).all() and image[..., 3].max() > 0.1
+
+
 def test_spacing_accepts_numpy_numbers():
     v = Volume(np.zeros((2, 2, 2), np.uint8), spacing=np.array([2, 1.5, 0.5], np.float32))
     assert v.spacing == (2.0, 1.5, 0.5)
