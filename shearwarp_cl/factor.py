@@ -18,20 +18,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from .errors import InputError
+# The axis permutations belong to the volume's axes (the encoding needs them too, and must not
+# depend on this per-frame stage); they are re-exported here, where the factorization uses them.
+from .volume import AXIS_NAMES, PERMUTATIONS, permuted_order
 
 __all__ = ["ViewFactorization", "factorize_view", "permuted_order", "PERMUTATIONS", "AXIS_NAMES"]
-
-AXIS_NAMES = ("x", "y", "z")
-
-#: For each principal axis (0 = x, 1 = y, 2 = z): the object axes that become (i, j, k).
-PERMUTATIONS = {0: (1, 2, 0), 1: (2, 0, 1), 2: (0, 1, 2)}
-
-
-def permuted_order(axis: int) -> tuple[int, int, int]:
-    """The ``transpose`` that turns a ``[z, y, x]`` array into ``[k, j, i]`` for ``axis``."""
-    i, j, k = PERMUTATIONS[axis]
-    return 2 - k, 2 - j, 2 - i
-
 
 #: Largest intermediate image accepted, in pixels; only absurd zooms get there.
 MAX_INTERMEDIATE_PIXELS = 1 << 26

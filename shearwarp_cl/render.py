@@ -32,6 +32,23 @@ __all__ = ["Renderer", "METHODS"]
 #: Rendering methods: the shear-warp factorization, or the reference ray caster.
 METHODS = ("shear-warp", "raycast")
 
+#: Knobs of the shear-warp path and their defaults; the ray caster has none of them.
+SHEAR_WARP_KNOBS = {"voxel_precision": "float32", "slice_interpolation": 1,
+                    "intermediate_scale": 1, "skip_runs": True, "skip_opaque": True}
+
+
+def refuse_ignored_knobs(method: str, **knobs) -> None:
+    """Refuse shear-warp knobs set away from their defaults with ``method="raycast"``, which
+    would ignore them without a word."""
+    if method != "raycast":
+        return
+    given = [f"{name}={value!r}" for name, value in knobs.items()
+             if value != SHEAR_WARP_KNOBS[name]]
+    if given:
+        raise InputError(f"{', '.join(given)} only apply to method='shear-warp'; the ray caster "
+                         "samples the volume itself (set its sampling with raycast_step and "
+                         "raycast_classification) -- drop them or use method='shear-warp'")
+
 
 class Renderer:
     """Shear-warp renderer of one volume with one transfer function.
@@ -79,6 +96,10 @@ class Renderer:
             raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
                              "(the default) or 'raycast' (the reference ray caster)")
         self.method = method
+        refuse_ignored_knobs(method, voxel_precision=voxel_precision,
+                             slice_interpolation=slice_interpolation,
+                             intermediate_scale=intermediate_scale, skip_runs=skip_runs,
+                             skip_opaque=skip_opaque)
         self.raycast_step, self.raycast_classification = validate_raycast_options(
             raycast_step, raycast_classification)
         self._raycaster = None

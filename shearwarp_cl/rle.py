@@ -18,7 +18,7 @@ import numpy as np
 
 from .classify import ClassifiedVolume
 from .errors import InputError
-from .factor import PERMUTATIONS, permuted_order
+from .volume import PERMUTATIONS, permuted_order
 
 __all__ = ["RunLengthVolume", "encode_axis"]
 

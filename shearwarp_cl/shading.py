@@ -54,7 +54,6 @@ __all__ = [
     "normal_table",
     "no_normal_code",
     "shade_table",
-    "shade_colors",
     "VIEW_DIRECTION",
 ]
 
@@ -568,47 +567,3 @@ def shade_table(shading, normal_to_eye):
     diffuse[-1] = shading.ambient
     specular[-1] = 0.0
     return diffuse, specular
-
-
-def shade_colors(codes, base_color, table):
-    """Shaded colour ``base_color · D[codes] + S[codes]``.
-
-    Parameters
-    ----------
-    codes : integer ndarray
-        Normal codes from :func:`quantize_normals`.
-    base_color : float ndarray, shape ``codes.shape`` (gray) or ``codes.shape + (3,)`` (RGB)
-        Unpremultiplied colour from :meth:`TransferFunction.classify`.
-    table : (diffuse_factor, specular)
-        As returned by :func:`shade_table`.
-
-    Returns
-    -------
-    color : float32 ndarray, shape of ``base_color``
-        Not clipped: a highlight may exceed 1.
-    """
-    try:
-        d, s = table
-    except (TypeError, ValueError):
-        raise InputError(
-            "table: expected the (diffuse_factor, specular) pair from shade_table"
-        ) from None
-    d, s = np.asarray(d, np.float32), np.asarray(s, np.float32)
-    if d.ndim != 1 or d.shape != s.shape:
-        raise InputError("table: diffuse_factor and specular must be 1-D arrays of equal length")
-    if not isinstance(codes, np.ndarray) or not np.issubdtype(codes.dtype, np.integer):
-        raise InputError("codes: expected an integer NumPy array from quantize_normals")
-    if codes.size and (codes.min() < 0 or codes.max() >= d.shape[0]):
-        raise InputError(
-            f"codes: values must lie in [0, {d.shape[0] - 1}] for this table; were the codes and "
-            f"the table made with the same normal_bits?"
-        )
-    base = np.asarray(base_color, dtype=np.float32)
-    if base.shape == codes.shape:
-        return base * d[codes] + s[codes]
-    if base.shape == codes.shape + (3,):
-        return base * d[codes][..., None] + s[codes][..., None]
-    raise InputError(
-        f"base_color: shape {base.shape} must be codes.shape {codes.shape} (gray) or "
-        f"codes.shape + (3,) (RGB)"
-    )

@@ -16,7 +16,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Volume", "demo_volume", "SUPPORTED_DTYPES", "MAX_DIMENSION", "SPACING_RANGE",
-           "MAX_ANISOTROPY"]
+           "MAX_ANISOTROPY", "AXIS_NAMES", "PERMUTATIONS", "permuted_order"]
 
 #: Voxel types the renderer classifies directly; anything else must be converted by the caller,
 #: because a silent conversion would either lose values or double the memory footprint.
@@ -34,6 +34,21 @@ SPACING_RANGE = (1e-12, 1e12)
 #: Largest ratio of the longest to the shortest voxel side: beyond it the view matrix cannot
 #: keep the short axis apart from zero, and the gradients along it overflow.
 MAX_ANISOTROPY = 1e6
+
+
+#: Object axes by index: 0 = x (the fastest array axis), 1 = y, 2 = z.
+AXIS_NAMES = ("x", "y", "z")
+
+#: For each principal (slice) axis: the object axes that become (i, j, k), scanline, row and
+#: slice. VolPack's cyclic choice: for z the scanlines run along x and the rows along y; for x,
+#: along y and z; for y, along z and x.
+PERMUTATIONS = {0: (1, 2, 0), 1: (2, 0, 1), 2: (0, 1, 2)}
+
+
+def permuted_order(axis: int) -> tuple[int, int, int]:
+    """The ``transpose`` that turns a ``[z, y, x]`` array into ``[k, j, i]`` for ``axis``."""
+    i, j, k = PERMUTATIONS[axis]
+    return 2 - k, 2 - j, 2 - i
 
 
 def _native(dtype: np.dtype) -> np.dtype:

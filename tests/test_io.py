@@ -14,7 +14,7 @@ from shearwarp_cl.errors import InputError
 from shearwarp_cl.io import (atomic_write_bytes, atomic_write_text, load_volume, read_image,
                              save_image)
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from conftest import DATA
 SPACING = (1.5, 0.9, 0.8)  # (dz, dy, dx), anisotropic on purpose
 
 

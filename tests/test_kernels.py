@@ -76,21 +76,11 @@ def test_intermediate_image_matches_golden_compositing(demo, runtime):
     view, _ = renderer.factorize(Camera.orbit(20, -35), (64, 64))
     compositor = Compositor(runtime, renderer.encoding(view.axis))
     got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=0.95))
-    # golden compositing of the same slices, no termination ambiguity at this threshold
-    from shearwarp_cl.factor import permuted_order
-    from shearwarp_cl.golden import resample_linear
+    # the oracle's compositing of the same voxels; no termination ambiguity at this threshold
     voxels = renderer.classified.voxels.astype(np.float64)
     voxels[~renderer.classified.stored(0.05)] = 0
-    slices = voxels.transpose(permuted_order(view.axis) + (3,))
-    width, height = view.intermediate_size
-    acc = np.zeros((height, width, 4))
-    for k in view.slice_order:
-        ti, tj = view.slice_translation(k)
-        s = resample_linear(resample_linear(slices[k], np.arange(width) - ti, 1), np.arange(height) - tj, 0)
-        a = s[..., 3]
-        ratio = np.divide(1 - (1 - a) ** view.path_length, a, out=np.zeros_like(a), where=a > 0)
-        live = (acc[..., 3] < 0.95)[..., None]
-        acc += np.where(live, (1 - acc[..., 3:]) * ratio[..., None] * s, 0)
+    acc, ambiguous = golden.composite_slices(voxels, view, 0.95)
+    assert not ambiguous.any()
     assert np.abs(got - acc).max() <= 1e-4
 
 

@@ -10,7 +10,8 @@ from shearwarp_cl import (Camera, InputError, Light, Renderer, Shading, Transfer
                           demo_volume, load_volume, preset)
 from shearwarp_cl.factor import factorize_view
 from shearwarp_cl.metrics import image_error, worst_case_views
-from shearwarp_cl.raycast import RayCaster, raycast_golden
+from shearwarp_cl.golden import raycast_golden
+from shearwarp_cl.raycast import RayCaster
 from shearwarp_cl.transfer import auto_transfer_function
 
 TOLERANCE = 1e-3  # max abs difference per premultiplied channel
@@ -181,7 +182,8 @@ def test_renderer_raycast_method(small):
     assert set(renderer.timings) == {"raycast_ms", "frame_ms"}
     assert 0 < renderer.timings["raycast_ms"] <= renderer.timings["frame_ms"]
     reference = raycast_golden(small, RGB, camera, size, step=0.25, classification="post",
-                               background=(0.1, 0.2, 0.3, 0.5))
+                               background=(0.1, 0.2, 0.3, 0.5), min_voxel_opacity=0.05,
+                               max_ray_opacity=0.95)
     assert np.abs(image - reference).max() <= TOLERANCE
     out = np.full((40, 48, 4), np.nan, np.float32)
     assert renderer.render(camera, size, out=out) is out
@@ -232,8 +234,6 @@ def test_bad_scene_and_frame_inputs(runtime, small):
         caster.render(perspective, (16, 16))
     with pytest.raises(InputError, match="singular"):
         caster.render(np.diag([1.0, 1.0, 0.0, 1.0]), (16, 16))
-    with pytest.raises(InputError, match="matrix"):
-        caster.render(Camera.orbit(), (16, 16))
     with pytest.raises(InputError, match="size"):
         caster.render(matrix, (0, 16))
     with pytest.raises(InputError, match="background"):
@@ -252,3 +252,29 @@ def test_worst_case_views_are_what_they_say():
     principal = [d for d in directions if np.isclose(d.max(), 1.0)]
     assert len(principal) == 3 and len({int(d.argmax()) for d in principal}) == 3
     assert any(np.allclose(d, 1 / math.sqrt(3)) for d in directions)
+
+
+@pytest.mark.parametrize("knob, value", [("voxel_precision", "float16"),
+                                         ("slice_interpolation", 2), ("intermediate_scale", 2),
+                                         ("skip_runs", False), ("skip_opaque", False)])
+def test_renderer_raycast_refuses_shear_warp_knobs(small, knob, value):
+    """They were ignored without a word."""
+    with pytest.raises(InputError, match=f"{knob}=.* only apply to method='shear-warp'"):
+        Renderer(small, RGB, method="raycast", **{knob: value})
+    Renderer(small, RGB, method="shear-warp", **{knob: value})
+
+
+def test_ray_caster_takes_a_camera_and_defaults_to_a_reference(runtime, small):
+    """Like every other renderer it takes a Camera; its defaults are a reference's: no
+    thresholds and no early termination (they were 0.05 and 0.95)."""
+    camera, size = Camera.orbit(30, 20), (24, 20)
+    caster = RayCaster(runtime, small, RGB, Shading(), step=0.25)
+    assert (caster.min_voxel_opacity, caster.early_termination) == (0.0, False)
+    image = caster.render(camera, size)
+    matrix = camera.matrix(small.shape, small.spacing, size)
+    np.testing.assert_array_equal(caster.render(matrix, size), image)
+    reference = raycast_golden(small, RGB, camera, size, step=0.25)
+    assert np.abs(image - reference).max() <= TOLERANCE
+    thresholded = raycast_golden(small, RGB, camera, size, step=0.25, min_voxel_opacity=0.05,
+                                 max_ray_opacity=0.95)
+    assert np.abs(reference - thresholded).max() > 0.01

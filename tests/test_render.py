@@ -25,11 +25,20 @@ def test_builds_only_what_the_scene_needs(demo):
 
 
 def test_timings_are_reported(demo):
+    """Each frame's timings are this frame's, in milliseconds: the kernels' profiling events
+    and the host's share fit inside the frame's wall clock, which fits inside the caller's."""
+    import time
+
     renderer = Renderer(demo, GRAY)
-    renderer.render(Camera.orbit(30, 20), (64, 48))
-    for key in ("composite_ms", "warp_ms", "host_ms", "frame_ms"):
-        assert renderer.timings[key] > 0
-    assert renderer.timings["frame_ms"] >= renderer.timings["composite_ms"]
+    for view in ((30, 20), (35, 20)):  # the first frame builds, the second only renders
+        start = time.perf_counter()
+        renderer.render(Camera.orbit(*view), (64, 48))
+        wall_ms = (time.perf_counter() - start) * 1e3
+        t = renderer.timings
+        assert all(t[key] > 0 for key in ("composite_ms", "warp_ms", "host_ms"))
+        # the warp waits for the compositing: their events do not overlap
+        assert t["composite_ms"] + t["warp_ms"] <= t["frame_ms"] <= wall_ms
+        assert t["host_ms"] <= t["frame_ms"]
     assert {"classification", "gradients", "normals", "encoding_z"} <= set(renderer.preprocessing)
 
 

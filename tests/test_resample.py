@@ -36,7 +36,15 @@ def test_upsampling_interpolates_linearly_and_keeps_the_original_voxels(factors)
     expected = (10 * ox + 3 * oy + 20 * oz) / 200.0
     interior = (ox >= 0) & (ox <= nx - 1) & (oy >= 0) & (oy <= ny - 1) & (oz >= 0) & (oz <= nz - 1)
     np.testing.assert_allclose(alpha[interior], expected[interior], atol=1e-6)
-    assert np.all(alpha[~interior] <= alpha.max())
+    # beyond the volume the zero-padded field fades linearly to zero over one original voxel:
+    # the value at the nearest point inside times (1 - distance) per axis it lies beyond
+    fade = np.ones_like(expected)
+    clamped = []
+    for o, n in ((ox, nx), (oy, ny), (oz, nz)):
+        fade *= 1.0 - np.clip(np.maximum(-o, o - (n - 1)), 0.0, 1.0)
+        clamped.append(np.clip(o, 0, n - 1))
+    edge = (10 * clamped[0] + 3 * clamped[1] + 20 * clamped[2]) / 200.0
+    np.testing.assert_allclose(alpha[~interior], (edge * fade)[~interior], atol=1e-6)
     if pad[0]:
         edge = fine.voxels[inner[0], inner[1], -1, -1]  # the last zero layer along x
         np.testing.assert_array_equal(edge, 0.0)

@@ -13,7 +13,6 @@ from shearwarp_cl.shading import (
     no_normal_code,
     normal_table,
     quantize_normals,
-    shade_colors,
     shade_table,
 )
 
@@ -367,27 +366,3 @@ def test_shade_table_validation():
         shade_table(Shading(), np.full((3, 3), np.nan))
     with pytest.raises(InputError, match="singular"):
         shade_table(Shading(), np.diag([1.0, 1.0, 0.0]))
-
-
-def test_shade_colors():
-    s = Shading(normal_bits=10)
-    table = shade_table(s, np.eye(3))
-    rng = np.random.default_rng(5)
-    codes = rng.integers(0, no_normal_code(10) + 1, (3, 4, 5)).astype(np.uint16)
-    gray = rng.random((3, 4, 5)).astype(np.float32)
-    rgb = rng.random((3, 4, 5, 3)).astype(np.float32)
-    d, sp = table
-    np.testing.assert_allclose(
-        shade_colors(codes, gray, table), gray * d[codes] + sp[codes], rtol=1e-6
-    )
-    out = shade_colors(codes, rgb, table)
-    assert out.shape == rgb.shape and out.dtype == np.float32
-    np.testing.assert_allclose(out[..., 1], rgb[..., 1] * d[codes] + sp[codes], rtol=1e-6)
-    with pytest.raises(InputError, match="base_color"):
-        shade_colors(codes, rgb[..., :2], table)
-    with pytest.raises(InputError, match="same normal_bits"):
-        shade_colors(codes.astype(np.int32) + 2000, gray, table)
-    with pytest.raises(InputError, match="integer"):
-        shade_colors(gray, gray, table)
-    with pytest.raises(InputError, match="pair"):
-        shade_colors(codes, gray, d)

@@ -1,14 +1,12 @@
 """Tests of shearwarp_cl.transfer: tables, classification, presets, validation."""
 
-from pathlib import Path
-
 import numpy as np
 import pytest
 
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.transfer import PRESETS, TransferFunction, auto_transfer_function, preset
 
-DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
+from conftest import data_file
 
 OPACITY = [(-100.0, 0.0), (20.0, 0.3), (300.0, 0.9), (1000.0, 0.5)]
 GRAY = [(-50.0, 0.2), (500.0, 1.0)]
@@ -311,9 +309,7 @@ def test_auto_transfer_function_degenerate_and_errors():
 # -- real data (the facts the presets were tuned on) -----------------------------------------------
 
 def test_ct_presets_on_real_data():
-    path = DATA / "ct_head.nrrd"
-    if not path.exists():
-        pytest.skip(f"real data not found at {path}")
+    path = data_file("ct_head.nrrd")
     nrrd = pytest.importorskip("nrrd")
     data, _ = nrrd.read(str(path), index_order="C")
     sub = data[::2, ::2, ::2]
@@ -324,9 +320,7 @@ def test_ct_presets_on_real_data():
 
 
 def test_mri_presets_on_real_data():
-    path = DATA / "mri_head_colin27.nii.gz"
-    if not path.exists():
-        pytest.skip(f"real data not found at {path}")
+    path = data_file("mri_head_colin27.nii.gz")
     nib = pytest.importorskip("nibabel")
     data = np.asarray(nib.load(str(path)).dataobj).transpose(2, 1, 0)
     assert data.dtype == np.uint8

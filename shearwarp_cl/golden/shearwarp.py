@@ -1,4 +1,5 @@
-"""The float64 oracle: shear-warp written from the math, for tests to hold the kernels to.
+"""The shear-warp oracle: shear-warp written from the math in float64, for tests to hold the
+kernels to.
 
 Dense slices, no run-length encoding, no skip links, no lookup table for the opacity
 correction. It shares with the renderer only the stages that *define* the result: the camera
@@ -12,32 +13,23 @@ shading table. Resampling, correction and compositing are written again, plainly
 * samples are composited front to back with "over", skipping a pixel once its opacity has
   reached ``max_ray_opacity``;
 * the final pixel ``(u, v)`` samples the intermediate image (zero-padded bilinear) at the
-  inverse warp of ``(u, v)`` and is composited over the background.
+  inverse warp of ``(u, v)`` and is composited over the background (premultiplied here, from
+  its definition).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
-from .camera import Camera, validate_size
-from .classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
-from .factor import factorize_view, permuted_order
-from .resample import resampled_view, upsample_classified, upsampling_factors
-from .shading import Shading, shade_table
-from .warp import inverse_affine, validate_background
+from ..camera import Camera, validate_size
+from ..classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
+from ..factor import factorize_view, permuted_order
+from ..resample import resampled_view, upsample_classified, upsampling_factors
+from ..shading import Shading
+from .background import premultiplied_background
+from .shade import shaded_voxels
 
-__all__ = ["render", "resample_linear", "shaded_voxels", "warp_image"]
-
-
-def shaded_voxels(voxels, codes, shading, normal_to_eye) -> np.ndarray:
-    """Classified voxels ``(..., C + 1)`` in float64, their premultiplied colour shaded for
-    the frame: ``colour * D[code] + opacity * S[code]`` (unchanged when ``shading`` is None)."""
-    voxels = np.array(voxels, dtype=np.float64)
-    if shading is not None:
-        diffuse, specular = (t.astype(np.float64) for t in shade_table(shading, normal_to_eye))
-        voxels[..., :-1] = (voxels[..., :-1] * diffuse[codes][..., None]
-                            + voxels[..., -1:] * specular[codes][..., None])
-    return voxels
+__all__ = ["render", "composite_slices", "resample_linear", "warp_image"]
 
 
 def resample_linear(values: np.ndarray, positions: np.ndarray, axis: int) -> np.ndarray:
@@ -60,7 +52,8 @@ def warp_image(intermediate: np.ndarray, warp, size) -> np.ndarray:
     """Sample ``intermediate`` ``[h, w, C]`` at the inverse ``warp`` of every pixel of an image
     of ``size`` ``(W, H)``: zero-padded bilinear, float64."""
     width, height = size
-    inv = inverse_affine(warp)
+    forward = np.vstack([np.asarray(warp, dtype=np.float64), [0.0, 0.0, 1.0]])
+    inv = np.linalg.inv(forward)[:2]
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
     x = inv[0, 0] * u + inv[0, 1] * v + inv[0, 2]
     y = inv[1, 0] * u + inv[1, 1] * v + inv[1, 2]
@@ -79,36 +72,15 @@ def warp_image(intermediate: np.ndarray, warp, size) -> np.ndarray:
             + fy * ((1 - fx) * at(y0 + 1, x0) + fx * at(y0 + 1, x0 + 1)))
 
 
-def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=Shading(),
-           min_voxel_opacity=0.05, max_ray_opacity=0.95, background=(0.0, 0.0, 0.0, 0.0),
-           voxel_precision="float32", slice_interpolation=1, intermediate_scale=1,
-           return_ambiguous=False):
-    """Render like :meth:`shearwarp_cl.Renderer.render`, in float64 NumPy.
+def composite_slices(voxels, view, max_ray_opacity) -> tuple[np.ndarray, np.ndarray]:
+    """The intermediate image of shaded classified ``voxels`` ``[z, y, x, C + 1]`` (float64,
+    zero where not stored) for the factored ``view``, composited front to back slice by slice.
 
-    ``voxel_precision`` rounds the classified voxels as the renderer stores them;
-    ``slice_interpolation`` and ``intermediate_scale`` resample them first
-    (:mod:`shearwarp_cl.resample`).
-    Returns float32 ``[H, W, 4]`` premultiplied RGBA. With ``return_ambiguous``, also a boolean
-    ``[H, W]`` mask of final pixels fed by an intermediate pixel whose early-termination test
-    came within 1e-5 of ``max_ray_opacity`` while the slice still added over 1e-4 to it: there a float32
-    implementation may legitimately stop one slice earlier or later.
+    Returns the intermediate image ``[h, w, C + 1]`` (premultiplied colour, opacity) and a
+    boolean ``[h, w]`` mask of pixels whose early-termination test came within 1e-5 of
+    ``max_ray_opacity`` while the slice still added over 1e-4 (see :func:`render`).
     """
-    size = validate_size(size)
-    min_voxel_opacity, max_ray_opacity = validate_thresholds(min_voxel_opacity, max_ray_opacity)
-    bg = validate_background(background).astype(np.float64)
-    matrix = camera.matrix(volume.shape, volume.spacing, size)
-    view = factorize_view(matrix, volume.shape, volume.spacing)
-    classified = classify_volume(volume, transfer_function, shading)
-    factors = upsampling_factors(view.axis, slice_interpolation, intermediate_scale)
-    if factors != (1, 1, 1):
-        classified = upsample_classified(classified, factors)
-        view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
-
-    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision))
-    voxels = shaded_voxels(voxels, classified.normals, shading, view.normal_to_eye)
-    voxels[~classified.stored(min_voxel_opacity)] = 0.0
-    slices = voxels.transpose(permuted_order(view.axis) + (3,))  # [k, j, i, C+1]
-
+    slices = np.asarray(voxels, dtype=np.float64).transpose(permuted_order(view.axis) + (3,))
     width, height = view.intermediate_size
     image = np.zeros((height, width, slices.shape[-1]))
     ambiguous = np.zeros((height, width), dtype=bool)
@@ -125,6 +97,38 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
         ambiguous |= (np.abs(acc - max_ray_opacity) < 1e-5) & (weight > 1e-4)
         live = ((alpha > 0) & (acc < max_ray_opacity))[..., None]
         image += np.where(live, (1.0 - acc)[..., None] * ratio[..., None] * sample, 0.0)
+    return image, ambiguous
+
+
+def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=Shading(),
+           min_voxel_opacity=0.05, max_ray_opacity=0.95, background=(0.0, 0.0, 0.0, 0.0),
+           voxel_precision="float32", slice_interpolation=1, intermediate_scale=1,
+           return_ambiguous=False):
+    """Render like :meth:`shearwarp_cl.Renderer.render`, in float64 NumPy.
+
+    ``voxel_precision`` rounds the classified voxels as the renderer stores them;
+    ``slice_interpolation`` and ``intermediate_scale`` resample them first
+    (:mod:`shearwarp_cl.resample`).
+    Returns float32 ``[H, W, 4]`` premultiplied RGBA. With ``return_ambiguous``, also a boolean
+    ``[H, W]`` mask of final pixels fed by an intermediate pixel whose early-termination test
+    came within 1e-5 of ``max_ray_opacity`` while the slice still added over 1e-4 to it: there a float32
+    implementation may legitimately stop one slice earlier or later.
+    """
+    size = validate_size(size)
+    min_voxel_opacity, max_ray_opacity = validate_thresholds(min_voxel_opacity, max_ray_opacity)
+    bg = premultiplied_background(background)
+    matrix = camera.matrix(volume.shape, volume.spacing, size)
+    view = factorize_view(matrix, volume.shape, volume.spacing)
+    classified = classify_volume(volume, transfer_function, shading)
+    factors = upsampling_factors(view.axis, slice_interpolation, intermediate_scale)
+    if factors != (1, 1, 1):
+        classified = upsample_classified(classified, factors)
+        view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
+
+    voxels = stored_voxel_values(classified.voxels, validate_precision(voxel_precision))
+    voxels = shaded_voxels(voxels, classified.normals, shading, view.normal_to_eye)
+    voxels[~classified.stored(min_voxel_opacity)] = 0.0
+    image, ambiguous = composite_slices(voxels, view, max_ray_opacity)
 
     final = warp_image(image, view.warp, size)
     if final.shape[-1] == 2:
