@@ -10,7 +10,7 @@
  * field is supported on the padded box (-1, n) per axis (zero-padded trilinear), so the ray is
  * clipped to that box.
  *
- * Sampling rule (reproduced exactly by shearwarp_cl.raycast.raycast_golden). Samples lie on the
+ * Sampling rule (reproduced exactly by shearwarp_cl.golden.raycast_golden). Samples lie on the
  * fixed lattice s_m = (m + 0.5) * step, m integer, anchored at the depth-0 plane (the volume
  * centre for orbit cameras), so every ray samples the same planes of constant depth: no
  * per-pixel phase. A ray takes every m with s_enter < s_m < s_exit, front to back; a sample
@@ -40,6 +40,15 @@
  * |grad| ~ 1.8e19 and underflow below ~1e-19.
  * Early ray termination is a runtime threshold: pass max_ray_opacity > 1 for the pure integral.
  *
+ * Layout: the numerics (log2 and 2^y in pieces that the opacity correction and the highlight
+ * share, 1/sqrt), the post-classified helpers (scalar field, tables, gradient, Phong), the
+ * pre-classified sample, then the kernel: it takes the buffers and one struct of scalars,
+ * ray_params (mirrored on the host by shearwarp_cl.raycast.caster.PARAMS), copies the struct
+ * into registers once, walks the ray and composites. Measured with callgrind (64^3 demo head,
+ * 128^2, step 1/8, one PoCL thread) against the 36-argument kernel before it: +0.5 % instructions
+ * pre-classified (177.4 M against 176.4 M) and post-classified (121.2 M against 120.6 M); passing
+ * the struct or sub-structs down to the helpers instead cost 8-11 %.
+ *
  * Inner loops use plain arithmetic and ?: only (no fma/mix/clamp/floor/pow/sqrt builtins, which
  * this PoCL may compile to calls that block vectorisation); log2, exp2 and 1/sqrt are written out
  * below, accurate to a few float32 ulps.
@@ -68,84 +77,105 @@
 #define PAD 1
 #endif
 
-#if CHANNELS == 1
-typedef float2 sample_t;
-#define ALPHA(v) ((v).y)
-#define ZERO_SAMPLE ((float2)(0.0f, 0.0f))
-#else
-typedef float4 sample_t;
-#define ALPHA(v) ((v).w)
-#define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
-#endif
-
+#include "sample.h"
 #include "shade_voxel.h"
 
-/* log2(x) for normal x > 0: exponent bits plus 2 atanh(z) / ln 2, z = (m - 1) / (m + 1) with the
- * mantissa m in [sqrt(1/2), sqrt(2)), |z| <= 0.1716; series error < 1e-9. */
-static float log2_poly(float x)
+/* Everything but the buffers, in one struct (all 4-byte members, no vectors, so the host's
+ * packed record has the same layout on every device). */
+typedef struct {
+    float origin[4];        /* voxel-index point of pixel (uc, vc) at depth 0 */
+    float du[4], dv[4];     /* change of the point per pixel column / row */
+    float dir[4];           /* unit ray direction, voxel-index space */
+    float inv_dir[4];       /* 1 / dir per axis (unused where parallel) */
+    float inv_2h[4];        /* POST: 1 / (2 dx R), ...: gradient in range units per mm */
+    float n0[4], n1[4], n2[4];  /* POST+SHADED: rows of the normal-to-eye matrix */
+    float phong[4];         /* POST+SHADED: ambient, diffuse, specular, shininess */
+    float background[4];    /* premultiplied RGBA */
+    int parallel[4];        /* 1 where dir's component is (numerically) zero */
+    int blocks[4];          /* SKIP_EMPTY: blocks per axis (x, y, z) */
+    int cell_max[4];        /* largest cell base index per axis, padded volume */
+    int uc, vc;             /* the pixel nearest the projected volume centre */
+    int nx, ny, nz;
+    int width, height;
+    int table_last;         /* POST: last entry of tf_table */
+    int gradient_last;      /* POST+GRADIENT_OPACITY: last entry of gradient_table */
+    int two_sided;          /* POST+SHADED */
+    float step;
+    float max_ray_opacity;  /* > 1: no early termination */
+    float value_min, value_scale;  /* POST: table coordinate = (value - min) * scale */
+    float gradient_scale;   /* POST+GRADIENT_OPACITY: per (range unit / mm) */
+    float normal_eps;       /* POST+SHADED: range units per mm, like inv_2h */
+} ray_params;
+
+
+/* ---- numerics ------------------------------------------------------------------------------ */
+
+/* x > 0 normal as 2^e * m with m in [sqrt(1/2), sqrt(2)): returns e, and z = (m - 1) / (m + 1),
+ * |z| <= 0.1716. */
+static int log2_split(float x, float *z)
 {
     const int bits = as_int(x);
     int e = ((bits >> 23) & 0xff) - 127;
     float m = as_float((bits & 0x007fffff) | 0x3f800000);
     const int big = m > 1.41421356f;
     m = big ? m * 0.5f : m;
-    e = big ? e + 1 : e;
-    const float z = (m - 1.0f) / (m + 1.0f);
-    const float z2 = z * z;
-    const float series = z * (2.88539008f + z2 * (0.961796694f + z2 * (0.577078016f
-                        + z2 * (0.412198583f + z2 * 0.320598898f))));
-    return (float)e + series;
+    *z = (m - 1.0f) / (m + 1.0f);
+    return big ? e + 1 : e;
 }
 
-/* 2^y for y <= 0: y = n + f with n = round(y), |f| <= 1/2; e^(f ln 2) by Taylor to degree 7
- * (error < 6e-9); 0 below 2^-125. */
-static float exp2_poly(float y)
+/* log2(m) = 2 atanh(z) / ln 2 for z = (m - 1) / (m + 1), |z| <= 0.1716: series error < 1e-9. */
+static float log2_series(float z)
 {
-    const int below = y < -125.0f;
-    y = below ? -125.0f : y;
-    const int n = (int)(y - 0.5f);          /* round half down, for y <= 0 */
-    const float t = (y - (float)n) * 0.693147181f;
-    const float p = 1.0f + t * (1.0f + t * (0.5f + t * (0.166666667f + t * (0.0416666667f
-                  + t * (0.00833333333f + t * (0.00138888889f + t * 0.000198412698f))))));
-    const float scale = as_float((n + 127) << 23);
-    return below ? 0.0f : p * scale;
+    const float z2 = z * z;
+    return z * (2.88539008f + z2 * (0.961796694f + z2 * (0.577078016f
+           + z2 * (0.412198583f + z2 * 0.320598898f))));
+}
+
+/* y <= 0 as n + t / ln 2 with n = round(y) (half down), returning n and t = (y - n) ln 2,
+ * |t| <= 0.347; y is first clamped to -125 (*below says so). */
+static int exp2_split(float y, float *t, int *below)
+{
+    *below = y < -125.0f;
+    y = *below ? -125.0f : y;
+    const int n = (int)(y - 0.5f);
+    *t = (y - (float)n) * 0.693147181f;
+    return n;
+}
+
+/* e^t - 1 by Taylor to degree 7: relative error < 2e-8 for |t| <= 0.347. */
+static float expm1_series(float t)
+{
+    return t * (1.0f + t * (0.5f + t * (0.166666667f + t * (0.0416666667f
+           + t * (0.00833333333f + t * (0.00138888889f + t * 0.000198412698f))))));
+}
+
+/* 2^n for -126 < n <= 0. */
+static float exp2_int(int n)
+{
+    return as_float((n + 127) << 23);
 }
 
 /* Opacity of a segment of length `step` whose opacity per unit length is a in (0, 1]:
  * 1 - (1 - a)^step = 1 - 2^y, y = step log2(1 - a), without cancellation for small a.
- * log2(1 - a) is log2_poly's exponent plus 2 atanh(z) / ln 2; for a < 0.29 (1 - a in
- * (0.71, 1]: exponent 0) z = ((1 - a) - 1) / ((1 - a) + 1) = -a / (2 - a) is formed from a
- * itself, since the float32 1 - a keeps only a few bits of a small a (6 % of a = 1e-6).
- * 2^y = 2^n e^t, n = round(y), t = (y - n) ln 2, with e^t = 1 + q, q = expm1(t) by Taylor to
- * degree 7 (relative error < 2e-8 for |t| <= 0.347); for n = 0 (y > -1/2) the result is -q,
- * not 1 - (1 + q), which would cancel again. Both pieces meet continuously (to rounding) at
+ * For a < 0.29 (1 - a in (0.71, 1]: exponent 0) z = ((1 - a) - 1) / ((1 - a) + 1) = -a / (2 - a)
+ * is formed from a itself, since the float32 1 - a keeps only a few bits of a small a (6 % of
+ * a = 1e-6). 2^y = 2^n (1 + q), q = expm1(t); for n = 0 (y > -1/2) the result is -q, not
+ * 1 - (1 + q), which would cancel again. Both pieces meet continuously (to rounding) at
  * a = 0.29 and y = -1/2, so the result is monotone in a up to rounding and lies in [0, 1]. */
 static float corrected_opacity(float a, float step)
 {
     const float clear = 1.0f - a;
     const int opaque = !(clear > 1e-30f);
-    const float safe = opaque ? 1.0f : clear;
-    const int bits = as_int(safe);
-    int e = ((bits >> 23) & 0xff) - 127;
-    float m = as_float((bits & 0x007fffff) | 0x3f800000);
-    const int big = m > 1.41421356f;
-    m = big ? m * 0.5f : m;
-    e = big ? e + 1 : e;
+    float z;
+    int e = log2_split(opaque ? 1.0f : clear, &z);
     const int small = a < 0.29f;
     e = small ? 0 : e;
-    const float z = small ? -a / (2.0f - a) : (m - 1.0f) / (m + 1.0f);
-    const float z2 = z * z;
-    const float series = z * (2.88539008f + z2 * (0.961796694f + z2 * (0.577078016f
-                        + z2 * (0.412198583f + z2 * 0.320598898f))));
-    float y = step * ((float)e + series);           /* log2 of the transmittance, <= 0 */
-    const int below = y < -125.0f;
-    y = below ? -125.0f : y;
-    const int n = (int)(y - 0.5f);                  /* round half down, for y <= 0 */
-    const float t = (y - (float)n) * 0.693147181f;
-    const float q = t * (1.0f + t * (0.5f + t * (0.166666667f + t * (0.0416666667f
-                  + t * (0.00833333333f + t * (0.00138888889f + t * 0.000198412698f))))));
-    const float scale = as_float((n + 127) << 23);
-    const float c = n == 0 ? -q : 1.0f - scale * (1.0f + q);
+    z = small ? -a / (2.0f - a) : z;
+    float t;
+    int below;
+    const int n = exp2_split(step * ((float)e + log2_series(z)), &t, &below);
+    const float q = expm1_series(t);
+    const float c = n == 0 ? -q : 1.0f - exp2_int(n) * (1.0f + q);
     return (opaque || below) ? 1.0f : c;
 }
 
@@ -161,10 +191,16 @@ static float rsqrt_newton(float x)
     return y;
 }
 
-/* x^e for x in [0, 1], e >= 1. */
+/* x^e for x in [0, 1], e >= 1: 2^(e log2 x), 0 below 2^-125. */
 static float pow_unit(float x, float e)
 {
-    return x > 1e-30f ? exp2_poly(e * log2_poly(x)) : 0.0f;
+    if (!(x > 1e-30f))
+        return 0.0f;
+    float z, t;
+    int below;
+    const int ex = log2_split(x, &z);
+    const int n = exp2_split(e * ((float)ex + log2_series(z)), &t, &below);
+    return below ? 0.0f : exp2_int(n) * (1.0f + expm1_series(t));
 }
 
 /* Trilinear interpolation of the edge-padded scalar field at padded coordinates (x, y, z). */
@@ -197,6 +233,68 @@ static float inside_weight(float c, int n)
     w = w < 1.0f ? w : 1.0f;
     return w > 0.0f ? w : 0.0f;
 }
+/* Linear interpolation in a table of last + 1 entries at coordinate t, clamped to the table. */
+static float4 table4_at(__global const float4 *table, float t, int last)
+{
+    t = t > 0.0f ? t : 0.0f;
+    t = t < (float)last ? t : (float)last;
+    int i0 = (int)t;
+    i0 = i0 < last - 1 ? i0 : last - 1;
+    const float f = t - (float)i0;
+    return table[i0] + f * (table[i0 + 1] - table[i0]);
+}
+
+/* The same for a table of floats and t >= 0. */
+static float table_at(__global const float *table, float t, int last)
+{
+    t = t < (float)last ? t : (float)last;
+    int i0 = (int)t;
+    i0 = i0 < last - 1 ? i0 : last - 1;
+    const float f = t - (float)i0;
+    return table[i0] + f * (table[i0 + 1] - table[i0]);
+}
+
+/* Central-difference gradient of the scalar field at padded (x, y, z), one voxel apart, times
+ * inv_2h per axis: in range units per mm. */
+static float4 gradient_at(__global const float *f, float x, float y, float z,
+                          int pnx, int pny, int max_x, int max_y, int max_z, float4 inv_2h)
+{
+    return (float4)(
+        (scalar_at(f, x + 1.0f, y, z, pnx, pny, max_x, max_y, max_z)
+         - scalar_at(f, x - 1.0f, y, z, pnx, pny, max_x, max_y, max_z)) * inv_2h.x,
+        (scalar_at(f, x, y + 1.0f, z, pnx, pny, max_x, max_y, max_z)
+         - scalar_at(f, x, y - 1.0f, z, pnx, pny, max_x, max_y, max_z)) * inv_2h.y,
+        (scalar_at(f, x, y, z + 1.0f, pnx, pny, max_x, max_y, max_z)
+         - scalar_at(f, x, y, z - 1.0f, pnx, pny, max_x, max_y, max_z)) * inv_2h.z,
+        0.0f);
+}
+
+/* Phong factor and highlight (D, S) at the normal n = -grad mapped to eye space by the rows
+ * n0, n1, n2 and normalised; shorter than unit where |grad| is below normal_eps, so flat
+ * regions fade to ambient instead of speckling. grad is in range units per mm: its square
+ * neither overflows nor underflows. phong = (ambient, diffuse, specular, shininess). */
+static float2 phong_post(float4 grad, float4 n0, float4 n1, float4 n2, float4 phong,
+                         float normal_eps, int two_sided, __global const float4 *lights)
+{
+    const float ex = -(n0.x * grad.x + n0.y * grad.y + n0.z * grad.z);
+    const float ey = -(n1.x * grad.x + n1.y * grad.y + n1.z * grad.z);
+    const float ez = -(n2.x * grad.x + n2.y * grad.y + n2.z * grad.z);
+    const float e2 = ex * ex + ey * ey + ez * ez;
+    const float len = e2 > 0.0f ? e2 * rsqrt_newton(e2) : 0.0f;
+    const float inv = 1.0f / (len > normal_eps ? len : normal_eps);
+    const float nxe = ex * inv, nye = ey * inv, nze = ez * inv;
+    float dsum = 0.0f, ssum = 0.0f;
+    for (int l = 0; l < NUM_LIGHTS; ++l) {
+        const float4 L = lights[2 * l], H = lights[2 * l + 1];
+        float d = nxe * L.x + nye * L.y + nze * L.z;
+        d = two_sided ? (d < 0.0f ? -d : d) : (d > 0.0f ? d : 0.0f);
+        dsum += L.w * d;
+        float h = nxe * H.x + nye * H.y + nze * H.z;
+        h = two_sided ? (h < 0.0f ? -h : h) : (h > 0.0f ? h : 0.0f);
+        ssum += H.w > 0.0f ? L.w * pow_unit(h, phong.w) : 0.0f;
+    }
+    return (float2)(phong.x + phong.y * dsum, phong.z * ssum);
+}
 #else
 /* Voxel `i` of the padded classified volume, shaded per voxel when SHADED. */
 static sample_t voxel_at(int i, __global const sample_t *voxels
@@ -216,6 +314,33 @@ static sample_t voxel_at(int i, __global const sample_t *voxels
 #else
 #define VOXEL(i) voxel_at((i), voxels)
 #endif
+
+/* Trilinear interpolation of the zero-padded (shaded) classified voxels at voxel-index point
+ * (x, y, z); pnx, pny are the padded row and slice lengths. */
+static sample_t sample_pre(__global const sample_t *voxels, __global const ushort *normals,
+                           __global const float2 *shade, float x, float y, float z,
+                           int nx, int ny, int nz, int pnx, int pny)
+{
+    const float fx = x + 1.0f, fy = y + 1.0f, fz = z + 1.0f;   /* padded coordinates */
+    int ix = (int)fx, iy = (int)fy, iz = (int)fz;
+    ix = ix < 0 ? 0 : (ix > nx ? nx : ix);
+    iy = iy < 0 ? 0 : (iy > ny ? ny : iy);
+    iz = iz < 0 ? 0 : (iz > nz ? nz : iz);
+    const float wx = fx - (float)ix, wy = fy - (float)iy, wz = fz - (float)iz;
+    const int slab = pnx * pny;
+    const int b = (iz * pny + iy) * pnx + ix;
+    const sample_t v000 = VOXEL(b), v100 = VOXEL(b + 1);
+    const sample_t v010 = VOXEL(b + pnx), v110 = VOXEL(b + pnx + 1);
+    const sample_t v001 = VOXEL(b + slab), v101 = VOXEL(b + slab + 1);
+    const sample_t v011 = VOXEL(b + slab + pnx), v111 = VOXEL(b + slab + pnx + 1);
+    const sample_t c00 = v000 + wx * (v100 - v000);
+    const sample_t c10 = v010 + wx * (v110 - v010);
+    const sample_t c01 = v001 + wx * (v101 - v001);
+    const sample_t c11 = v011 + wx * (v111 - v011);
+    const sample_t c0 = c00 + wy * (c10 - c00);
+    const sample_t c1 = c01 + wy * (c11 - c01);
+    return c0 + wz * (c1 - c0);
+}
 #endif
 
 __kernel void raycast(
@@ -227,27 +352,27 @@ __kernel void raycast(
     __global const float *gradient_table, /* POST+GRADIENT_OPACITY: factor per entry */
     __global const float4 *lights,        /* POST+SHADED: (L, intensity), (H, has_half) per light */
     __global const uchar *occupancy,      /* SKIP_EMPTY: per block of 8^3 padded cells, 0 = empty */
-    const int4 blocks,                    /* SKIP_EMPTY: blocks per axis (x, y, z) */
-    const int4 cell_max,                  /* largest cell base index per axis, padded volume */
-    const float4 origin,                  /* voxel-index point of pixel (uc, vc) at depth 0 */
-    const int uc, const int vc,           /* the pixel nearest the projected volume centre */
-    const float4 du, const float4 dv,     /* change of the point per pixel column / row */
-    const float4 dir,                     /* unit ray direction, voxel-index space */
-    const float4 inv_dir,                 /* 1 / dir per axis (unused where parallel) */
-    const int4 parallel,                  /* 1 where dir's component is (numerically) zero */
-    const int nx, const int ny, const int nz,
-    const float step,
-    const float max_ray_opacity,          /* > 1: no early termination */
-    const float value_min, const float value_scale, const int table_last,
-    const float gradient_scale, const int gradient_last, /* scale: per (range unit / mm) */
-    const float4 inv_2h,                  /* 1 / (2 dx R), ...: gradient in range units per mm */
-    const float4 n0, const float4 n1, const float4 n2,  /* rows of the normal-to-eye matrix */
-    const float4 phong,                   /* ambient, diffuse, specular, shininess */
-    const float normal_eps, const int two_sided,  /* eps: range units per mm, like inv_2h */
-    const int width, const int height,
-    const float4 background,              /* premultiplied RGBA */
+    const ray_params params,
     __global float4 *out)
 {
+    /* The parameters as scalars and vectors, once: the loops below read only registers. */
+#define F4(A) ((float4)((A)[0], (A)[1], (A)[2], (A)[3]))
+#define I4(A) ((int4)((A)[0], (A)[1], (A)[2], (A)[3]))
+    const float4 origin = F4(params.origin), du = F4(params.du), dv = F4(params.dv);
+    const float4 dir = F4(params.dir), inv_dir = F4(params.inv_dir), inv_2h = F4(params.inv_2h);
+    const float4 n0 = F4(params.n0), n1 = F4(params.n1), n2 = F4(params.n2);
+    const float4 phong = F4(params.phong), background = F4(params.background);
+    const int4 parallel = I4(params.parallel), blocks = I4(params.blocks);
+    const int4 cell_max = I4(params.cell_max);
+#undef F4
+#undef I4
+    const int uc = params.uc, vc = params.vc, nx = params.nx, ny = params.ny, nz = params.nz;
+    const int width = params.width, height = params.height;
+    const int table_last = params.table_last, gradient_last = params.gradient_last;
+    const int two_sided = params.two_sided;
+    const float step = params.step, max_ray_opacity = params.max_ray_opacity;
+    const float value_min = params.value_min, value_scale = params.value_scale;
+    const float gradient_scale = params.gradient_scale, normal_eps = params.normal_eps;
     const int u = get_global_id(0);
     const int v = get_global_id(1);
     if (u >= width || v >= height)
@@ -335,33 +460,17 @@ __kernel void raycast(
                 continue;
             const float gx = x + 2.0f, gy = y + 2.0f, gz = z + 2.0f;
             const float value = scalar_at(scalar, gx, gy, gz, pnx, pny, max_x, max_y, max_z);
-            float t = (value - value_min) * value_scale;
-            t = t > 0.0f ? t : 0.0f;
-            t = t < (float)table_last ? t : (float)table_last;
-            int i0 = (int)t;
-            i0 = i0 < table_last - 1 ? i0 : table_last - 1;
-            const float ft = t - (float)i0;
-            const float4 e0 = tf_table[i0], e1 = tf_table[i0 + 1];
-            const float4 entry = e0 + ft * (e1 - e0);
+            const float4 entry = table4_at(tf_table, (value - value_min) * value_scale, table_last);
             float a = entry.w * mask;
 #if SHADED || GRADIENT_OPACITY
-            const float grx = (scalar_at(scalar, gx + 1.0f, gy, gz, pnx, pny, max_x, max_y, max_z)
-                             - scalar_at(scalar, gx - 1.0f, gy, gz, pnx, pny, max_x, max_y, max_z)) * inv_2h.x;
-            const float gry = (scalar_at(scalar, gx, gy + 1.0f, gz, pnx, pny, max_x, max_y, max_z)
-                             - scalar_at(scalar, gx, gy - 1.0f, gz, pnx, pny, max_x, max_y, max_z)) * inv_2h.y;
-            const float grz = (scalar_at(scalar, gx, gy, gz + 1.0f, pnx, pny, max_x, max_y, max_z)
-                             - scalar_at(scalar, gx, gy, gz - 1.0f, pnx, pny, max_x, max_y, max_z)) * inv_2h.z;
+            const float4 grad = gradient_at(scalar, gx, gy, gz, pnx, pny, max_x, max_y, max_z,
+                                            inv_2h);
 #endif
 #if GRADIENT_OPACITY
             {
-                const float g2 = grx * grx + gry * gry + grz * grz;
+                const float g2 = grad.x * grad.x + grad.y * grad.y + grad.z * grad.z;
                 const float gm = g2 > 0.0f ? g2 * rsqrt_newton(g2) : 0.0f;
-                float tg = gm * gradient_scale;
-                tg = tg < (float)gradient_last ? tg : (float)gradient_last;
-                int j0 = (int)tg;
-                j0 = j0 < gradient_last - 1 ? j0 : gradient_last - 1;
-                const float fg = tg - (float)j0;
-                a *= gradient_table[j0] + fg * (gradient_table[j0 + 1] - gradient_table[j0]);
+                a *= table_at(gradient_table, gm * gradient_scale, gradient_last);
             }
 #endif
             if (a <= 0.0f)
@@ -372,52 +481,12 @@ __kernel void raycast(
             float4 colour = (float4)(entry.x, entry.y, entry.z, 0.0f);
 #endif
 #if SHADED
-            {
-                /* n = -grad, to eye space, normalised; shorter than unit where |grad| is
-                 * below normal_eps, so flat regions fade to ambient instead of speckling.
-                 * grad is in range units per mm: e2 neither overflows nor underflows. */
-                const float ex = -(n0.x * grx + n0.y * gry + n0.z * grz);
-                const float ey = -(n1.x * grx + n1.y * gry + n1.z * grz);
-                const float ez = -(n2.x * grx + n2.y * gry + n2.z * grz);
-                const float e2 = ex * ex + ey * ey + ez * ez;
-                const float len = e2 > 0.0f ? e2 * rsqrt_newton(e2) : 0.0f;
-                const float inv = 1.0f / (len > normal_eps ? len : normal_eps);
-                const float nxe = ex * inv, nye = ey * inv, nze = ez * inv;
-                float dsum = 0.0f, ssum = 0.0f;
-                for (int l = 0; l < NUM_LIGHTS; ++l) {
-                    const float4 L = lights[2 * l], H = lights[2 * l + 1];
-                    float d = nxe * L.x + nye * L.y + nze * L.z;
-                    d = two_sided ? (d < 0.0f ? -d : d) : (d > 0.0f ? d : 0.0f);
-                    dsum += L.w * d;
-                    float h = nxe * H.x + nye * H.y + nze * H.z;
-                    h = two_sided ? (h < 0.0f ? -h : h) : (h > 0.0f ? h : 0.0f);
-                    ssum += H.w > 0.0f ? L.w * pow_unit(h, phong.w) : 0.0f;
-                }
-                const float D = phong.x + phong.y * dsum;
-                const float S = phong.z * ssum;
-                colour = colour * D + (float4)(S, S, S, 0.0f);
-            }
+            const float2 ds = phong_post(grad, n0, n1, n2, phong, normal_eps, two_sided, lights);
+            colour = colour * ds.x + (float4)(ds.y, ds.y, ds.y, 0.0f);
 #endif
             const float4 vs = (float4)(colour.x * a, colour.y * a, colour.z * a, a);
 #else /* PRE_CLASSIFIED */
-            float fx = x + 1.0f, fy = y + 1.0f, fz = z + 1.0f;   /* padded coordinates */
-            int ix = (int)fx, iy = (int)fy, iz = (int)fz;
-            ix = ix < 0 ? 0 : (ix > nx ? nx : ix);
-            iy = iy < 0 ? 0 : (iy > ny ? ny : iy);
-            iz = iz < 0 ? 0 : (iz > nz ? nz : iz);
-            const float wx = fx - (float)ix, wy = fy - (float)iy, wz = fz - (float)iz;
-            const int b = (iz * pny + iy) * pnx + ix;
-            const sample_t v000 = VOXEL(b), v100 = VOXEL(b + 1);
-            const sample_t v010 = VOXEL(b + pnx), v110 = VOXEL(b + pnx + 1);
-            const sample_t v001 = VOXEL(b + slab), v101 = VOXEL(b + slab + 1);
-            const sample_t v011 = VOXEL(b + slab + pnx), v111 = VOXEL(b + slab + pnx + 1);
-            const sample_t c00 = v000 + wx * (v100 - v000);
-            const sample_t c10 = v010 + wx * (v110 - v010);
-            const sample_t c01 = v001 + wx * (v101 - v001);
-            const sample_t c11 = v011 + wx * (v111 - v011);
-            const sample_t c0 = c00 + wy * (c10 - c00);
-            const sample_t c1 = c01 + wy * (c11 - c01);
-            const sample_t s = c0 + wz * (c1 - c0);
+            const sample_t s = sample_pre(voxels, normals, shade, x, y, z, nx, ny, nz, pnx, pny);
             const float a = ALPHA(s);
             if (a <= 0.0f)
                 continue;

@@ -1,7 +1,7 @@
 /* The shaded colour of a classified voxel, shared by every kernel that shades voxels:
  * stored (premultiplied) colour * D[n] + opacity * S[n], with (D, S) = ds the frame's shading
- * table entry for the voxel's normal code n. Include after defining sample_t, ALPHA and
- * CHANNELS. */
+ * table entry for the voxel's normal code n. Include after sample.h (sample_t, ALPHA, for
+ * CHANNELS). */
 
 static sample_t shade_voxel(sample_t v, float2 ds)
 {

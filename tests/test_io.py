@@ -674,6 +674,7 @@ def test_volume_larger_than_memory_is_refused_before_reading(tmp_path, monkeypat
         load_volume(p)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_float64_beyond_float32_range_is_named(tmp_path):
     p = tmp_path / "big.npy"
     data = np.ones((3, 4, 5))
@@ -684,6 +685,7 @@ def test_float64_beyond_float32_range_is_named(tmp_path):
     assert "Inf" not in str(err.value)
 
 
+@pytest.mark.filterwarnings("error::RuntimeWarning")
 def test_float64_values_that_underflow_float32_are_reported(tmp_path):
     p = tmp_path / "tiny.npy"
     data = np.ones((3, 4, 5))

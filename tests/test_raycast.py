@@ -278,3 +278,31 @@ def test_ray_caster_takes_a_camera_and_defaults_to_a_reference(runtime, small):
     thresholded = raycast_golden(small, RGB, camera, size, step=0.25, min_voxel_opacity=0.05,
                                  max_ray_opacity=0.95)
     assert np.abs(reference - thresholded).max() > 0.01
+
+
+def test_kernel_params_struct_matches_the_host_record():
+    """kernels/raycast.cl's ray_params and PARAMS name the same fields in the same order, with
+    the same sizes: a field added on one side only would shift every later one."""
+    import re
+
+    from shearwarp_cl.device import kernel_source
+    from shearwarp_cl.raycast.caster import PARAMS
+
+    source = kernel_source("raycast.cl")
+    body = re.search(r"typedef struct \{(.*?)\} ray_params;", source, re.S).group(1)
+    body = re.sub(r"/\*.*?\*/", "", body, flags=re.S)
+    fields = []
+    for declaration in body.split(";"):
+        words = declaration.split(None, 1)
+        if not words:
+            continue
+        kind, names = words
+        for name in names.split(","):
+            match = re.fullmatch(r"\s*(\w+)(?:\[(\d+)\])?\s*", name)
+            fields.append((match.group(1), kind, int(match.group(2) or 1)))
+    host = [(name, PARAMS[name]) for name in PARAMS.names]
+    assert [f[0] for f in fields] == [h[0] for h in host]
+    for (name, kind, count), (_, dtype) in zip(fields, host):
+        assert kind in ("float", "int") and dtype.base.kind == ("f" if kind == "float" else "i")
+        assert dtype.itemsize == 4 * count, name
+    assert PARAMS.itemsize == sum(4 * f[2] for f in fields)

@@ -22,7 +22,19 @@ from .tables import (GRADIENT_TABLE_SIZE, NO_TERMINATION, PARALLEL_EPS, centre_p
                      light_rows, normal_floor, ray_geometry, unit_normal_matrix,
                      validate_raycast_options, view_matrix)
 
-__all__ = ["RayCaster"]
+__all__ = ["RayCaster", "PARAMS"]
+
+#: The kernel's ``ray_params`` struct (kernels/raycast.cl), field for field: 4-byte members
+#: only, so the packed record has the C layout on every device.
+_F4, _I4 = ("<f4", (4,)), ("<i4", (4,))
+PARAMS = np.dtype([
+    ("origin", *_F4), ("du", *_F4), ("dv", *_F4), ("dir", *_F4), ("inv_dir", *_F4),
+    ("inv_2h", *_F4), ("n0", *_F4), ("n1", *_F4), ("n2", *_F4), ("phong", *_F4),
+    ("background", *_F4), ("parallel", *_I4), ("blocks", *_I4), ("cell_max", *_I4),
+    ("uc", "<i4"), ("vc", "<i4"), ("nx", "<i4"), ("ny", "<i4"), ("nz", "<i4"),
+    ("width", "<i4"), ("height", "<i4"), ("table_last", "<i4"), ("gradient_last", "<i4"),
+    ("two_sided", "<i4"), ("step", "<f4"), ("max_ray_opacity", "<f4"), ("value_min", "<f4"),
+    ("value_scale", "<f4"), ("gradient_scale", "<f4"), ("normal_eps", "<f4")])
 
 
 class RayCaster:
@@ -133,8 +145,8 @@ class RayCaster:
         self.skip_empty = bool(skip_empty)
         self.occupied_fraction = float(occupancy.mean())
         self._occupancy = upload(occupancy, "the empty-space flags")
-        self._blocks = _int4(occupancy.shape[::-1])
-        self._cell_max = _int4(cell_max[::-1])
+        self._blocks = tuple(int(n) for n in occupancy.shape[::-1])
+        self._cell_max = tuple(int(n) for n in cell_max[::-1])
         defines = dict(CHANNELS=self.channels, POST_CLASSIFIED=classification == "post",
                        SHADED=self.shaded, SKIP_EMPTY=self.skip_empty)
         if classification == "post":
@@ -161,7 +173,6 @@ class RayCaster:
             A C-contiguous float32 ``[H, W, 4]`` array to write the frame into.
         """
         import pyopencl as cl
-        from pyopencl import cltypes
 
         start = time.perf_counter()
         width, height = validate_size(size)
@@ -179,7 +190,6 @@ class RayCaster:
         d = geometry["dir"]
         parallel = np.abs(d) < PARALLEL_EPS
         inv_dir = np.where(parallel, 0.0, 1.0 / np.where(parallel, 1.0, d))
-        f4 = lambda a, w=0.0: cltypes.make_float4(*[float(x) for x in a], w)  # noqa: E731
         queue = self.runtime.queue
         ctx = self.runtime.context
 
@@ -214,25 +224,32 @@ class RayCaster:
         local = self.runtime.local_size("raycast")
         global_size = self.runtime.launch_size((width, height), local)
         host_ms = (time.perf_counter() - start) * 1e3
+        params = np.zeros((), PARAMS)
+        params["origin"][:3] = origin
+        params["du"][:3], params["dv"][:3] = geometry["du"], geometry["dv"]
+        params["dir"][:3], params["inv_dir"][:3] = d, inv_dir
+        params["inv_2h"][:3] = (0.5 / (sx * unit), 0.5 / (sy * unit), 0.5 / (sz * unit))
+        params["n0"][:3], params["n1"][:3], params["n2"][:3] = rows
+        params["phong"] = phong
+        params["background"] = bg
+        params["parallel"][:3] = parallel
+        params["blocks"][:3] = self._blocks
+        params["cell_max"][:3] = self._cell_max
+        params["uc"], params["vc"] = uc, vc
+        params["nx"], params["ny"], params["nz"] = nx, ny, nz
+        params["width"], params["height"] = width, height
+        params["table_last"] = tables["table"].shape[0] - 1
+        params["gradient_last"] = gradient_last
+        params["two_sided"] = two_sided
+        params["step"] = self.step
+        params["max_ray_opacity"] = max_ray
+        params["value_min"], params["value_scale"] = tables["value_min"], tables["scale"]
+        params["gradient_scale"] = tables["gradient_scale"] * unit
+        params["normal_eps"] = normal_floor(self.volume)
         event = self._kernel(
             queue, global_size, local,
             self._voxels, self._normals, shade_buf, self._scalar, self._tf_table,
-            self._gradient_table, self._lights, self._occupancy, self._blocks, self._cell_max,
-            f4(origin), np.int32(uc), np.int32(vc),
-            f4(geometry["du"]), f4(geometry["dv"]), f4(d), f4(inv_dir),
-            cltypes.make_int4(*[int(p) for p in parallel], 0),
-            np.int32(nx), np.int32(ny), np.int32(nz),
-            np.float32(self.step), np.float32(max_ray),
-            np.float32(tables["value_min"]), np.float32(tables["scale"]),
-            np.int32(tables["table"].shape[0] - 1),
-            np.float32(tables["gradient_scale"] * unit), np.int32(gradient_last),
-            f4((0.5 / (sx * unit), 0.5 / (sy * unit), 0.5 / (sz * unit))),
-            f4(rows[0]), f4(rows[1]), f4(rows[2]),
-            cltypes.make_float4(*[float(p) for p in phong]),
-            np.float32(normal_floor(self.volume)), np.int32(two_sided),
-            np.int32(width), np.int32(height),
-            cltypes.make_float4(*[float(b) for b in bg]),
-            self._out)
+            self._gradient_table, self._lights, self._occupancy, params, self._out)
         if out is None:
             image = np.empty((height, width, 4), dtype=np.float32)
         else:
@@ -248,9 +265,3 @@ class RayCaster:
             "frame_ms": (time.perf_counter() - start) * 1e3,
         }
         return image
-
-
-def _int4(values):
-    from pyopencl import cltypes
-
-    return cltypes.make_int4(*[int(v) for v in values], 0)
