@@ -18,6 +18,7 @@ from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
 from .factor import factorize_view
+from .memory import check_render
 from .raycast import RayCaster, validate_raycast_options
 from .resample import resampled_view, upsample_classified, upsampling_factors
 from .rle import RunLengthVolume, encode_axis
@@ -25,12 +26,30 @@ from .shading import Shading
 from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
-from .warp import Warper, check_out_array, validate_background, validate_dtype
+from .frame import FrameRecords
+from .warp import Warper, check_out_array, inverse_affine, validate_background, validate_dtype
 
 __all__ = ["Renderer", "METHODS"]
 
 #: Rendering methods: the shear-warp factorization, or the reference ray caster.
 METHODS = ("shear-warp", "raycast")
+
+#: Knobs of the shear-warp path and their defaults; the ray caster has none of them.
+SHEAR_WARP_KNOBS = {"voxel_precision": "float32", "slice_interpolation": 1,
+                    "intermediate_scale": 1, "skip_runs": True, "skip_opaque": True}
+
+
+def refuse_ignored_knobs(method: str, **knobs) -> None:
+    """Refuse shear-warp knobs set away from their defaults with ``method="raycast"``, which
+    would ignore them without a word."""
+    if method != "raycast":
+        return
+    given = [f"{name}={value!r}" for name, value in knobs.items()
+             if value != SHEAR_WARP_KNOBS[name]]
+    if given:
+        raise InputError(f"{', '.join(given)} only apply to method='shear-warp'; the ray caster "
+                         "samples the volume itself (set its sampling with raycast_step and "
+                         "raycast_classification) -- drop them or use method='shear-warp'")
 
 
 class Renderer:
@@ -80,6 +99,10 @@ class Renderer:
             raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
                              "(the default) or 'raycast' (the reference ray caster)")
         self.method = method
+        refuse_ignored_knobs(method, voxel_precision=voxel_precision,
+                             slice_interpolation=slice_interpolation,
+                             intermediate_scale=intermediate_scale, skip_runs=skip_runs,
+                             skip_opaque=skip_opaque)
         self.raycast_step, self.raycast_classification = validate_raycast_options(
             raycast_step, raycast_classification)
         self._raycaster = None
@@ -95,6 +118,9 @@ class Renderer:
         upsampling_factors(2, slice_interpolation, intermediate_scale)  # validates both
         self.slice_interpolation = int(slice_interpolation)
         self.intermediate_scale = int(intermediate_scale)
+        check_render(volume.shape, transfer_function.channels,
+                     shading is not None or transfer_function.needs_gradient,
+                     self.slice_interpolation, self.intermediate_scale)
         self._fine_grid: dict[int, tuple] = {}
         self.runtime = get_runtime(device)
         self._classified: ClassifiedVolume | None = None
@@ -102,6 +128,7 @@ class Renderer:
         self._compositors: dict[int, Compositor] = {}
         self._warpers: dict = {}
         self._tables = None
+        self._records = FrameRecords(self.runtime)
         self.preprocessing: dict[str, float] = {}
         self.timings: dict[str, float] = {}
 
@@ -210,20 +237,25 @@ class Renderer:
         factors = self._factors(view.axis)
         if factors != (1, 1, 1):
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
-        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity)
+        # One record holds every number the frame's kernels need: no per-kernel arguments.
+        frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
+                                    inverse_warp=inverse_affine(view.warp), out_size=size)
+        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
         warper = self._warpers.get(dtype.name)
         if warper is None:
             warper = self._warpers[dtype.name] = Warper(self.runtime, compositor.channels, dtype)
-        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out)
+        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out,
+                                        frame=frame)
+        self._records.used(warp_event)
         done = time.perf_counter()
         frame_ms = (done - start) * 1e3
         # The frame's own cost, without any preprocessing it triggered.
         own_ms = frame_ms - (host_start - prepare_start) * 1e3
         self.timings = {
             "composite_ms": _event_ms(result.event),
-            "tables_ms": _event_ms(result.tables_event),
+            "tables_ms": _event_ms(result.tables_event) if result.tables_event else 0.0,
             "warp_ms": _event_ms(warp_event),
-            "host_ms": own_ms - _event_span_ms(result.tables_event, warp_event),
+            "host_ms": own_ms - _event_span_ms(result.tables_event or result.event, warp_event),
             "overhead_ms": own_ms - _event_ms(result.event) - _event_ms(warp_event),
             "frame_ms": frame_ms,
             "axis": "xyz"[view.axis],

@@ -22,7 +22,7 @@ import numpy as np
 
 from .classify import ClassifiedVolume, pack_voxels, unpack_voxels, validate_precision
 from .errors import InputError
-from .factor import PERMUTATIONS, permuted_order
+from .volume import PERMUTATIONS, permuted_order
 
 __all__ = ["RunLengthVolume", "encode_axis"]
 
