@@ -35,17 +35,13 @@
 /* Exactly the operations written: the vector and scalar pixel paths must round alike. */
 #pragma OPENCL FP_CONTRACT OFF
 
+#include "sample.h"
+
 #if CHANNELS == 1
-typedef float2 sample_t;
-#define ALPHA(v) ((v).y)
-#define ZERO_SAMPLE ((float2)(0.0f, 0.0f))
 #define VLOAD_HALF vload_half2
 typedef uchar2 unorm8_t;
 #define CONVERT_UNORM8 convert_float2
 #else
-typedef float4 sample_t;
-#define ALPHA(v) ((v).w)
-#define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
 #define VLOAD_HALF vload_half4
 typedef uchar4 unorm8_t;
 #define CONVERT_UNORM8 convert_float4

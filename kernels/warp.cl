@@ -13,13 +13,7 @@
 
 #include "frame.h"
 
-#if CHANNELS == 1
-typedef float2 sample_t;
-#define ZERO_SAMPLE ((float2)(0.0f, 0.0f))
-#else
-typedef float4 sample_t;
-#define ZERO_SAMPLE ((float4)(0.0f, 0.0f, 0.0f, 0.0f))
-#endif
+#include "sample.h"
 
 #if UINT8
 typedef uchar4 pixel_t;
@@ -35,15 +29,6 @@ static pixel_t to_pixel(float4 c)
 typedef float4 pixel_t;
 #define to_pixel(c) (c)
 #endif
-
-static float4 as_rgba(sample_t p)
-{
-#if CHANNELS == 1
-    return (float4)(p.x, p.x, p.x, p.y);
-#else
-    return p;
-#endif
-}
 
 /* The intermediate image carries a border of zero pixels (pitch = width + 2, pixel (x, y)
  * at (y + 1) * pitch + x + 1), so a sample's four neighbours are always inside the buffer:
@@ -65,7 +50,7 @@ static float4 warp_pixel(__global const sample_t *image, int width, int height,
     const int x0 = (int)fx0 + 1, y0 = (int)fy0 + 1;
     __global const sample_t *row0 = image + y0 * pitch + x0;
     __global const sample_t *row1 = row0 + pitch;
-    const float4 colour = as_rgba((1.0f - fy) * ((1.0f - fx) * row0[0] + fx * row0[1])
+    const float4 colour = sample_rgba((1.0f - fy) * ((1.0f - fx) * row0[0] + fx * row0[1])
                                   + fy * ((1.0f - fx) * row1[0] + fx * row1[1]));
     return colour + (1.0f - colour.w) * background;
 }

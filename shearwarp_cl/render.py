@@ -35,7 +35,7 @@ __all__ = ["Renderer", "METHODS"]
 METHODS = ("shear-warp", "raycast")
 
 #: Knobs of the shear-warp path and their defaults; the ray caster has none of them.
-SHEAR_WARP_KNOBS = {"voxel_precision": "float32", "slice_interpolation": 1,
+SHEAR_WARP_KNOBS = {"voxel_precision": "auto", "slice_interpolation": 1,
                     "intermediate_scale": 1, "skip_runs": True, "skip_opaque": True}
 
 
