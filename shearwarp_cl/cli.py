@@ -221,7 +221,7 @@ def _render(args) -> int:
     import time
 
     from .camera import validate_size
-    from .io import check_output_path, save_image
+    from .io import check_output_path, output_bit_depth, save_image
     from .memory import check_render
     from .render import Renderer
     from .shading import Shading
@@ -247,13 +247,17 @@ def _render(args) -> int:
                         voxel_precision=args.voxel_precision,
                         slice_interpolation=args.slice_interpolation,
                         intermediate_scale=args.intermediate_scale)
-    image = renderer.render(camera, size=size)
+    # 8-bit files get 8-bit frames rounded by the warp kernel itself (a quarter of the bytes);
+    # the ray caster renders float32 only.
+    eight_bit = output_bit_depth(args.output, args.bit_depth) == 8 and args.method == "shear-warp"
+    dtype = "uint8" if eight_bit else "float32"
+    image = renderer.render(camera, size=size, dtype=dtype)
     first = dict(renderer.timings)
     save_image(args.output, image, bit_depth=args.bit_depth)
     if args.json:
         # The first frame paid for classification, encoding and kernel builds; a second
         # render of the same view gives the steady frame time.
-        renderer.render(camera, size=tuple(args.size))
+        renderer.render(camera, size=tuple(args.size), dtype=dtype)
         steady = renderer.timings
         report = {
             "device": renderer.device_name,

@@ -922,6 +922,21 @@ def check_output_path(path, bit_depth=None) -> None:
     _image_target(path, bit_depth)
 
 
+def output_bit_depth(path, bit_depth=None) -> int:
+    """The bits per channel :func:`save_image` writes ``path`` with (8 means a renderer can
+    hand it 8-bit frames straight from its warp kernel: ``render(..., dtype="uint8")``)."""
+    return _image_target(path, bit_depth)[2]
+
+
+def _premultiplied_to_straight_uint8(band: np.ndarray) -> np.ndarray:
+    """8-bit premultiplied RGBA to 8-bit straight alpha, rounded: ``c * 255 / a``."""
+    alpha = band[:, :, 3:4].astype(np.uint32)
+    colour = band[:, :, :3].astype(np.uint32) * 255
+    safe = np.maximum(alpha, 1)
+    straight = np.where(alpha > 0, np.minimum((colour + safe // 2) // safe, 255), 0)
+    return np.concatenate([straight.astype(np.uint8), band[:, :, 3:4]], axis=2)
+
+
 def save_image(path, rgba, *, bit_depth=None) -> None:
     """Write an image with OpenImageIO, atomically.
 
@@ -933,6 +948,9 @@ def save_image(path, rgba, *, bit_depth=None) -> None:
     rgba : ndarray, shape (H, W, 4), (H, W, 3) or (H, W)
         Floating-point image, row 0 at the top. Four channels are premultiplied (associated)
         RGBA, the package's in-memory convention; three are RGB; two dimensions are gray.
+        Or a uint8 ``[H, W, 4]`` premultiplied frame (``Renderer.render(dtype="uint8")``):
+        8-bit files take its values as they are (PNG un-premultiplies them in integers),
+        other formats as ``value / 255``.
     bit_depth : int, optional
         Bits per channel. PNG: 8 (default) or 16. TIFF: 8, 16 (default) or 32 (float).
         EXR: 16 (half float, default) or 32 (float).
@@ -954,6 +972,17 @@ def save_image(path, rgba, *, bit_depth=None) -> None:
         file at `path` is then left unchanged and no temporary file remains.
     """
     p, ext, bits = _image_target(path, bit_depth)
+    if isinstance(rgba, np.ndarray) and rgba.dtype == np.uint8:
+        if rgba.ndim != 3 or rgba.shape[2] != 4 or 0 in rgba.shape:
+            raise InputError(f"{p}: a uint8 image must be premultiplied RGBA [H, W, 4] as "
+                             f"render(dtype='uint8') gives, got {rgba.shape}")
+        if bits == 8:
+            straight = ext == ".png"
+            pixels = _premultiplied_to_straight_uint8 if straight else np.ascontiguousarray
+            with _atomic_target(p) as tmp:
+                _write_oiio(p, tmp, rgba, pixels, "uint8", straight)
+            return
+        rgba = rgba.astype(np.float32) / np.float32(255.0)
     img = _check_image(p, rgba)
 
     has_alpha = img.shape[2] == 4

@@ -424,7 +424,7 @@ def test_new_file_gets_umask_mode(tmp_path):
     ("x.png", np.zeros((2, 2, 2), np.float32), {}, r"\(2, 2, 2\)"),
     ("x.png", np.zeros((2, 2, 2, 4), np.float32), {}, "shape"),
     ("x.png", np.zeros((0, 2, 4), np.float32), {}, "empty"),
-    ("x.png", np.zeros((2, 2, 4), np.uint8), {}, "uint8"),
+    ("x.png", np.zeros((2, 2, 4), np.uint16), {}, "uint16"),
     ("x.png", np.full((2, 2, 4), np.nan, np.float32), {}, "16 NaN"),
     ("x.tif", np.full((2, 2, 3), np.inf, np.float32), {}, "Inf"),
     ("x.png", np.zeros((2, 2, 4), np.float32), {"bit_depth": 32}, "bit_depth=32"),
@@ -784,3 +784,29 @@ def test_big_images_are_written_by_bands(tmp_path, name, bits):
     assert peak < image.nbytes / 2
     back = read_image(tmp_path / name)
     np.testing.assert_allclose(back, image, atol=1 / 255 if bits == 8 else 1e-3)
+
+
+def test_uint8_frames_are_written_as_they_are(tmp_path, rng):
+    """An 8-bit premultiplied frame (render(dtype="uint8")) goes to 8-bit files unchanged:
+    TIFF keeps the premultiplied bytes, PNG un-premultiplies them in integers (opaque pixels
+    exactly), and a 16-bit or float file gets value / 255."""
+    alpha = rng.integers(0, 256, size=(9, 11, 1)).astype(np.uint8)
+    alpha[0] = 255
+    colour = (rng.random((9, 11, 3)) * alpha).astype(np.uint8)  # premultiplied: c <= a
+    frame = np.concatenate([colour, alpha], axis=2)
+    swio.save_image(tmp_path / "f.tif", frame, bit_depth=8)
+    import OpenImageIO as oiio
+    tif = oiio.ImageInput.open(str(tmp_path / "f.tif"))
+    stored = tif.read_image("uint8")
+    tif.close()
+    np.testing.assert_array_equal(stored, frame)
+    swio.save_image(tmp_path / "f.png", frame)
+    straight = np.rint(read_image(tmp_path / "f.png", premultiplied=False) * 255.0)
+    np.testing.assert_array_equal(straight[0], frame[0])  # opaque row: identical
+    a = alpha[..., 0].astype(np.float64)
+    want = np.where(a[..., None] > 0, np.floor(colour * 255.0 / np.maximum(a, 1)[..., None] + 0.5), 0)
+    np.testing.assert_array_equal(straight[..., :3], np.minimum(want, 255))  # rounded half up
+    swio.save_image(tmp_path / "f16.png", frame, bit_depth=16)
+    np.testing.assert_allclose(read_image(tmp_path / "f16.png")[0], frame[0] / 255.0, atol=1e-4)
+    with pytest.raises(InputError, match="premultiplied RGBA"):
+        swio.save_image(tmp_path / "g.png", frame[..., 0])
