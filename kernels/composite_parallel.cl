@@ -193,11 +193,10 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
     acc += SPREAD(gain) * v;
     VSTORE_GROUP(acc, pixels);
 #if SKIP_OPAQUE
-    const float4 now = GROUP_ALPHA(acc);
-    if (now.x >= max_ray_opacity) links[x] = x + 1;
-    if (now.y >= max_ray_opacity) links[x + 1] = x + 2;
-    if (now.z >= max_ray_opacity) links[x + 2] = x + 3;
-    if (now.w >= max_ray_opacity) links[x + 3] = x + 4;
+    /* All four links were 0; storing them unconditionally costs less than four branches
+     * that mispredict wherever a surface turns opaque. */
+    const int4 next = (int4)(x + 1, x + 2, x + 3, x + 4);
+    vstore4(GROUP_ALPHA(acc) >= max_ray_opacity ? next : (int4)(0), 0, links + x);
 #endif
 }
 #endif
@@ -246,22 +245,19 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
             }
         }
 #endif
-        /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). */
+        /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). As in the group path, no
+         * branch on the data: a pixel that gains nothing gets a gain of exactly zero. */
         const sample_t v = w.x * d0[i] + w.y * d0[i + 1] + w.z * d1[i] + w.w * d1[i + 1];
         ++i;
         const float a = ALPHA(v);
-        if (a <= 0.0f)
-            continue;
         sample_t acc = row[x];
         const float acc_a = ALPHA(acc);
-        if (acc_a >= max_ray_opacity)
-            continue;
-        const float gain = (1.0f - acc_a) * correction_ratio(correction, a);
+        const float gain = a > 0.0f && acc_a < max_ray_opacity
+                         ? (1.0f - acc_a) * correction_ratio(correction, a) : 0.0f;
         acc += gain * v;
         row[x] = acc;
 #if SKIP_OPAQUE
-        if (ALPHA(acc) >= max_ray_opacity)
-            links[x] = x + 1;
+        links[x] = ALPHA(acc) >= max_ray_opacity ? x + 1 : 0;  /* it was 0 */
 #endif
     }
     return i;
