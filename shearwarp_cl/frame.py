@@ -56,10 +56,13 @@ class FrameRecords:
 
     def __init__(self, runtime):
         self.runtime = runtime
-        caps = getattr(runtime.device, "svm_capabilities", 0)
         import pyopencl as cl
 
-        self.shared = bool(caps & cl.device_svm_capabilities.FINE_GRAIN_BUFFER)
+        try:  # OpenCL 1.2 devices have no SVM and may refuse the query
+            caps = runtime.device.svm_capabilities
+            self.shared = bool(caps & cl.device_svm_capabilities.FINE_GRAIN_BUFFER)
+        except (cl.Error, AttributeError):
+            self.shared = False
         self._records = [None, None]
         self._turn = 0
         self._current = None

@@ -87,3 +87,17 @@ def test_interpolated_correction_error_is_below_its_bound():
         with np.errstate(divide="ignore"):
             exact = -np.expm1(path * np.log1p(-a))
         assert np.abs(a * np.interp(a, nodes, ratio) - exact).max() < 1e-5
+
+
+def test_frame_records_without_shared_memory_upload_once_a_frame(runtime, demo):
+    """Devices without fine-grained SVM (most GPUs) get the record by one write a frame: the
+    same image."""
+    from shearwarp_cl import Camera, Renderer, preset
+
+    renderer = Renderer(demo, preset("ct-bone"))
+    camera = Camera.orbit(30, 20)
+    shared = renderer.render(camera, (64, 64))
+    renderer._records.shared = False
+    renderer._records._records = [None, None]
+    copied = renderer.render(camera, (64, 64))
+    np.testing.assert_array_equal(shared, copied)
