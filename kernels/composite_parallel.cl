@@ -140,15 +140,21 @@ static int decode_row(__global const ushort *run_lengths, int run, int run_end, 
         {
             int v = i;
 #if PIXEL_GROUP == 4 && CHANNELS == 1
-            for (; v + 4 <= end; v += 4) {
+            /* Whole groups of four, the last one masked: no scalar tail loop, whose trip count
+             * mispredicts once a run. Its lanes past the run read the next records (the host
+             * pads the arrays) and write zeros, where only transparent voxels, a later run
+             * of this row (decoded after) or the scratch row's padding can be. */
+            for (; v < end; v += 4) {
                 const int index = voxel + (v - i);
+                const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
                 float8 s = DECODE_GROUP(voxels, index);
 #if SHADED
-                const ushort4 n = vload4(0, normals + index);
+                const int4 n = inside ? convert_int4(vload4(0, normals + index)) : (int4)(0);
                 const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
                 s.even = s.even * ds.even + s.odd * ds.odd;
 #endif
-                vstore8(s, 0, (__global float *)(dense + v + 1));
+                const int8 keep = (int8)(inside.xx, inside.yy, inside.zz, inside.ww);
+                vstore8(keep ? s : (float8)(0.0f), 0, (__global float *)(dense + v + 1));
             }
 #endif
             for (; v < end; ++v) {
@@ -206,7 +212,8 @@ static void clear_span(__global sample_t *dense, int first, int end)
 {
     int v = first;
 #if PIXEL_GROUP == 4
-    for (; v + 4 <= end; v += 4)
+    /* Rounded up to whole groups (the scratch row has the room): extra zeros are harmless. */
+    for (; v < end; v += 4)
         VSTORE_GROUP((group_t)(0.0f), dense + v + 1);
 #endif
     for (; v < end; ++v)
@@ -276,7 +283,8 @@ __kernel void composite(
                                              a zero border (the warp's padding) around the
                                              width * height composited */
     __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque */
-    __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2 */
+    __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
+                                             then PIXEL_GROUP samples of padding */
     __global int2 *scratch_spans)         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
 {
     const int ni = frame->ni, nj = frame->nj, nk = frame->nk;
@@ -291,7 +299,9 @@ __kernel void composite(
         return;
     const int rows = y_first + ROWS < height ? ROWS : height - y_first;
     const int row_stride = ni + 2, span_stride = ni / 2 + 1;
-    __global sample_t *dense = scratch + (size_t)item * (ROWS + 1) * row_stride;
+    /* A group may run three samples past a row's end: padding keeps that off the next
+     * work-item's rows. */
+    __global sample_t *dense = scratch + (size_t)item * ((ROWS + 1) * row_stride + PIXEL_GROUP);
     __global int2 *spans = scratch_spans + (size_t)item * (ROWS + 1) * span_stride;
     int span_count[ROWS + 1];
 

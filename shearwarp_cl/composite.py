@@ -26,6 +26,12 @@ _ARG_SHADE, _ARG_FRAME = 5, 6
 _ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
 
 
+def _pad(records: np.ndarray, count: int) -> np.ndarray:
+    """``records`` followed by ``count`` zero records."""
+    padding = np.zeros((count,) + records.shape[1:], records.dtype)
+    return np.concatenate([records, padding])
+
+
 @dataclass
 class CompositeResult:
     """The device intermediate image of one frame and the events that produced it."""
@@ -71,9 +77,12 @@ class Compositor:
         self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
         self.voxel_precision = validate_precision(
             encoding.precision if voxel_precision is None else voxel_precision)
-        self._voxels = upload(pack_voxels(encoding.voxels, self.voxel_precision), "the classified voxels")
+        self.pixel_group = 4 if runtime.is_cpu else 1
+        # Padded by a group of records: the kernel's last group of a run may read past it.
+        self._voxels = upload(_pad(pack_voxels(encoding.voxels, self.voxel_precision), 4),
+                              "the classified voxels")
         normals = encoding.normals if self.shaded else np.zeros(1, np.uint16)
-        self._normals = upload(normals, "the normal codes")
+        self._normals = upload(_pad(normals, 4), "the normal codes")
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
         self.device_bytes = int(sum(b.size for b in (self._runs, self._run_offsets,
                                                      self._voxel_offsets, self._voxels, self._normals)))
@@ -86,7 +95,7 @@ class Compositor:
             "composite_parallel.cl", CHANNELS=self.channels, SHADED=self.shaded,
             SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE,
             ROWS=self.rows, VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
-            PIXEL_GROUP=4 if runtime.is_cpu else 1)
+            PIXEL_GROUP=self.pixel_group)
         # Own kernel object: the encoding's arguments are set once and stay set.
         self._kernel = cl.Kernel(program, "composite")
         for index, buffer in enumerate((self._runs, self._run_offsets, self._voxel_offsets,
@@ -118,8 +127,8 @@ class Compositor:
         buffers = (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
             self._buffer("skip", (width + 1) * height * 4, "the skip links"),
-            self._buffer("scratch", items * (self.rows + 1) * (ni + 2) * pixel_bytes,
-                         "the compositing scratch rows"),
+            self._buffer("scratch", items * ((self.rows + 1) * (ni + 2) + self.pixel_group)
+                         * pixel_bytes, "the compositing scratch rows"),
             self._buffer("spans", items * (self.rows + 1) * (ni // 2 + 1) * 8,
                          "the compositing scratch runs"),
         )
