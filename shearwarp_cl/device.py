@@ -265,7 +265,7 @@ class Runtime:
         """
         if not self.is_cpu:
             return None
-        return {"composite": (1,), "raycast": (8, 1), "preprocess": (8,)}.get(stage)
+        return {"composite": (1,), "warp": (1,), "raycast": (8, 1), "preprocess": (8,)}.get(stage)
 
     @staticmethod
     def launch_size(global_size, local_size) -> tuple:

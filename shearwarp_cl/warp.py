@@ -138,7 +138,9 @@ class Warper:
         self._set(2, background, key=background.tobytes())
         self._set(3, buffer)
         global_size = (height,) if self.row_loop else (width, height)
-        event = cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel, global_size, None,
+        local = self.runtime.local_size("warp") if self.row_loop else None
+        event = cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel,
+                                           self.runtime.launch_size(global_size, local), local,
                                            wait_for=wait_for)
         if own:
             self._records.used(event)
