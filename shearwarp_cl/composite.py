@@ -2,9 +2,9 @@
 
 The kernel (``kernels/composite_parallel.cl``) gives each band of intermediate-image scanlines
 to its own work-item; this module owns the device copy of an encoding, the work-items' scratch
-rows and the per-frame inputs. A frame costs one small write (the slice translations), one
-table kernel (:class:`~shearwarp_cl.tables.DeviceTables`) and the compositing launch, all
-enqueued without waiting.
+rows and the image buffers. A frame's numbers come in its record
+(:class:`~shearwarp_cl.frame.FrameRecords`); a frame enqueues the shade-table kernel
+(:class:`~shearwarp_cl.tables.DeviceTables`) and the compositing launch, and waits for neither.
 """
 
 from __future__ import annotations
@@ -17,9 +17,9 @@ from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .factor import ViewFactorization
 from .rle import RunLengthVolume
 from .frame import FrameRecords
-from .tables import CORRECTION_SIZE, DeviceTables, correction_table
+from .tables import CORRECTION_SIZE, DeviceTables
 
-__all__ = ["Compositor", "CompositeResult", "correction_table", "CORRECTION_SIZE"]
+__all__ = ["Compositor", "CompositeResult"]
 
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
 _ARG_SHADE, _ARG_FRAME = 5, 6
@@ -58,12 +58,12 @@ class Compositor:
         How the classified voxels are stored on the device (see
         :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`); by default as the encoding holds them.
     tables : DeviceTables, optional
-        The frame tables to composite with (a renderer shares one between its axes); made
-        here for unshaded compositing when omitted and the encoding has no normals.
+        The shade table to composite with (a renderer shares one between its axes); required
+        for a shaded encoding, an unshaded one needs none.
     """
 
     def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True,
-                 voxel_precision=None, tables: DeviceTables | None = None, shading=None):
+                 voxel_precision=None, tables: DeviceTables | None = None):
         import pyopencl as cl
 
         self.runtime = runtime
@@ -79,17 +79,18 @@ class Compositor:
             encoding.precision if voxel_precision is None else voxel_precision)
         self.pixel_group = 4 if runtime.is_cpu else 1
         # Padded by a group of records: the kernel's last group of a run may read past it.
-        self._voxels = upload(_pad(pack_voxels(encoding.voxels, self.voxel_precision), 4),
+        group = self.pixel_group
+        self._voxels = upload(_pad(pack_voxels(encoding.voxels, self.voxel_precision), group),
                               "the classified voxels")
         normals = encoding.normals if self.shaded else np.zeros(1, np.uint16)
-        self._normals = upload(_pad(normals, 4), "the normal codes")
+        self._normals = upload(_pad(normals, group), "the normal codes")
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
         self.device_bytes = int(sum(b.size for b in (self._runs, self._run_offsets,
                                                      self._voxel_offsets, self._voxels, self._normals)))
         if tables is None:
-            if self.shaded and shading is None:
-                raise ValueError("a shaded encoding needs the renderer's shading or DeviceTables")
-            tables = DeviceTables(runtime, shading if self.shaded else None)
+            if self.shaded:
+                raise ValueError("a shaded encoding needs the renderer's DeviceTables")
+            tables = DeviceTables(runtime, None)
         self.tables = tables
         program = runtime.program(
             "composite_parallel.cl", CHANNELS=self.channels, SHADED=self.shaded,
@@ -138,13 +139,12 @@ class Compositor:
             self._bound = buffers
         return buffers[0]
 
-    def composite(self, view: ViewFactorization, *, max_ray_opacity: float, frame=None,
-                  build_tables: bool = True) -> CompositeResult:
-        """Enqueue one frame's tables and compositing; returns without waiting for either.
+    def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
+                  frame=None) -> CompositeResult:
+        """Enqueue one frame's shade table and compositing; returns without waiting for either.
 
         ``frame`` is the frame's record (:meth:`FrameRecords.write` for ``view``), which the
         caller shares with the warp; without it the compositor writes one of its own.
-        ``build_tables=False`` composites with the tables already on the device.
         """
         import pyopencl as cl
 
@@ -157,7 +157,7 @@ class Compositor:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
             frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
-        tables_event = self.tables.build(frame) if build_tables else None
+        tables_event = self.tables.build(frame)
         self._kernel.set_arg(_ARG_FRAME, frame)
         local = self.runtime.local_size("composite")
         event = cl.enqueue_nd_range_kernel(

@@ -2,10 +2,10 @@
 
 Setting a by-value kernel argument costs about 12 us on PoCL 3.0 here (a blocking write, 60 us;
 a map, 100 us), more than the frame's table kernel. So every per-frame number -- sizes, slice
-order, thresholds, the shading frame, the inverse warp, the slice table -- goes into one record
-(``kernels/frame.h``), with the frame's opacity-correction table, that the kernels read: in fine-grained shared virtual memory where the
-device has it (CPUs through PoCL: the host writes it in place, nothing is enqueued), else in a
-buffer written once a frame without waiting.
+order, thresholds, the shading frame, the inverse warp, the slice table and the
+opacity-correction table -- goes into one record (``kernels/frame.h``) that the kernels read:
+in fine-grained shared virtual memory where the device has it (CPUs through PoCL: the host
+writes it in place, nothing is enqueued), else in a buffer written once a frame without waiting.
 """
 
 from __future__ import annotations
@@ -46,6 +46,7 @@ class _Record:
         tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
         self.table = tail[:4 * slices].reshape(slices, 4)
         self.correction = tail[4 * slices:]
+        self.path_length = None  # that the correction table holds
         self.last_use = None
 
 
@@ -89,7 +90,6 @@ class FrameRecords:
             h["ni"], h["nj"], h["nk"] = view.counts
             h["k_first"], h["k_step"] = view.k_first, view.k_step
             h["max_ray_opacity"] = max_ray_opacity
-            h["path_length"] = view.path_length
             h["normal_to_eye"] = np.asarray(view.normal_to_eye).ravel()
             shift, frac = view.slice_tables()
             record.table[:, :2] = shift
@@ -102,11 +102,13 @@ class FrameRecords:
             h["inverse"] = np.asarray(inverse_warp).ravel()
         if normal_to_eye is not None:
             h["normal_to_eye"] = np.asarray(normal_to_eye).ravel()
+        if path_length is None and view is not None:
+            path_length = view.path_length
         if path_length is not None:
             h["path_length"] = path_length
-        path = path_length if path_length is not None else view.path_length if view else None
-        if path is not None:
-            correction_table(path, out=record.correction)
+            if record.path_length != path_length:  # a view that keeps its shear keeps the table
+                correction_table(path_length, out=record.correction)
+                record.path_length = path_length
         if not self.shared:
             cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)
         self._current = record

@@ -24,7 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from .errors import InputError, ShearWarpWarning
-from .memory import check_fits, describe_bytes
+from .memory import check_fits
 from .volume import SUPPORTED_DTYPES, Volume
 
 __all__ = ["load_volume", "save_image", "check_output_path", "read_image", "atomic_write_bytes",

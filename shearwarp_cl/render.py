@@ -179,8 +179,7 @@ class Renderer:
                 self._tables = DeviceTables(self.runtime, self.shading)
             self._compositors[axis] = Compositor(
                 self.runtime, encoding, skip_runs=self.skip_runs,
-                skip_opaque=self.skip_opaque, voxel_precision=self.voxel_precision,
-                tables=self._tables)
+                skip_opaque=self.skip_opaque, tables=self._tables)  # stored as encoded
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]
 

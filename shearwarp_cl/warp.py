@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from .errors import InputError
+from .frame import FrameRecords
 
 __all__ = ["Warper", "OUTPUT_DTYPES", "check_out_array", "inverse_affine", "validate_background",
            "validate_dtype"]
@@ -127,8 +128,6 @@ class Warper:
         own = frame is None
         if own:
             if self._records is None:
-                from .frame import FrameRecords
-
                 self._records = FrameRecords(self.runtime)
             frame = self._records.write(inverse_warp=inverse_affine(warp_matrix), out_size=size,
                                         intermediate_size=intermediate.size)

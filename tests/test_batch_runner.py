@@ -39,6 +39,28 @@ def _checksums(folder: Path):
     return {p.name: file_sha256(p) for p in sorted(Path(folder).glob("*.png"))}
 
 
+def _signal_batch(job: Path, signum: int, ready, what: str, *options):
+    """Run ``shearwarp-cl batch JOB`` in a subprocess, send it ``signum`` once ``ready()`` holds
+    (within 120 s), and return ``(returncode, stderr)``; the process never outlives the test."""
+    env = dict(os.environ, PYTHONPATH=str(REPO))
+    proc = subprocess.Popen([sys.executable, "-m", "shearwarp_cl.cli", "batch", str(job),
+                             "--quiet", *options], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while not ready():
+            assert proc.poll() is None, proc.communicate()
+            assert time.monotonic() < deadline, f"{what} in 120 s"
+            time.sleep(0.01)
+        proc.send_signal(signum)
+        _, err = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+            proc.wait()
+    return proc.returncode, err
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
                          ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
 def test_a_killed_run_loses_no_finished_frame_and_leaves_no_temporary(tmp_path, signum):
@@ -47,26 +69,12 @@ def test_a_killed_run_loses_no_finished_frame_and_leaves_no_temporary(tmp_path, 
     job = write_job(tmp_path / "job.toml", [orbit_render(frames=frames, size=[48, 48],
                                                          shading=True)])
     manifest = tmp_path / "out" / "spin.manifest.jsonl"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "shearwarp_cl.cli", "batch", str(job),
-                             "--quiet"], env=env, stdout=subprocess.PIPE,
-                            stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while len(_records(manifest)) < 5:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "no frames recorded in 120 s"
-            time.sleep(0.01)
-        proc.send_signal(signum)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    returncode, err = _signal_batch(job, signum, lambda: len(_records(manifest)) >= 5,
+                                    "no frames recorded")
     if signum == signal.SIGKILL:
-        assert proc.returncode == -signal.SIGKILL
+        assert returncode == -signal.SIGKILL
     else:
-        assert proc.returncode == 128 + signum, err
+        assert returncode == 128 + signum, err
         assert "interrupted" in err and "resume" in err and "Traceback" not in err
         assert temporaries(tmp_path) == []
     records = _records(manifest)
@@ -96,24 +104,12 @@ def test_stopping_a_run_with_local_workers_ends_them(tmp_path, signum):
     frames = 150
     job = write_job(tmp_path / "job.toml", [orbit_render(frames=frames, size=[48, 48])])
     manifest = tmp_path / "out" / "spin.manifest.jsonl"
-    env = dict(os.environ, PYTHONPATH=str(REPO))
-    proc = subprocess.Popen([sys.executable, "-m", "shearwarp_cl.cli", "batch", str(job),
-                             "--quiet", "--workers", "2", "--chunk", "1"], env=env,
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:
-        deadline = time.monotonic() + 120
-        while len({r["worker"] for r in _records(manifest)}) < 2:
-            assert proc.poll() is None, proc.communicate()
-            assert time.monotonic() < deadline, "two workers did not record frames in 120 s"
-            time.sleep(0.01)
-        proc.send_signal(signum)
-        _, err = proc.communicate(timeout=60)
-    finally:
-        if proc.poll() is None:
-            proc.kill()
-            proc.wait()
+    returncode, err = _signal_batch(job, signum,
+                                    lambda: len({r["worker"] for r in _records(manifest)}) >= 2,
+                                    "two workers did not record frames",
+                                    "--workers", "2", "--chunk", "1")
     if signum == signal.SIGTERM:
-        assert proc.returncode == 128 + signum, err
+        assert returncode == 128 + signum, err
         assert temporaries(tmp_path) == [] and "Traceback" not in err
     records = _records(manifest)
     pids = {int(r["worker"].rsplit(":", 1)[1]) for r in records}

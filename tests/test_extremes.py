@@ -66,7 +66,8 @@ import pytest
 from shearwarp_cl import classify
 
 from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume, demo_volume, golden
-from shearwarp_cl.composite import Compositor, correction_table
+from shearwarp_cl.composite import Compositor
+from shearwarp_cl.tables import correction_table
 from shearwarp_cl.golden import raycast_golden
 from shearwarp_cl.shading import shade_table
 from shearwarp_cl.warp import inverse_affine

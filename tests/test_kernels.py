@@ -5,7 +5,8 @@ import pytest
 
 from conftest import data_file
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume, golden, load_volume, preset
-from shearwarp_cl.composite import Compositor, correction_table
+from shearwarp_cl.composite import Compositor
+from shearwarp_cl.tables import correction_table
 from shearwarp_cl.transfer import auto_transfer_function
 
 TOLERANCE = 1e-3  # max abs difference per premultiplied channel, as the issue asks

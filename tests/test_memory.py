@@ -5,7 +5,6 @@ import subprocess
 import sys
 import tracemalloc
 
-import numpy as np
 import pytest
 
 import shearwarp_cl.memory as memory

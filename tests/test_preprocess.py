@@ -6,7 +6,7 @@ import pytest
 
 from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume
 from shearwarp_cl.classify import classify_volume, pack_voxels, stored_voxel_values
-from shearwarp_cl.preprocess import DevicePreprocessor, _integer_normal_scale
+from shearwarp_cl.preprocess import _integer_normal_scale
 from shearwarp_cl.rle import encode_axis
 from shearwarp_cl.shading import no_normal_code
 

@@ -101,3 +101,11 @@ def test_frame_records_without_shared_memory_upload_once_a_frame(runtime, demo):
     renderer._records._records = [None, None]
     copied = renderer.render(camera, (64, 64))
     np.testing.assert_array_equal(shared, copied)
+
+
+def test_frame_records_keep_each_frames_correction_table(runtime):
+    """The two records reuse their correction table only while the path length stays."""
+    records = FrameRecords(runtime)
+    for path in (1.0, 1.5, 1.5, 1.3, 1.3, 1.0, math.sqrt(3.0)):
+        records.write(normal_to_eye=np.eye(3), path_length=path)
+        np.testing.assert_array_equal(records._current.correction, correction_table(path))

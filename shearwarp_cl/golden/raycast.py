@@ -17,7 +17,7 @@ from ..shading import Shading
 from .background import premultiplied_background
 from .shade import shaded_voxels
 
-__all__ = ["raycast"]
+__all__ = ["raycast_golden"]
 
 
 def _trilinear(padded, x, y, z):

@@ -60,11 +60,6 @@ samples are the same as without the skip.
 
 from __future__ import annotations
 
-import math
-import time
-
-import numpy as np
-
 from .caster import RayCaster
 from .occupancy import BLOCK_SHIFT, occupancy_post, occupancy_pre
 from .tables import (CLASSIFICATIONS, GRADIENT_TABLE_SIZE, MAX_POST_LIGHTS, MIN_STEP, NORMAL_EPS,
