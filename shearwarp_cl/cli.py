@@ -9,6 +9,7 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
+import os
 import signal
 import sys
 import warnings
@@ -371,6 +372,12 @@ def main(argv=None) -> int:
         print("shearwarp-cl: error: out of host memory; try a smaller volume or image size",
               file=sys.stderr)
         return 2
+    except BrokenPipeError:
+        # The reader went away (`shearwarp-cl batch --check JOB | head`): not an error of ours.
+        # Point stdout at /dev/null so the interpreter's final flush cannot raise again.
+        with contextlib.suppress(AttributeError, OSError, ValueError):
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return 128 + signal.SIGPIPE
     except OSError as exc:  # a file-system error no check above foresaw: still one line
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         print(f"shearwarp-cl: error: {where}{exc.strerror or exc}", file=sys.stderr)

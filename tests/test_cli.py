@@ -3,6 +3,7 @@ non-zero exit (never a traceback, never a half-written file) for every bad input
 
 import json
 import os
+import signal
 import subprocess
 import sys
 
@@ -263,3 +264,16 @@ def test_loader_warnings_are_one_line(tmp_path, capsys):
     assert code == 0, stderr
     assert stderr.startswith("shearwarp-cl: warning: ") and "1 float64 value" in stderr
     assert len(stderr.strip().splitlines()) == 1
+
+
+def test_closed_stdout_is_not_an_error():
+    """`shearwarp-cl presets | head -0`: the reader is gone before anything is written."""
+    read_end, write_end = os.pipe()
+    os.close(read_end)
+    try:
+        done = subprocess.run([sys.executable, "-m", "shearwarp_cl.cli", "presets"],
+                              stdout=write_end, stderr=subprocess.PIPE, timeout=120)
+    finally:
+        os.close(write_end)
+    assert done.stderr.decode() == ""
+    assert done.returncode == 128 + signal.SIGPIPE
