@@ -26,6 +26,9 @@
  *                      opaque (CPUs); 1: one pixel at a time (GPUs, where work-items are
  *                      the parallelism)
  *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm
+ *   SOURCE             0: decode a run-length encoding of the classified voxels (default);
+ *                      1: classify the raw volume on the fly in the stretches a min-max octree
+ *                      left (kernels/source_volume.h, which says its own -D options)
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -34,6 +37,10 @@
 
 /* Exactly the operations written: the vector and scalar pixel paths must round alike. */
 #pragma OPENCL FP_CONTRACT OFF
+
+#ifndef SOURCE
+#define SOURCE 0
+#endif
 
 #include "sample.h"
 
@@ -117,6 +124,10 @@ static int span_opaque(__global int *links, int present, int x, int end)
         return 1;
     return links[x] != 0 && next_open(links, x) >= end;
 }
+
+#if SOURCE == 1
+#include "source_volume.h"
+#endif
 
 /* Decode and shade the stored runs of one voxel scanline into its dense row (voxel i at
  * dense[i + 1]); record the runs decoded in `spans` and return their count. A run is skipped
@@ -271,11 +282,19 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 }
 
 __kernel void composite(
+#if SOURCE == 0
     __global const ushort *run_lengths,   /* all scanlines' runs */
     __global const int *run_offsets,      /* per voxel scanline k * nj + j, and one past */
     __global const int *voxel_offsets,    /* per voxel scanline */
     __global const voxel_t *voxels,       /* stored voxels, premultiplied colour then opacity */
     __global const ushort *normals,       /* per stored voxel (unused when unshaded) */
+#else
+    __global const int *stretches,        /* the axis's octree stretches (source_volume.h) */
+    __global const VALUE_TYPE *values,    /* the raw volume, [z][y][x] */
+    __global const ushort *normals,       /* per voxel, same layout (unused when unshaded) */
+    __global const float *magnitude,      /* |g| per voxel (unused without gradient opacity) */
+    __global const float *classes,        /* the transfer function's tables (source_volume.h) */
+#endif
     __global const float2 *shade,         /* per normal code: (diffuse factor, specular) */
     __global const frame_t *frame,        /* sizes, slice order, threshold, slice and
                                              opacity-correction tables */
@@ -343,10 +362,18 @@ __kernel void composite(
             const int has_above = t >= 1, has_below = t < rows;
             __global int *above = skip + (size_t)(y_first + (has_above ? t - 1 : 0)) * (width + 1);
             __global int *below = skip + (size_t)(y_first + (has_below ? t : 0)) * (width + 1);
+#if SOURCE == 0
             span_count[t] = decode_row(run_lengths, run_offsets[line], run_offsets[line + 1],
                                        voxel_offsets[line], voxels, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
                                        above, has_above, below, has_below, shift_i);
+#else
+            (void)line;
+            span_count[t] = decode_source_row(stretches, values, normals, magnitude, classes,
+                                              shade, k, j, dense + t * row_stride,
+                                              spans + t * span_stride, above, has_above, below,
+                                              has_below, shift_i);
+#endif
         }
 
         for (int t = 0; t < rows; ++t) {

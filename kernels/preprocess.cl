@@ -363,3 +363,37 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
     run_lengths[run++] = (ushort)length;          /* the last stored run */
     run_lengths[run] = (ushort)(sc.ni - 1 - count.w);  /* trailing transparent, maybe empty */
 }
+
+/* ---- fields for on-the-fly classification (the compositing kernel's SOURCE=1) ---------- */
+
+/* Every voxel's normal code, as encode_runs gives the stored ones: one x row a work-item.
+ * Quantised once per volume; the transfer function does not enter. */
+__kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
+                                 real_t thr2, int p, __global const float4 *centres,
+                                 __global ushort *normals)
+{
+    const int row = get_global_id(0);
+    if (row >= g.n[1] * g.n[2])
+        return;
+    const int y = row % g.n[1], z = row / g.n[1];
+    const long base = (long)row * g.n[0];
+    for (int x = 0; x < g.n[0]; x++)
+        normals[base + x] = normal_code(gradient(data, base + x, x, y, z, &g), unit, thr2, p,
+                                        centres);
+}
+
+/* Every voxel's gradient magnitude |g| (float32, as voxel_alpha computes it for gradient
+ * opacity): one x row a work-item. */
+__kernel void gradient_magnitude_dense(__global const DTYPE *data, const geometry_t g,
+                                       __global float *magnitude)
+{
+    const int row = get_global_id(0);
+    if (row >= g.n[1] * g.n[2])
+        return;
+    const int y = row % g.n[1], z = row / g.n[1];
+    const long base = (long)row * g.n[0];
+    for (int x = 0; x < g.n[0]; x++) {
+        const float3 d = gradient(data, base + x, x, y, z, &g);
+        magnitude[base + x] = sqrt((d.x * d.x + d.y * d.y) + d.z * d.z);
+    }
+}

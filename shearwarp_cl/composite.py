@@ -64,29 +64,40 @@ class Compositor:
 
     def __init__(self, runtime, encoding: RunLengthVolume, *, skip_runs=True, skip_opaque=True,
                  voxel_precision=None, tables: DeviceTables | None = None):
-        import pyopencl as cl
-
-        self.runtime = runtime
         self.encoding = encoding
-        self.channels = encoding.channels
-        self.shaded = encoding.normals is not None
-        self.rows = runtime.rows_per_item()
         upload = runtime.upload
         self._runs = upload(encoding.run_lengths, "the run lengths")
         self._run_offsets = upload(encoding.run_offsets, "the run offsets")
         self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
         self.voxel_precision = validate_precision(
             encoding.precision if voxel_precision is None else voxel_precision)
-        self.pixel_group = 4 if runtime.is_cpu else 1
         # Padded by a group of records: the kernel's last group of a run may read past it.
-        group = self.pixel_group
+        group = 4 if runtime.is_cpu else 1
         self._voxels = upload(_pad(pack_voxels(encoding.voxels, self.voxel_precision), group),
                               "the classified voxels")
-        normals = encoding.normals if self.shaded else np.zeros(1, np.uint16)
+        shaded = encoding.normals is not None
+        normals = encoding.normals if shaded else np.zeros(1, np.uint16)
         self._normals = upload(_pad(normals, group), "the normal codes")
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
         self.device_bytes = int(sum(b.size for b in (self._runs, self._run_offsets,
                                                      self._voxel_offsets, self._voxels, self._normals)))
+        self._setup(runtime, encoding.axis, encoding.counts[0], encoding.channels, shaded,
+                    (self._runs, self._run_offsets, self._voxel_offsets, self._voxels,
+                     self._normals), tables, skip_runs=skip_runs, skip_opaque=skip_opaque,
+                    VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision])
+
+    def _setup(self, runtime, axis, ni, channels, shaded, source_buffers, tables, *, skip_runs,
+               skip_opaque, **defines):
+        """Build the kernel for a voxel source (its -D ``defines`` and its five leading
+        ``source_buffers``, bound once) and the state every source shares."""
+        import pyopencl as cl
+
+        self.runtime = runtime
+        self.axis, self.ni = axis, ni
+        self.channels = channels
+        self.shaded = shaded
+        self.rows = runtime.rows_per_item()
+        self.pixel_group = 4 if runtime.is_cpu else 1
         if tables is None:
             if self.shaded:
                 raise ValueError("a shaded encoding needs the renderer's DeviceTables")
@@ -95,17 +106,18 @@ class Compositor:
         program = runtime.program(
             "composite_parallel.cl", CHANNELS=self.channels, SHADED=self.shaded,
             SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE,
-            ROWS=self.rows, VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
-            PIXEL_GROUP=self.pixel_group)
-        # Own kernel object: the encoding's arguments are set once and stay set.
+            ROWS=self.rows, PIXEL_GROUP=self.pixel_group, **defines)
+        # Own kernel object: the source's arguments are set once and stay set.
         self._kernel = cl.Kernel(program, "composite")
-        for index, buffer in enumerate((self._runs, self._run_offsets, self._voxel_offsets,
-                                        self._voxels, self._normals)):
-            self._kernel.set_arg(index, buffer)
+        self._bind_source(source_buffers)
         self._kernel.set_arg(_ARG_SHADE, tables.shade)
         self._buffers: dict = {}
         self._bound = None
         self._records = None  # frame records of its own, when the caller passes none
+
+    def _bind_source(self, source_buffers):
+        for index, buffer in enumerate(source_buffers):
+            self._kernel.set_arg(index, buffer)
 
     def _buffer(self, name, nbytes, what):
         """Device buffer ``name``, grown (never shrunk) to ``nbytes``: a sweep's intermediate
@@ -124,7 +136,7 @@ class Compositor:
         """The intermediate image, skip links and scratch for a frame, bound to the kernel."""
         pixel_bytes = 4 * (self.channels + 1)
         items = -(-height // self.rows)
-        ni = self.encoding.counts[0]
+        ni = self.ni
         buffers = (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
             self._buffer("skip", (width + 1) * height * 4, "the skip links"),
@@ -148,7 +160,7 @@ class Compositor:
         """
         import pyopencl as cl
 
-        if view.axis != self.encoding.axis:
+        if view.axis != self.axis:
             raise ValueError("the view's principal axis does not match this encoding")
         width, height = view.intermediate_size
         image = self._frame_buffers(width, height, view.counts[2])

@@ -138,7 +138,8 @@ class DevicePreprocessor:
         start = time.perf_counter()
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
-                                      "encode_runs", "count_runs_lockstep")}
+                                      "encode_runs", "count_runs_lockstep",
+                                      "normal_codes_dense", "gradient_magnitude_dense")}
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -320,3 +321,37 @@ class DevicePreprocessor:
             buf.release()
         return {"counts": (ni, nj, nk), "run_lengths": run_lengths, "run_offsets": run_offsets,
                 "voxel_offsets": voxel_offsets, "voxels": voxels, "normals": normals}
+
+    # -- fields for on-the-fly classification (shearwarp_cl.source) ------------------------
+
+    @property
+    def data_buffer(self):
+        """The raw volume on the device, ``[z][y][x]`` in its own dtype."""
+        return self._data
+
+    def normal_codes_buffer(self):
+        """A device buffer of every voxel's normal code (uint16, ``[z][y][x]``), as the
+        encodings store them for their voxels; needs ``normal_bits``."""
+        if self.normal_bits is None:
+            raise ValueError("normal codes need normal_bits (a shaded renderer)")
+        cl = self._cl
+        nbytes = int(np.prod(self.shape)) * 2
+        self.runtime.check_allocation(nbytes, "the normal codes")
+        out = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, nbytes)
+        self._launch(self._kernels["normal_codes_dense"], self._rows(), self._data,
+                     self._geometry, *self._shading_args[1:], out)
+        return out
+
+    def gradient_magnitude(self):
+        """Every voxel's gradient magnitude ``|g|`` in data units per mm, float32
+        ``[z][y][x]``: ``(device buffer, host array)``, the arithmetic of
+        :func:`shearwarp_cl.shading.gradient_magnitude` of :func:`~shearwarp_cl.shading.
+        gradients`."""
+        cl = self._cl
+        host = np.empty(self.shape, np.float32)
+        self.runtime.check_allocation(host.nbytes, "the gradient magnitudes")
+        out = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, host.nbytes)
+        self._launch(self._kernels["gradient_magnitude_dense"], self._rows(), self._data,
+                     self._geometry, out)
+        cl.enqueue_copy(self.runtime.queue, host, out)
+        return out, host

@@ -23,16 +23,22 @@ from .raycast import RayCaster, validate_raycast_options
 from .resample import resampled_view, upsample_classified, upsampling_factors
 from .rle import RunLengthVolume, encode_axis
 from .shading import Shading
+from .source import OctreeSource
+from .source_composite import SourceCompositor
 from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
 from .frame import FrameRecords
 from .warp import Warper, check_out_array, inverse_affine, validate_background, validate_dtype
 
-__all__ = ["Renderer", "METHODS"]
+__all__ = ["Renderer", "METHODS", "CLASSIFICATIONS"]
 
 #: Rendering methods: the shear-warp factorization, or the reference ray caster.
 METHODS = ("shear-warp", "raycast")
+
+#: Where the shear-warp path's voxels come from: "rle", a classified volume run-length encoded
+#: per transfer function; "octree", the raw volume classified on the fly (fast classification).
+CLASSIFICATIONS = ("rle", "octree")
 
 #: Knobs of the shear-warp path and their defaults; the ray caster has none of them.
 SHEAR_WARP_KNOBS = {"voxel_precision": "auto", "slice_interpolation": 1,
@@ -87,14 +93,24 @@ class Renderer:
         size and compositing time.
     intermediate_scale : {1, 2}
         Intermediate-image pixels per voxel along each slice axis (for zoomed views).
+    classification : {"rle", "octree"}
+        "rle" (the default) classifies and run-length encodes the volume per transfer function;
+        "octree" keeps the raw volume on the device and classifies on the fly the stretches a
+        min-max octree cannot prove transparent (:mod:`shearwarp_cl.source`), so
+        :meth:`set_transfer_function` costs no re-classification. Float32 voxels; no
+        ``slice_interpolation`` or ``intermediate_scale`` (their resampling needs classified
+        voxels).
     """
 
     def __init__(self, volume: Volume, transfer_function: TransferFunction, shading=Shading(),
                  min_voxel_opacity=0.05, max_ray_opacity=0.95, device=None,
                  background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True,
                  method="shear-warp", raycast_step=0.5, raycast_classification="pre",
-                 voxel_precision="auto", slice_interpolation=1, intermediate_scale=1):
+                 voxel_precision="auto", slice_interpolation=1, intermediate_scale=1,
+                 classification="rle"):
         check_scene(volume, transfer_function, shading)
+        self.classification = validate_classification(
+            classification, method, voxel_precision, slice_interpolation, intermediate_scale)
         if not isinstance(method, str) or method not in METHODS:
             raise InputError(f"method={method!r} is not a rendering method; use 'shear-warp' "
                              "(the default) or 'raycast' (the reference ray caster)")
@@ -128,6 +144,7 @@ class Renderer:
         self._compositors: dict[int, Compositor] = {}
         self._warpers: dict = {}
         self._tables = None
+        self._source = None  # classification="octree": the raw volume and its answers
         self._records = FrameRecords(self.runtime)
         self.preprocessing: dict[str, float] = {}
         self.timings: dict[str, float] = {}
@@ -171,7 +188,47 @@ class Renderer:
         """Bytes of each encoding built so far, by axis name."""
         return {"xyz"[a]: e.nbytes for a, e in self._encodings.items()}
 
+    def set_transfer_function(self, transfer_function: TransferFunction) -> None:
+        """Render with ``transfer_function`` from the next frame on.
+
+        "rle": the classification and every encoding are dropped and rebuilt on the next frame
+        that needs them (a re-classification and re-encoding). "octree": only the transfer
+        function's device tables, the octree's node answers and the stretch lists are rebuilt;
+        the volume, its normals and its octree stay on the device. A change between gray and
+        RGB gives the next frames the other channel count (another kernel build, from the
+        cache after the first time); gradient magnitudes are computed the first time a transfer
+        function uses them.
+        """
+        check_scene(self.volume, transfer_function, self.shading)
+        check_render(self.volume.shape, transfer_function.channels,
+                     self.shading is not None or transfer_function.needs_gradient,
+                     self.slice_interpolation, self.intermediate_scale)
+        self.transfer_function = transfer_function
+        self._raycaster = None
+        if self._source is not None:
+            self._source.set_transfer_function(transfer_function)
+            self.preprocessing.update(self._source.timings)
+            self._compositors = {a: c for a, c in self._compositors.items() if c.current}
+            return
+        self._classified = None
+        self._encodings = {}
+        self._compositors = {}
+
+    @property
+    def source(self):
+        """classification="octree": the raw volume on the device with the transfer function's
+        tables and octree answers (:class:`~shearwarp_cl.source.OctreeSource`), made on first
+        use."""
+        if self._source is None:
+            bits = None if self.shading is None else self.shading.normal_bits
+            self._source = OctreeSource(self.runtime, self.volume, self.transfer_function, bits,
+                                        self.min_voxel_opacity)
+            self.preprocessing.update(self._source.timings)
+        return self._source
+
     def _compositor(self, axis: int) -> Compositor:
+        if self.classification == "octree":
+            return self._source_compositor(axis)
         if axis not in self._compositors:
             encoding = self.encoding(axis)
             start = time.perf_counter()
@@ -181,6 +238,19 @@ class Renderer:
                 self.runtime, encoding, skip_runs=self.skip_runs,
                 skip_opaque=self.skip_opaque, tables=self._tables)  # stored as encoded
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
+        return self._compositors[axis]
+
+    def _source_compositor(self, axis: int) -> SourceCompositor:
+        if axis not in self._compositors:
+            source = self.source
+            start = time.perf_counter()
+            if self._tables is None:
+                self._tables = DeviceTables(self.runtime, self.shading)
+            self._compositors[axis] = SourceCompositor(
+                self.runtime, source, axis, skip_runs=self.skip_runs,
+                skip_opaque=self.skip_opaque, tables=self._tables)
+            self.preprocessing.update(source.timings)
+            self.preprocessing[f"kernel_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]
 
     def factorize(self, camera: Camera, size):
@@ -240,9 +310,10 @@ class Renderer:
         frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
                                     inverse_warp=inverse_affine(view.warp), out_size=size)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
-        warper = self._warpers.get(dtype.name)
+        warper = self._warpers.get((dtype.name, compositor.channels))
         if warper is None:
-            warper = self._warpers[dtype.name] = Warper(self.runtime, compositor.channels, dtype)
+            warper = self._warpers[(dtype.name, compositor.channels)] = Warper(
+                self.runtime, compositor.channels, dtype)
         image, warp_event = warper.warp(result, view.warp, size, self.background, out=out,
                                         frame=frame)
         self._records.used(warp_event)
@@ -262,6 +333,30 @@ class Renderer:
         }
         self.last_view = view
         return image
+
+
+def validate_classification(classification, method, voxel_precision, slice_interpolation,
+                            intermediate_scale) -> str:
+    """Check ``classification`` and the knobs it cannot honour; returns it."""
+    if not isinstance(classification, str) or classification not in CLASSIFICATIONS:
+        raise InputError(f"classification={classification!r} is not a classification; use 'rle' "
+                         "(classified and run-length encoded, the default) or 'octree' "
+                         "(classified on the fly, for changing transfer functions)")
+    if classification == "octree":
+        if method != "shear-warp":
+            raise InputError("classification='octree' is a shear-warp path; the ray caster "
+                             "classifies itself -- drop classification or use "
+                             "method='shear-warp'")
+        given = [f"{name}={value!r}" for name, value in (
+            ("slice_interpolation", slice_interpolation),
+            ("intermediate_scale", intermediate_scale)) if value != 1]
+        if voxel_precision not in ("auto", "float32"):
+            given.append(f"voxel_precision={voxel_precision!r}")
+        if given:
+            raise InputError(f"{', '.join(given)} do not apply to classification='octree', "
+                             "which classifies the raw voxels on the fly in float32 at the "
+                             "volume's own grid; drop them or use classification='rle'")
+    return classification
 
 
 def _event_ms(event) -> float:

@@ -1,0 +1,125 @@
+/* SOURCE=1 of kernels/composite_parallel.cl: voxels classified on the fly from the raw volume
+ * (fast classification, Lacroute & Levoy '94 section 5) instead of decoded from a run-length
+ * encoding. Included by the template after span_opaque.
+ *
+ * The raw volume stays on the device in its own type, [z][y][x] as the user gave it, and is
+ * read with the principal axis's strides (no per-axis copy). Per voxel scanline (k, j) the
+ * host gives the stretches [i0, i1) of its node row (k >> NODE_SHIFT, j >> NODE_SHIFT) that the
+ * min-max octree could not prove transparent; only their voxels are classified:
+ *
+ *   opacity  integer data (LUT 1): the transfer function's float32 table at value + LUT_BIAS,
+ *            as TransferFunction.opacity_table indexes it; float data (LUT 0): linear
+ *            interpolation of the control points (numpy.interp, in float);
+ *            times the gradient-opacity curve at |g| when GRADIENT_OPACITY;
+ *   voxel    (colour * opacity, opacity), zero where opacity <= min_voxel_opacity (the RLE path
+ *            never stores those), then shaded through the frame's shade table by the normal
+ *            code the host quantised once per volume.
+ *
+ * -D options besides the template's: VALUE_TYPE (uchar, ushort, short, float), LUT, LUT_BIAS,
+ * GRADIENT_OPACITY (0/1), NODE_SHIFT (log2 of the octree's base node size).
+ *
+ * The stretch buffer (`stretches`, int) starts with a header, per principal axis:
+ *   [0..2] element strides of i, j and k in the raw volume, [3] node rows along j,
+ *   [4] where the node rows' stretch offsets start, [5] where the stretches (int2) start,
+ *   [6..7] unused;
+ * offsets[row] .. offsets[row + 1] index the stretches of node row row (nk_b * nj_b + 1 of them).
+ * The transfer-function buffer (`classes`, float):
+ *   [0] min_voxel_opacity, [1] opacity points, [2] colour points, [3] gradient points,
+ *   then LUT: opacity table (N) and colour table (N * CHANNELS);
+ *   or interpolation: opacity x, y, slope, then per channel colour x, y, slope;
+ *   then (GRADIENT_OPACITY) gradient-opacity x, y, slope.
+ * (Counts in float: exact up to 2^24.)
+ */
+
+#define SOURCE_HEADER 8
+#define CLASS_HEADER 4
+
+/* numpy.interp(x, xp, fp) for n >= 1 points, with slopes[j] of segment j precomputed (the
+ * arithmetic of preprocess.cl's, in float). */
+static float interp_points(float x, __global const float *xp, int n)
+{
+    __global const float *fp = xp + n, *slopes = xp + 2 * n;
+    if (n == 1 || x < xp[0])
+        return fp[0];
+    if (x >= xp[n - 1])
+        return fp[n - 1];
+    int j = 0;
+    while (xp[j + 1] <= x)
+        j++;
+    return xp[j] == x ? fp[j] : slopes[j] * (x - xp[j]) + fp[j];
+}
+
+/* The classified (premultiplied, unshaded) voxel at `index` of the raw volume. */
+static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const float *magnitude,
+                               __global const float *classes, long index)
+{
+    const int opacity_count = (int)classes[1], color_count = (int)classes[2];
+    __global const float *tables = classes + CLASS_HEADER;
+#if LUT
+    const int entry = (int)values[index] + LUT_BIAS;
+    const int entries = opacity_count;  /* LUT: the table size */
+    float alpha = tables[entry];
+    __global const float *color = tables + entries + CHANNELS * entry;
+#if CHANNELS == 1
+    const float c0 = color[0];
+#else
+    const float c0 = color[0], c1 = color[1], c2 = color[2];
+#endif
+    __global const float *gradient_points = tables + entries * (CHANNELS + 1);
+#else
+    const float x = (float)values[index];
+    float alpha = interp_points(x, tables, opacity_count);
+    __global const float *color = tables + 3 * opacity_count;
+    const float c0 = interp_points(x, color, color_count);
+#if CHANNELS == 3
+    const float c1 = interp_points(x, color + 3 * color_count, color_count);
+    const float c2 = interp_points(x, color + 6 * color_count, color_count);
+#endif
+    __global const float *gradient_points = color + 3 * CHANNELS * color_count;
+#endif
+#if GRADIENT_OPACITY
+    alpha = alpha * interp_points(magnitude[index], gradient_points, (int)classes[3]);
+#endif
+    const float a = alpha > classes[0] ? alpha : 0.0f;
+#if CHANNELS == 1
+    return (float2)(c0 * a, a);
+#else
+    return (float4)(c0 * a, c1 * a, c2 * a, a);
+#endif
+}
+
+/* Classify and shade the octree's stretches of voxel scanline (k, j) into its dense row (voxel
+ * i at dense[i + 1]); record them in `spans` and return their count. As the RLE decode_row, a
+ * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque. */
+static int decode_source_row(__global const int *stretches, __global const VALUE_TYPE *values,
+                             __global const ushort *normals, __global const float *magnitude,
+                             __global const float *classes, __global const float2 *shade,
+                             int k, int j, __global sample_t *dense, __global int2 *spans,
+                             __global int *above, int has_above, __global int *below,
+                             int has_below, int shift_i)
+{
+    const long stride_i = stretches[0];
+    const long base = (long)j * stretches[1] + (long)k * stretches[2];
+    const int row = (k >> NODE_SHIFT) * stretches[3] + (j >> NODE_SHIFT);
+    __global const int *offsets = stretches + stretches[4];
+    __global const int2 *list = (__global const int2 *)(stretches + stretches[5]);
+    int count = 0;
+    for (int s = offsets[row]; s < offsets[row + 1]; ++s) {
+        const int2 stretch = list[s];
+#if SKIP_OPAQUE
+        const int x0 = stretch.x + shift_i, x1 = stretch.y + shift_i + 1;
+        if (span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1))
+            continue;
+#endif
+        long index = base + stretch.x * stride_i;
+        for (int v = stretch.x; v < stretch.y; ++v, index += stride_i) {
+            sample_t sample = classify_voxel(values, magnitude, classes, index);
+#if SHADED
+            sample = shade_voxel(sample, shade[normals[index]]);
+#endif
+            dense[v + 1] = sample;
+        }
+        spans[count++] = stretch;
+    }
+    return count;
+}

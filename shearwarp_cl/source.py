@@ -1,0 +1,247 @@
+"""The unclassified volume on the device, for fast classification (``classification="octree"``).
+
+Lacroute & Levoy's third renderer: instead of a classified, run-length encoded volume per
+transfer function, keep the raw volume and classify on the fly. :class:`OctreeSource` holds:
+
+* per volume: the raw voxels in their own dtype (the device copy
+  :class:`~shearwarp_cl.preprocess.DevicePreprocessor` made, read by the compositing kernel
+  with each principal axis's strides: no per-axis copy), the normal codes quantised once (only
+  when shaded), the gradient magnitudes (only once a transfer function uses them) and the
+  min-max octree over the classification inputs (:mod:`shearwarp_cl.octree`);
+* per transfer function: its lookup tables on the device and, through the octree's
+  summed-area table, which base nodes are transparent everywhere;
+* per principal axis used (built on first use after each transfer function): the stretches
+  ``[i0, i1)`` of every node row that may hold a visible voxel.
+
+:meth:`OctreeSource.set_transfer_function` replaces only the per-transfer-function parts:
+the volume, its normals and its octree stay on the device.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from .errors import InputError
+from .preprocess import DevicePreprocessor, _points
+from .transfer import TransferFunction
+from .volume import PERMUTATIONS
+
+__all__ = ["OctreeSource", "NODE_BASE", "stretch_buffer_layout"]
+
+#: Edge of the octree's base nodes in voxels (VolPack's examples use 4): the granularity of
+#: the stretches the kernel classifies.
+NODE_BASE = 4
+
+#: Ints before the node rows' offsets in a stretch buffer (kernels/source_volume.h).
+SOURCE_HEADER = 8
+#: Floats before the tables in the transfer-function buffer (kernels/source_volume.h).
+CLASS_HEADER = 4
+
+# Raw volume dtype -> (OpenCL type, LUT bias, or None for float data: interpolated).
+_VALUE_TYPES = {np.dtype(np.uint8): ("uchar", 0), np.dtype(np.uint16): ("ushort", 0),
+                np.dtype(np.int16): ("short", 32768), np.dtype(np.float32): ("float", None)}
+
+
+def _whole_scanlines(axis: int, shape, base: int):
+    """One stretch ``[0, ni)`` per node row: correct for any transfer function (the kernel
+    zeroes transparent voxels), the fallback where no octree answers are at hand."""
+    nz, ny, nx = shape
+    ai, aj, ak = PERMUTATIONS[axis]
+    size = (nx, ny, nz)
+    rows = (-(-size[ak] // base)) * (-(-size[aj] // base))
+    offsets = np.arange(rows + 1, dtype=np.int32)
+    stretches = np.zeros((rows, 2), np.int32)
+    stretches[:, 1] = size[ai]
+    return offsets, stretches
+
+
+def stretch_buffer_layout(axis: int, shape, base: int, offsets: np.ndarray,
+                          stretches: np.ndarray) -> np.ndarray:
+    """The int32 stretch buffer the kernel reads (kernels/source_volume.h): header, node-row
+    offsets, then the stretches as pairs.
+
+    Parameters
+    ----------
+    axis : int
+        Principal axis (0 = x, 1 = y, 2 = z).
+    shape : (nz, ny, nx)
+    base : int
+        Base node edge in voxels, a power of two.
+    offsets : int32 ``(nk_b * nj_b + 1,)``
+        Node row ``(k // base) * nj_b + (j // base)`` owns stretches ``offsets[r]:offsets[r+1]``.
+    stretches : int32 ``(M, 2)``
+        Half-open voxel ranges ``[i0, i1)`` along the scanline axis.
+    """
+    nz, ny, nx = shape
+    ai, aj, ak = PERMUTATIONS[axis]
+    strides = (1, nx, nx * ny)
+    nj_b = -(-(nx, ny, nz)[aj] // base)
+    start = SOURCE_HEADER + offsets.size
+    start += start % 2  # int2 records are 8-byte aligned
+    out = np.zeros(start + 2 * max(stretches.shape[0], 1), np.int32)
+    out[:SOURCE_HEADER] = (strides[ai], strides[aj], strides[ak], nj_b, SOURCE_HEADER, start, 0, 0)
+    out[SOURCE_HEADER:SOURCE_HEADER + offsets.size] = offsets
+    out[start:start + stretches.size] = stretches.reshape(-1)
+    return out
+
+
+def transfer_tables(transfer_function: TransferFunction, dtype, min_voxel_opacity: float):
+    """The float32 transfer-function buffer of kernels/source_volume.h for raw data of
+    ``dtype``: a header (threshold and point counts), then the opacity and colour lookup tables
+    (integer data) or control points (float data), then the gradient-opacity points."""
+    tf = transfer_function
+    dtype = np.dtype(dtype)
+    channels = tf.channels
+    colors = np.array([c for _, c in tf.color_points], np.float64)
+    gradient = tf.gradient_opacity_points
+    header = np.zeros(CLASS_HEADER, np.float64)
+    header[0] = np.float32(min_voxel_opacity)
+    if _VALUE_TYPES[dtype][1] is not None:
+        opacity = tf.opacity_table(dtype)
+        color = tf.color_table(dtype)
+        header[1] = opacity.size
+        blocks = [opacity, color.reshape(-1)]
+    else:
+        opacity_x, opacity_y = zip(*tf.opacity_points)
+        color_x = [v for v, _ in tf.color_points]
+        header[1], header[2] = len(opacity_x), len(color_x)
+        blocks = [_points(opacity_x, opacity_y)]
+        blocks += [_points(color_x, colors[:, ch]) for ch in range(channels)]
+    if gradient is not None:
+        gx, gy = zip(*gradient)
+        header[3] = len(gx)
+        blocks.append(_points(gx, gy))
+    return np.concatenate([header] + [np.asarray(b, np.float64).reshape(-1) for b in blocks]
+                          ).astype(np.float32)
+
+
+class OctreeSource:
+    """The raw volume, its per-volume fields and one transfer function's answers on a device.
+
+    Parameters
+    ----------
+    runtime : shearwarp_cl.device.Runtime
+    volume : Volume
+    transfer_function : TransferFunction
+    normal_bits : int or None
+        Bits of the normal codes (a shaded renderer); None: no normals are computed.
+    min_voxel_opacity : float
+        Voxels at or below it are transparent (zero), as the run-length path never stores them.
+    base : int
+        Base node edge of the octree, a power of two.
+
+    Attributes
+    ----------
+    version : int
+        Grows with each transfer function: a compositor rebinds its buffers when it changes.
+    timings : dict of str to float
+        Seconds of the last steps taken: ``upload_volume``, ``normals``, ``gradient_magnitude``,
+        ``octree`` (per volume, when they ran) and ``tables``, ``nodes`` (per transfer
+        function) and ``stretches_<axis>`` (per axis and transfer function).
+    """
+
+    def __init__(self, runtime, volume, transfer_function: TransferFunction, normal_bits,
+                 min_voxel_opacity: float, base: int = NODE_BASE):
+        if base < 1 or base & (base - 1):
+            raise InputError(f"base={base!r} must be a power of two (the octree's base node edge)")
+        self.runtime = runtime
+        self.volume = volume
+        self.shape = tuple(volume.shape)
+        self.base = int(base)
+        self.min_voxel_opacity = float(min_voxel_opacity)
+        self.normal_bits = normal_bits
+        self.timings: dict[str, float] = {}
+        dtype = np.dtype(volume.data.dtype)
+        if dtype not in _VALUE_TYPES:
+            raise InputError(f"volume dtype {dtype} cannot be classified on the fly; use uint8, "
+                             "uint16, int16 or float32")
+        self._value_type, self._bias = _VALUE_TYPES[dtype]
+        start = time.perf_counter()
+        self._preprocessor = DevicePreprocessor(runtime, volume.data, volume.spacing,
+                                                transfer_function, normal_bits)
+        self.timings["upload_volume"] = time.perf_counter() - start
+        self._placeholder = runtime.upload(np.zeros(4, np.float32), "a placeholder")
+        self._normals = self._placeholder
+        if normal_bits is not None:
+            start = time.perf_counter()
+            self._normals = self._preprocessor.normal_codes_buffer()
+            runtime.queue.finish()
+            self.timings["normals"] = time.perf_counter() - start
+        self._magnitude = None      # (device buffer, host array), once a TF needs it
+        self.octree = None
+        self._stretches: dict = {}
+        self.version = 0
+        self.set_transfer_function(transfer_function)
+
+    # -- per transfer function ----------------------------------------------------------------
+
+    def set_transfer_function(self, transfer_function: TransferFunction) -> None:
+        """Use ``transfer_function`` from the next frame on: new device tables and node answers;
+        the volume, its normals and its octree stay (gradient magnitudes are computed the first
+        time a transfer function needs them). A change between gray and RGB changes
+        :attr:`channels`, so compositors build their other kernel variant."""
+        if not isinstance(transfer_function, TransferFunction):
+            raise InputError(f"transfer_function must be a TransferFunction, not "
+                             f"{type(transfer_function).__name__}")
+        tf = transfer_function
+        if tf.needs_gradient and self._magnitude is None:
+            start = time.perf_counter()
+            self._magnitude = self._preprocessor.gradient_magnitude()
+            self.timings["gradient_magnitude"] = time.perf_counter() - start
+            self.octree = None  # it must cover the gradient magnitude too
+        start = time.perf_counter()
+        self._classes = self.runtime.upload(
+            transfer_tables(tf, self.volume.data.dtype, self.min_voxel_opacity),
+            "the transfer function's tables")
+        self.timings["tables"] = time.perf_counter() - start
+        self.transfer_function = tf
+        self._transparent = None
+        start = time.perf_counter()
+        self._node_answers()
+        self.timings["nodes"] = time.perf_counter() - start
+        self._stretches = {}
+        self.version += 1
+
+    def _node_answers(self) -> None:
+        """Which base nodes are transparent everywhere for the current transfer function
+        (None: no answers, every node row keeps its whole scanline)."""
+        self._transparent = None
+
+    def _stretch_lists(self, axis: int):
+        return _whole_scanlines(axis, self.shape, self.base)
+
+    # -- what the compositing kernel reads ------------------------------------------------------
+
+    @property
+    def channels(self) -> int:
+        return self.transfer_function.channels
+
+    @property
+    def shaded(self) -> bool:
+        return self.normal_bits is not None
+
+    @property
+    def defines(self) -> dict:
+        """The kernel's -D options for this source and transfer function."""
+        return dict(SOURCE=1, VALUE_TYPE=self._value_type, LUT=int(self._bias is not None),
+                    LUT_BIAS=self._bias or 0,
+                    GRADIENT_OPACITY=int(self.transfer_function.needs_gradient),
+                    NODE_SHIFT=self.base.bit_length() - 1, VOXEL_FORMAT=0)
+
+    def buffers(self, axis: int) -> tuple:
+        """The kernel's five source arguments for principal ``axis``: stretches, raw values,
+        normal codes, gradient magnitudes and the transfer function's tables."""
+        stretches = self._stretches.get(axis)
+        if stretches is None:
+            start = time.perf_counter()
+            offsets, lists = self._stretch_lists(axis)
+            stretches = self.runtime.upload(
+                stretch_buffer_layout(axis, self.shape, self.base, offsets, lists),
+                "the octree stretches")
+            self._stretches[axis] = stretches
+            self.timings[f"stretches_{'xyz'[axis]}"] = time.perf_counter() - start
+        magnitude = self._magnitude[0] if self._magnitude is not None else self._placeholder
+        return (stretches, self._preprocessor.data_buffer, self._normals, magnitude,
+                self._classes)
