@@ -90,7 +90,8 @@ static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const
 
 /* Classify and shade the octree's stretches of voxel scanline (k, j) into its dense row (voxel
  * i at dense[i + 1]); record them in `spans` and return their count. As the RLE decode_row, a
- * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque. */
+ * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque.
+ * The spans recorded are the runs of visible voxels inside the stretches. */
 static int decode_source_row(__global const int *stretches, __global const VALUE_TYPE *values,
                              __global const ushort *normals, __global const float *magnitude,
                              __global const float *classes, __global const float2 *shade,
@@ -111,15 +112,28 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
         if (span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1))
             continue;
 #endif
+        /* The pixel loop then walks only the visible runs inside the stretch, as it walks
+         * the stored runs of an encoding; the transparent voxels between them are written as
+         * zeros, so only the runs need clearing afterwards. */
         long index = base + stretch.x * stride_i;
+        int open = -1;
         for (int v = stretch.x; v < stretch.y; ++v, index += stride_i) {
             sample_t sample = classify_voxel(values, magnitude, classes, index);
+            const int visible = ALPHA(sample) > 0.0f;
 #if SHADED
-            sample = shade_voxel(sample, shade[normals[index]]);
+            if (visible)
+                sample = shade_voxel(sample, shade[normals[index]]);
 #endif
             dense[v + 1] = sample;
+            if (visible && open < 0)
+                open = v;
+            else if (!visible && open >= 0) {
+                spans[count++] = (int2)(open, v);
+                open = -1;
+            }
         }
-        spans[count++] = stretch;
+        if (open >= 0)
+            spans[count++] = (int2)(open, stretch.y);
     }
     return count;
 }

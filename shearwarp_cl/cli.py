@@ -75,6 +75,10 @@ def _build_parser() -> argparse.ArgumentParser:
                         help="samples per slice along the ray: 1 (default), 2 or 4")
     render.add_argument("--intermediate-scale", type=int, default=1,
                         help="intermediate-image pixels per voxel: 1 (default) or 2")
+    render.add_argument("--classification", default="rle",
+                        help="rle (default: classify and run-length encode once) or octree "
+                             "(classify the raw volume on the fly; fast transfer-function "
+                             "changes)")
     render.add_argument("--background", type=float, nargs="+", default=[0.0, 0.0, 0.0, 0.0],
                         help="gray, R G B or R G B A in [0, 1] (default transparent)")
     render.add_argument("--bit-depth", type=int, help="8 or 16 (PNG, TIFF), 16 or 32 (EXR, TIFF)")
@@ -246,7 +250,8 @@ def _render(args) -> int:
                         raycast_classification=args.raycast_classification,
                         voxel_precision=args.voxel_precision,
                         slice_interpolation=args.slice_interpolation,
-                        intermediate_scale=args.intermediate_scale)
+                        intermediate_scale=args.intermediate_scale,
+                        classification=args.classification)
     # 8-bit files get 8-bit frames rounded by the warp kernel itself (a quarter of the bytes);
     # the ray caster renders float32 only.
     eight_bit = output_bit_depth(args.output, args.bit_depth) == 8 and args.method == "shear-warp"

@@ -46,7 +46,7 @@ class SourceCompositor(Compositor):
     def current(self) -> bool:
         """Whether this kernel variant still fits the source's transfer function (a change of
         channels or of gradient opacity needs another build)."""
-        return self.defines == self.source.defines
+        return self.defines == self.source.defines and self.channels == self.source.channels
 
     def composite(self, view, *, max_ray_opacity: float, frame=None):
         if self._version != self.source.version:  # a new transfer function: its buffers
