@@ -49,38 +49,60 @@ static float interp_points(float x, __global const float *xp, int n)
     return xp[j] == x ? fp[j] : slopes[j] * (x - xp[j]) + fp[j];
 }
 
+/* What classify_voxel reads of the transfer-function buffer, read once a row (the compiler
+ * cannot keep them in registers itself: the dense rows written in between might alias them). */
+typedef struct {
+    float min_opacity;
+    int opacity_count, color_count, gradient_count;
+    __global const float *opacity, *color, *gradient;
+} classes_t;
+
+static classes_t read_classes(__global const float *classes)
+{
+    classes_t c;
+    c.min_opacity = classes[0];
+    c.opacity_count = (int)classes[1];
+    c.color_count = (int)classes[2];
+    c.gradient_count = (int)classes[3];
+    c.opacity = classes + CLASS_HEADER;
+#if LUT
+    /* LUT: opacity_count is the table size; colour entries of CHANNELS floats follow. */
+    c.color = c.opacity + c.opacity_count;
+    c.gradient = c.color + CHANNELS * c.opacity_count;
+#else
+    c.color = c.opacity + 3 * c.opacity_count;
+    c.gradient = c.color + 3 * CHANNELS * c.color_count;
+#endif
+    return c;
+}
+
 /* The classified (premultiplied, unshaded) voxel at `index` of the raw volume. */
 static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const float *magnitude,
-                               __global const float *classes, long index)
+                               const classes_t *c, long index)
 {
-    const int opacity_count = (int)classes[1], color_count = (int)classes[2];
-    __global const float *tables = classes + CLASS_HEADER;
 #if LUT
     const int entry = (int)values[index] + LUT_BIAS;
-    const int entries = opacity_count;  /* LUT: the table size */
-    float alpha = tables[entry];
-    __global const float *color = tables + entries + CHANNELS * entry;
+    float alpha = c->opacity[entry];
+    __global const float *color = c->color + CHANNELS * entry;
 #if CHANNELS == 1
     const float c0 = color[0];
 #else
     const float c0 = color[0], c1 = color[1], c2 = color[2];
 #endif
-    __global const float *gradient_points = tables + entries * (CHANNELS + 1);
 #else
     const float x = (float)values[index];
-    float alpha = interp_points(x, tables, opacity_count);
-    __global const float *color = tables + 3 * opacity_count;
-    const float c0 = interp_points(x, color, color_count);
+    float alpha = interp_points(x, c->opacity, c->opacity_count);
+    const int n = c->color_count;
+    const float c0 = interp_points(x, c->color, n);
 #if CHANNELS == 3
-    const float c1 = interp_points(x, color + 3 * color_count, color_count);
-    const float c2 = interp_points(x, color + 6 * color_count, color_count);
+    const float c1 = interp_points(x, c->color + 3 * n, n);
+    const float c2 = interp_points(x, c->color + 6 * n, n);
 #endif
-    __global const float *gradient_points = color + 3 * CHANNELS * color_count;
 #endif
 #if GRADIENT_OPACITY
-    alpha = alpha * interp_points(magnitude[index], gradient_points, (int)classes[3]);
+    alpha = alpha * interp_points(magnitude[index], c->gradient, c->gradient_count);
 #endif
-    const float a = alpha > classes[0] ? alpha : 0.0f;
+    const float a = alpha > c->min_opacity ? alpha : 0.0f;
 #if CHANNELS == 1
     return (float2)(c0 * a, a);
 #else
@@ -99,6 +121,7 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
                              __global int *above, int has_above, __global int *below,
                              int has_below, int shift_i)
 {
+    const classes_t c = read_classes(classes);
     const long stride_i = stretches[0];
     const long base = (long)j * stretches[1] + (long)k * stretches[2];
     const int row = (k >> NODE_SHIFT) * stretches[3] + (j >> NODE_SHIFT);
@@ -118,7 +141,7 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
         long index = base + stretch.x * stride_i;
         int open = -1;
         for (int v = stretch.x; v < stretch.y; ++v, index += stride_i) {
-            sample_t sample = classify_voxel(values, magnitude, classes, index);
+            sample_t sample = classify_voxel(values, magnitude, &c, index);
             const int visible = ALPHA(sample) > 0.0f;
 #if SHADED
             if (visible)

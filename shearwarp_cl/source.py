@@ -24,15 +24,15 @@ import time
 import numpy as np
 
 from .errors import InputError
+from .octree import MinMaxOctree, node_transparency, stretch_lists
 from .preprocess import DevicePreprocessor, _points
 from .transfer import TransferFunction
 from .volume import PERMUTATIONS
 
-__all__ = ["OctreeSource", "NODE_BASE", "stretch_buffer_layout"]
+__all__ = ["OctreeSource", "stretch_buffer_layout", "transfer_tables"]
 
-#: Edge of the octree's base nodes in voxels (VolPack's examples use 4): the granularity of
-#: the stretches the kernel classifies.
-NODE_BASE = 4
+#: Node answers kept per transfer function (an editor going back and forth between a few).
+NODE_ANSWERS_KEPT = 8
 
 #: Ints before the node rows' offsets in a stretch buffer (kernels/source_volume.h).
 SOURCE_HEADER = 8
@@ -42,19 +42,6 @@ CLASS_HEADER = 4
 # Raw volume dtype -> (OpenCL type, LUT bias, or None for float data: interpolated).
 _VALUE_TYPES = {np.dtype(np.uint8): ("uchar", 0), np.dtype(np.uint16): ("ushort", 0),
                 np.dtype(np.int16): ("short", 32768), np.dtype(np.float32): ("float", None)}
-
-
-def _whole_scanlines(axis: int, shape, base: int):
-    """One stretch ``[0, ni)`` per node row: correct for any transfer function (the kernel
-    zeroes transparent voxels), the fallback where no octree answers are at hand."""
-    nz, ny, nx = shape
-    ai, aj, ak = PERMUTATIONS[axis]
-    size = (nx, ny, nz)
-    rows = (-(-size[ak] // base)) * (-(-size[aj] // base))
-    offsets = np.arange(rows + 1, dtype=np.int32)
-    stretches = np.zeros((rows, 2), np.int32)
-    stretches[:, 1] = size[ai]
-    return offsets, stretches
 
 
 def stretch_buffer_layout(axis: int, shape, base: int, offsets: np.ndarray,
@@ -129,8 +116,9 @@ class OctreeSource:
         Bits of the normal codes (a shaded renderer); None: no normals are computed.
     min_voxel_opacity : float
         Voxels at or below it are transparent (zero), as the run-length path never stores them.
-    base : int
-        Base node edge of the octree, a power of two.
+    base : int, optional
+        Base node edge of the octree, a power of two (default: the octree's own choice, see
+        :meth:`~shearwarp_cl.octree.MinMaxOctree.build`).
 
     Attributes
     ----------
@@ -143,13 +131,11 @@ class OctreeSource:
     """
 
     def __init__(self, runtime, volume, transfer_function: TransferFunction, normal_bits,
-                 min_voxel_opacity: float, base: int = NODE_BASE):
-        if base < 1 or base & (base - 1):
-            raise InputError(f"base={base!r} must be a power of two (the octree's base node edge)")
+                 min_voxel_opacity: float, base: int | None = None):
         self.runtime = runtime
         self.volume = volume
         self.shape = tuple(volume.shape)
-        self.base = int(base)
+        self._base = base
         self.min_voxel_opacity = float(min_voxel_opacity)
         self.normal_bits = normal_bits
         self.timings: dict[str, float] = {}
@@ -171,6 +157,7 @@ class OctreeSource:
             self.timings["normals"] = time.perf_counter() - start
         self._magnitude = None      # (device buffer, host array), once a TF needs it
         self.octree = None
+        self._answers: dict = {}    # tf.key -> node transparency, the latest last
         self._stretches: dict = {}
         self.version = 0
         self.set_transfer_function(transfer_function)
@@ -191,26 +178,40 @@ class OctreeSource:
             self._magnitude = self._preprocessor.gradient_magnitude()
             self.timings["gradient_magnitude"] = time.perf_counter() - start
             self.octree = None  # it must cover the gradient magnitude too
+            self._answers = {}
         start = time.perf_counter()
         self._classes = self.runtime.upload(
             transfer_tables(tf, self.volume.data.dtype, self.min_voxel_opacity),
             "the transfer function's tables")
         self.timings["tables"] = time.perf_counter() - start
         self.transfer_function = tf
-        self._transparent = None
+        if self.octree is None:
+            start = time.perf_counter()
+            magnitude = self._magnitude[1] if self._magnitude is not None else None
+            self.octree = MinMaxOctree.build(self.volume.data, gradient_magnitude=magnitude,
+                                             base=self._base)
+            self.timings["octree"] = time.perf_counter() - start
         start = time.perf_counter()
-        self._node_answers()
+        transparent = self._answers.pop(tf.key, None)
+        if transparent is None:
+            transparent = node_transparency(self.octree, tf, self.min_voxel_opacity)
+        self._answers[tf.key] = transparent
+        while len(self._answers) > NODE_ANSWERS_KEPT:
+            del self._answers[next(iter(self._answers))]
+        self._transparent = transparent
         self.timings["nodes"] = time.perf_counter() - start
         self._stretches = {}
         self.version += 1
 
-    def _node_answers(self) -> None:
-        """Which base nodes are transparent everywhere for the current transfer function
-        (None: no answers, every node row keeps its whole scanline)."""
-        self._transparent = None
+    @property
+    def base(self) -> int:
+        """The octree's base node edge in voxels."""
+        return self.octree.base
 
-    def _stretch_lists(self, axis: int):
-        return _whole_scanlines(axis, self.shape, self.base)
+    @property
+    def transparent_fraction(self) -> float:
+        """The share of base nodes the current transfer function makes transparent."""
+        return float(self._transparent.mean())
 
     # -- what the compositing kernel reads ------------------------------------------------------
 
@@ -228,7 +229,7 @@ class OctreeSource:
         return dict(SOURCE=1, VALUE_TYPE=self._value_type, LUT=int(self._bias is not None),
                     LUT_BIAS=self._bias or 0,
                     GRADIENT_OPACITY=int(self.transfer_function.needs_gradient),
-                    NODE_SHIFT=self.base.bit_length() - 1, VOXEL_FORMAT=0)
+                    NODE_SHIFT=self.octree.node_shift, VOXEL_FORMAT=0)
 
     def buffers(self, axis: int) -> tuple:
         """The kernel's five source arguments for principal ``axis``: stretches, raw values,
@@ -236,7 +237,7 @@ class OctreeSource:
         stretches = self._stretches.get(axis)
         if stretches is None:
             start = time.perf_counter()
-            offsets, lists = self._stretch_lists(axis)
+            offsets, lists = stretch_lists(self._transparent, axis, self.shape, self.base)
             stretches = self.runtime.upload(
                 stretch_buffer_layout(axis, self.shape, self.base, offsets, lists),
                 "the octree stretches")
