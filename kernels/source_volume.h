@@ -32,6 +32,8 @@
  */
 
 #define SOURCE_HEADER 8
+/* Voxels of a stretch tested at once for feeding only opaque pixels. */
+#define SOURCE_CHUNK 16
 #define CLASS_HEADER 4
 
 /* numpy.interp(x, xp, fp) for n >= 1 points, with slopes[j] of segment j precomputed (the
@@ -130,29 +132,39 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
     int count = 0;
     for (int s = offsets[row]; s < offsets[row + 1]; ++s) {
         const int2 stretch = list[s];
-#if SKIP_OPAQUE
-        const int x0 = stretch.x + shift_i, x1 = stretch.y + shift_i + 1;
-        if (span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1))
-            continue;
-#endif
         /* The pixel loop then walks only the visible runs inside the stretch, as it walks
          * the stored runs of an encoding; the transparent voxels between them are written as
          * zeros, so only the runs need clearing afterwards. */
-        long index = base + stretch.x * stride_i;
         int open = -1;
-        for (int v = stretch.x; v < stretch.y; ++v, index += stride_i) {
-            sample_t sample = classify_voxel(values, magnitude, &c, index);
-            const int visible = ALPHA(sample) > 0.0f;
+        for (int first = stretch.x; first < stretch.y; first += SOURCE_CHUNK) {
+            const int end = first + SOURCE_CHUNK < stretch.y ? first + SOURCE_CHUNK : stretch.y;
+#if SKIP_OPAQUE
+            /* A stretch merges the nodes of B x B scanlines, so it is longer than one
+             * scanline's visible runs: tested a chunk at a time, voxels [first, end) feed pixels
+             * [first, end] of both rows (voxel-index terms). Their dense samples stay zero. */
+            const int x0 = first + shift_i, x1 = end + shift_i + 1;
+            if (span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1)) {
+                if (open >= 0)
+                    spans[count++] = (int2)(open, first);
+                open = -1;
+                continue;
+            }
+#endif
+            long index = base + first * stride_i;
+            for (int v = first; v < end; ++v, index += stride_i) {
+                sample_t sample = classify_voxel(values, magnitude, &c, index);
+                const int visible = ALPHA(sample) > 0.0f;
 #if SHADED
-            if (visible)
+                /* No branch: a transparent voxel is zero, shaded or not. */
                 sample = shade_voxel(sample, shade[normals[index]]);
 #endif
-            dense[v + 1] = sample;
-            if (visible && open < 0)
-                open = v;
-            else if (!visible && open >= 0) {
-                spans[count++] = (int2)(open, v);
-                open = -1;
+                dense[v + 1] = sample;
+                if (visible && open < 0)
+                    open = v;
+                else if (!visible && open >= 0) {
+                    spans[count++] = (int2)(open, v);
+                    open = -1;
+                }
             }
         }
         if (open >= 0)
