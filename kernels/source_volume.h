@@ -7,13 +7,16 @@
  * host gives the stretches [i0, i1) of its node row (k >> NODE_SHIFT, j >> NODE_SHIFT) that the
  * min-max octree could not prove transparent; only their voxels are classified:
  *
- *   opacity  integer data (LUT 1): the transfer function's float32 table at value + LUT_BIAS,
- *            as TransferFunction.opacity_table indexes it; float data (LUT 0): linear
- *            interpolation of the control points (numpy.interp, in float);
- *            times the gradient-opacity curve at |g| when GRADIENT_OPACITY;
- *   voxel    (colour * opacity, opacity), zero where opacity <= min_voxel_opacity (the RLE path
- *            never stores those), then shaded through the frame's shade table by the normal
- *            code the host quantised once per volume.
+ *   integer data (LUT 1): one lookup of the classified voxel (colour * opacity, opacity) at
+ *            value + LUT_BIAS, as TransferFunction's tables index it, which the host computed
+ *            per transfer function from those tables (in float32, as classification does) and
+ *            zeroed where opacity <= min_voxel_opacity (the RLE path never stores those);
+ *            with GRADIENT_OPACITY the table is not zeroed: the voxel is scaled by the
+ *            gradient-opacity curve at |g| and the threshold applied after;
+ *   float data (LUT 0): linear interpolation of the control points (numpy.interp, in float),
+ *            times the gradient-opacity curve, then the threshold;
+ *   then     shaded through the frame's shade table by the normal code the host quantised
+ *            once per volume.
  *
  * -D options besides the template's: VALUE_TYPE (uchar, ushort, short, float), LUT, LUT_BIAS,
  * GRADIENT_OPACITY (0/1), NODE_SHIFT (log2 of the octree's base node size).
@@ -25,7 +28,7 @@
  * offsets[row] .. offsets[row + 1] index the stretches of node row row (nk_b * nj_b + 1 of them).
  * The transfer-function buffer (`classes`, float):
  *   [0] min_voxel_opacity, [1] opacity points, [2] colour points, [3] gradient points,
- *   then LUT: opacity table (N) and colour table (N * CHANNELS);
+ *   then LUT: N classified voxels, CHANNELS + 1 floats each;
  *   or interpolation: opacity x, y, slope, then per channel colour x, y, slope;
  *   then (GRADIENT_OPACITY) gradient-opacity x, y, slope.
  * (Counts in float: exact up to 2^24.)
@@ -68,9 +71,9 @@ static classes_t read_classes(__global const float *classes)
     c.gradient_count = (int)classes[3];
     c.opacity = classes + CLASS_HEADER;
 #if LUT
-    /* LUT: opacity_count is the table size; colour entries of CHANNELS floats follow. */
-    c.color = c.opacity + c.opacity_count;
-    c.gradient = c.color + CHANNELS * c.opacity_count;
+    /* LUT: opacity_count is the table size, of premultiplied voxels. */
+    c.color = c.opacity;
+    c.gradient = c.opacity + (CHANNELS + 1) * c.opacity_count;
 #else
     c.color = c.opacity + 3 * c.opacity_count;
     c.gradient = c.color + 3 * CHANNELS * c.color_count;
@@ -84,12 +87,12 @@ static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const
 {
 #if LUT
     const int entry = (int)values[index] + LUT_BIAS;
-    float alpha = c->opacity[entry];
-    __global const float *color = c->color + CHANNELS * entry;
-#if CHANNELS == 1
-    const float c0 = color[0];
+    const sample_t voxel = ((__global const sample_t *)c->opacity)[entry];
+#if GRADIENT_OPACITY
+    const float g = interp_points(magnitude[index], c->gradient, c->gradient_count);
+    return ALPHA(voxel) * g > c->min_opacity ? voxel * g : ZERO_SAMPLE;
 #else
-    const float c0 = color[0], c1 = color[1], c2 = color[2];
+    return voxel;
 #endif
 #else
     const float x = (float)values[index];
@@ -100,7 +103,6 @@ static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const
     const float c1 = interp_points(x, c->color + 3 * n, n);
     const float c2 = interp_points(x, c->color + 6 * n, n);
 #endif
-#endif
 #if GRADIENT_OPACITY
     alpha = alpha * interp_points(magnitude[index], c->gradient, c->gradient_count);
 #endif
@@ -109,6 +111,7 @@ static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const
     return (float2)(c0 * a, a);
 #else
     return (float4)(c0 * a, c1 * a, c2 * a, a);
+#endif
 #endif
 }
 

@@ -86,10 +86,17 @@ def transfer_tables(transfer_function: TransferFunction, dtype, min_voxel_opacit
     header = np.zeros(CLASS_HEADER, np.float64)
     header[0] = np.float32(min_voxel_opacity)
     if _VALUE_TYPES[dtype][1] is not None:
+        # Each entry the classified voxel, premultiplied in float32 as classify_volume does;
+        # zero at or below the threshold unless gradient opacity scales it first.
         opacity = tf.opacity_table(dtype)
-        color = tf.color_table(dtype)
+        color = tf.color_table(dtype).reshape(opacity.size, -1)
+        voxels = np.empty((opacity.size, channels + 1), np.float32)
+        np.multiply(color, opacity[:, None], out=voxels[:, :channels])
+        voxels[:, -1] = opacity
+        if gradient is None:
+            voxels[opacity <= np.float32(min_voxel_opacity)] = 0.0
         header[1] = opacity.size
-        blocks = [opacity, color.reshape(-1)]
+        blocks = [voxels]
     else:
         opacity_x, opacity_y = zip(*tf.opacity_points)
         color_x = [v for v, _ in tf.color_points]
