@@ -9,8 +9,9 @@ Cases (``frame_time.py``'s): ``ct_head`` (int16, "ct-bone"), ``mri_colin27`` (ui
 azimuth 30 / elevation 20 (a sweep of ``--frames`` frames 1 degree apart).
 
 The transfer-function edit is what an editor does while a control point is dragged: the
-preset's opacity ramp shifted by +-``EDIT_SHIFT`` data units, alternately, so consecutive
-transfer functions differ and every frame of a sweep looks alike.
+preset's opacity ramp shifted by up to +-``EDIT_SHIFT`` data units, a different shift each
+edit (so no edit finds its node answers cached), alternately up and down so every image looks
+alike.
 
 What it measures, per repeat (ours and VolPack alternate, the order flipping every repeat):
 
@@ -71,14 +72,15 @@ def make(volume, tf, classification):
 
 
 def edit_latencies(renderer, tfs, camera, count) -> list:
-    """Wall ms from set_transfer_function to the finished image, ``count`` times, cycling
-    through ``tfs``."""
+    """Wall ms from set_transfer_function to the finished image, ``count`` times, each with
+    the next of ``tfs`` (a list it consumes)."""
     out = output_array(SIZE, DTYPE)
     times = []
-    for e in range(count):
+    for _ in range(count):
         gc.collect()
+        tf = tfs.pop(0)
         start = time.perf_counter()
-        renderer.set_transfer_function(tfs[e % len(tfs)])
+        renderer.set_transfer_function(tf)
         renderer.render(camera, SIZE, out=out, dtype=DTYPE)
         times.append((time.perf_counter() - start) * 1e3)
     return times
@@ -98,7 +100,8 @@ def run_case(case, args, volpack_ok, log) -> dict:
     volume = load_case_volume(case.source)
     base = preset(case.presets["gray"])
     shift = EDIT_SHIFT[case.name]
-    tfs = [edited(base, shift), edited(base, -shift)]
+    count = args.repeats * max(args.edits, args.rle_edits) + 1
+    tfs = [edited(base, (1 if e % 2 else -1) * shift * (e + 1) / count) for e in range(count)]
     cameras = _sweep_cameras(*VIEW, args.frames)
     log(f"{case.name}: {'x'.join(map(str, volume.shape))} {volume.data.dtype}, "
         f"preset {case.presets['gray']}, edits +-{shift:g}")
@@ -129,15 +132,15 @@ def run_case(case, args, volpack_ok, log) -> dict:
                 sweep = sweep_ours(r, cameras, SIZE, DTYPE)
                 samples[f"{mode}_frame"] += [f["frame_ms"] for f in sweep["frames"]]
                 composite[mode] += [f["composite_ms"] for f in sweep["frames"]]
-            samples["octree_edit"] += edit_latencies(renderers["octree"], tfs, cameras[0],
-                                                     args.edits)
-            samples["rle_edit"] += edit_latencies(renderers["rle"], tfs, cameras[0],
-                                                  args.rle_edits)
+            samples["octree_edit"] += edit_latencies(renderers["octree"], list(tfs[k::args.repeats]),
+                                                     cameras[0], args.edits)
+            samples["rle_edit"] += edit_latencies(renderers["rle"], list(tfs[k::args.repeats]),
+                                                  cameras[0], args.rle_edits)
         log(f"  repeat {k + 1}: " + ", ".join(
             f"{name} {statistics.median(v):.1f} ms" for name, v in samples.items() if v))
     result = {"case": case.name, "shape": list(volume.shape), "dtype": str(volume.data.dtype),
               "preset": case.presets["gray"], "edit_shift": shift,
-              "edit_tfs": [repr(tf) for tf in tfs],
+              "edit_tfs": [repr(tf) for tf in tfs[:4]] + ["..."],
               "samples_ms": samples, "composite_ms": composite, "volpack_runs": volpack_runs,
               "octree_preprocessing_s": dict(renderers["octree"].preprocessing),
               "rle_preprocessing_s": dict(renderers["rle"].preprocessing)}

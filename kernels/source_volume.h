@@ -8,8 +8,8 @@
  * min-max octree could not prove transparent; only their voxels are classified:
  *
  *   integer data (LUT 1): one lookup of the classified voxel (colour * opacity, opacity) at
- *            value + LUT_BIAS, as TransferFunction's tables index it, which the host computed
- *            per transfer function from those tables (in float32, as classification does) and
+ *            row value + LUT_BIAS of a table over the volume's value range, which the host
+ *            computed per transfer function as TransferFunction's tables (float32) and
  *            zeroed where opacity <= min_voxel_opacity (the RLE path never stores those);
  *            with GRADIENT_OPACITY the table is not zeroed: the voxel is scaled by the
  *            gradient-opacity curve at |g| and the threshold applied after;
@@ -18,8 +18,9 @@
  *   then     shaded through the frame's shade table by the normal code the host quantised
  *            once per volume.
  *
- * -D options besides the template's: VALUE_TYPE (uchar, ushort, short, float), LUT, LUT_BIAS,
- * GRADIENT_OPACITY (0/1), NODE_SHIFT (log2 of the octree's base node size).
+ * -D options besides the template's: VALUE_TYPE (uchar, ushort, short, float), LUT, LUT_BIAS
+ * (minus the volume's smallest value: a value's table row is value + LUT_BIAS), GRADIENT_OPACITY
+ * (0/1), NODE_SHIFT (log2 of the octree's base node size).
  *
  * The stretch buffer (`stretches`, int) starts with a header, per principal axis:
  *   [0..2] element strides of i, j and k in the raw volume, [3] node rows along j,

@@ -74,10 +74,23 @@ def stretch_buffer_layout(axis: int, shape, base: int, offsets: np.ndarray,
     return out
 
 
-def transfer_tables(transfer_function: TransferFunction, dtype, min_voxel_opacity: float):
+def value_range(data: np.ndarray) -> tuple[int, int]:
+    """The smallest and largest value of integer ``data`` (the rows of the lookup table the
+    kernel can reach)."""
+    return int(data.min()), int(data.max())
+
+
+def transfer_tables(transfer_function: TransferFunction, dtype, min_voxel_opacity: float,
+                    values=None):
     """The float32 transfer-function buffer of kernels/source_volume.h for raw data of
-    ``dtype``: a header (threshold and point counts), then the opacity and colour lookup tables
-    (integer data) or control points (float data), then the gradient-opacity points."""
+    ``dtype``: a header (threshold and point counts), then the classified voxel per value
+    (integer data) or the control points (float data), then the gradient-opacity points.
+
+    ``values`` ``(lo, hi)``, integer data: tabulate only those values (entry ``v - lo``), so a
+    transfer-function change costs the volume's value range, not the type's 65536 entries.
+    The entries are :meth:`~shearwarp_cl.transfer.TransferFunction.opacity_table`'s and
+    ``color_table``'s (the same float64 interpolation, rounded to float32).
+    """
     tf = transfer_function
     dtype = np.dtype(dtype)
     channels = tf.channels
@@ -86,10 +99,17 @@ def transfer_tables(transfer_function: TransferFunction, dtype, min_voxel_opacit
     header = np.zeros(CLASS_HEADER, np.float64)
     header[0] = np.float32(min_voxel_opacity)
     if _VALUE_TYPES[dtype][1] is not None:
+        if values is None:
+            info = np.iinfo(dtype)
+            values = (int(info.min), int(info.max))
+        points = np.arange(values[0], values[1] + 1, dtype=np.float64)
+        opacity_x, opacity_y = zip(*tf.opacity_points)
+        color_x = [v for v, _ in tf.color_points]
+        opacity = np.interp(points, opacity_x, opacity_y).astype(np.float32)
+        color = np.stack([np.interp(points, color_x, colors[:, ch]) for ch in range(channels)],
+                         axis=-1).astype(np.float32)
         # Each entry the classified voxel, premultiplied in float32 as classify_volume does;
         # zero at or below the threshold unless gradient opacity scales it first.
-        opacity = tf.opacity_table(dtype)
-        color = tf.color_table(dtype).reshape(opacity.size, -1)
         voxels = np.empty((opacity.size, channels + 1), np.float32)
         np.multiply(color, opacity[:, None], out=voxels[:, :channels])
         voxels[:, -1] = opacity
@@ -150,7 +170,10 @@ class OctreeSource:
         if dtype not in _VALUE_TYPES:
             raise InputError(f"volume dtype {dtype} cannot be classified on the fly; use uint8, "
                              "uint16, int16 or float32")
-        self._value_type, self._bias = _VALUE_TYPES[dtype]
+        self._value_type, bias = _VALUE_TYPES[dtype]
+        # Integer data: a table row per value the volume holds, row 0 its smallest.
+        self._values = value_range(volume.data) if bias is not None else None
+        self._bias = -self._values[0] if bias is not None else None
         start = time.perf_counter()
         self._preprocessor = DevicePreprocessor(runtime, volume.data, volume.spacing,
                                                 transfer_function, normal_bits)
@@ -188,7 +211,7 @@ class OctreeSource:
             self._answers = {}
         start = time.perf_counter()
         self._classes = self.runtime.upload(
-            transfer_tables(tf, self.volume.data.dtype, self.min_voxel_opacity),
+            transfer_tables(tf, self.volume.data.dtype, self.min_voxel_opacity, self._values),
             "the transfer function's tables")
         self.timings["tables"] = time.perf_counter() - start
         self.transfer_function = tf
@@ -234,7 +257,7 @@ class OctreeSource:
     def defines(self) -> dict:
         """The kernel's -D options for this source and transfer function."""
         return dict(SOURCE=1, VALUE_TYPE=self._value_type, LUT=int(self._bias is not None),
-                    LUT_BIAS=self._bias or 0,
+                    LUT_BIAS=self._bias if self._bias is not None else 0,
                     GRADIENT_OPACITY=int(self.transfer_function.needs_gradient),
                     NODE_SHIFT=self.octree.node_shift, VOXEL_FORMAT=0)
 
