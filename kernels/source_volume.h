@@ -137,8 +137,7 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
     for (int s = offsets[row]; s < offsets[row + 1]; ++s) {
         const int2 stretch = list[s];
         /* The pixel loop then walks only the visible runs inside the stretch, as it walks
-         * the stored runs of an encoding; the transparent voxels between them are written as
-         * zeros, so only the runs need clearing afterwards. */
+         * the stored runs of an encoding, and only the runs need clearing afterwards. */
         int open = -1;
         for (int first = stretch.x; first < stretch.y; first += SOURCE_CHUNK) {
             const int end = first + SOURCE_CHUNK < stretch.y ? first + SOURCE_CHUNK : stretch.y;
@@ -157,15 +156,15 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
             long index = base + first * stride_i;
             for (int v = first; v < end; ++v, index += stride_i) {
                 sample_t sample = classify_voxel(values, magnitude, &c, index);
-                const int visible = ALPHA(sample) > 0.0f;
+                if (ALPHA(sample) > 0.0f) {
 #if SHADED
-                /* No branch: a transparent voxel is zero, shaded or not. */
-                sample = shade_voxel(sample, shade[normals[index]]);
+                    sample = shade_voxel(sample, shade[normals[index]]);
 #endif
-                dense[v + 1] = sample;
-                if (visible && open < 0)
-                    open = v;
-                else if (!visible && open >= 0) {
+                    /* Only visible voxels are written: outside the runs recorded in `spans`
+                     * the dense row is zero already (and zeroed again after the slice). */
+                    dense[v + 1] = sample;
+                    open = open < 0 ? v : open;
+                } else if (open >= 0) {
                     spans[count++] = (int2)(open, v);
                     open = -1;
                 }
