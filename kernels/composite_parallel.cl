@@ -290,8 +290,9 @@ __kernel void composite(
     __global const ushort *normals,       /* per stored voxel (unused when unshaded) */
 #else
     __global const int *stretches,        /* the axis's octree stretches (source_volume.h) */
-    __global const VALUE_TYPE *values,    /* the raw volume, [z][y][x] */
-    __global const ushort *normals,       /* per voxel, same layout (unused when unshaded) */
+    __global const source_voxel_t *values,  /* the raw volume [z][y][x], shaded with the
+                                               normal codes */
+    __global const void *reserved,        /* unused: keeps the shade table argument 5 */
     __global const float *magnitude,      /* |g| per voxel (unused without gradient opacity) */
     __global const float *classes,        /* the transfer function's tables (source_volume.h) */
 #endif
@@ -369,7 +370,7 @@ __kernel void composite(
                                        above, has_above, below, has_below, shift_i);
 #else
             (void)line;
-            span_count[t] = decode_source_row(stretches, values, normals, magnitude, classes,
+            span_count[t] = decode_source_row(stretches, values, magnitude, classes,
                                               shade, k, j, dense + t * row_stride,
                                               spans + t * span_stride, above, has_above, below,
                                               has_below, shift_i);

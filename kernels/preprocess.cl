@@ -366,20 +366,30 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
 
 /* ---- fields for on-the-fly classification (the compositing kernel's SOURCE=1) ---------- */
 
-/* Every voxel's normal code, as encode_runs gives the stored ones: one x row a work-item.
- * Quantised once per volume; the transfer function does not enter. */
-__kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
-                                 real_t thr2, int p, __global const float4 *centres,
-                                 __global ushort *normals)
+/* Every voxel's value beside its normal code (as encode_runs gives the stored ones' codes),
+ * the record the shaded on-the-fly compositing kernel reads (kernels/source_volume.h's
+ * source_voxel_t): one x row a work-item. The codes are quantised once per volume; the
+ * transfer function does not enter. */
+typedef struct {
+    DTYPE value;
+    ushort normal;
+} voxel_record_t;
+
+__kernel void voxel_records_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
+                                  real_t thr2, int p, __global const float4 *centres,
+                                  __global voxel_record_t *records)
 {
     const int row = get_global_id(0);
     if (row >= g.n[1] * g.n[2])
         return;
     const int y = row % g.n[1], z = row / g.n[1];
     const long base = (long)row * g.n[0];
-    for (int x = 0; x < g.n[0]; x++)
-        normals[base + x] = normal_code(gradient(data, base + x, x, y, z, &g), unit, thr2, p,
-                                        centres);
+    for (int x = 0; x < g.n[0]; x++) {
+        voxel_record_t r;
+        r.value = data[base + x];
+        r.normal = normal_code(gradient(data, base + x, x, y, z, &g), unit, thr2, p, centres);
+        records[base + x] = r;
+    }
 }
 
 /* Every voxel's gradient magnitude |g| (float32, as voxel_alpha computes it for gradient

@@ -3,7 +3,8 @@
  * encoding. Included by the template after span_opaque.
  *
  * The raw volume stays on the device in its own type, [z][y][x] as the user gave it, and is
- * read with the principal axis's strides (no per-axis copy). Per voxel scanline (k, j) the
+ * read with the principal axis's strides (no per-axis copy); shaded, each value sits beside
+ * its voxel's normal code (source_voxel_t), so one cache line serves both. Per voxel scanline (k, j) the
  * host gives the stretches [i0, i1) of its node row (k >> NODE_SHIFT, j >> NODE_SHIFT) that the
  * min-max octree could not prove transparent; only their voxels are classified:
  *
@@ -39,6 +40,19 @@
 /* Voxels of a stretch tested at once for feeding only opaque pixels. */
 #define SOURCE_CHUNK 16
 #define CLASS_HEADER 4
+
+/* A voxel of the raw volume as the kernel reads it. */
+#if SHADED
+typedef struct {
+    VALUE_TYPE value;
+    ushort normal;    /* the normal code, quantised once per volume */
+} source_voxel_t;
+#define VOXEL_VALUE(voxels, index) ((voxels)[index].value)
+#define VOXEL_NORMAL(voxels, index) ((voxels)[index].normal)
+#else
+typedef VALUE_TYPE source_voxel_t;
+#define VOXEL_VALUE(voxels, index) ((voxels)[index])
+#endif
 
 /* numpy.interp(x, xp, fp) for n >= 1 points, with slopes[j] of segment j precomputed (the
  * arithmetic of preprocess.cl's, in float). */
@@ -83,11 +97,12 @@ static classes_t read_classes(__global const float *classes)
 }
 
 /* The classified (premultiplied, unshaded) voxel at `index` of the raw volume. */
-static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const float *magnitude,
+static sample_t classify_voxel(__global const source_voxel_t *values,
+                               __global const float *magnitude,
                                const classes_t *c, long index)
 {
 #if LUT
-    const int entry = (int)values[index] + LUT_BIAS;
+    const int entry = (int)VOXEL_VALUE(values, index) + LUT_BIAS;
     const sample_t voxel = ((__global const sample_t *)c->opacity)[entry];
 #if GRADIENT_OPACITY
     const float g = interp_points(magnitude[index], c->gradient, c->gradient_count);
@@ -96,7 +111,7 @@ static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const
     return voxel;
 #endif
 #else
-    const float x = (float)values[index];
+    const float x = (float)VOXEL_VALUE(values, index);
     float alpha = interp_points(x, c->opacity, c->opacity_count);
     const int n = c->color_count;
     const float c0 = interp_points(x, c->color, n);
@@ -120,8 +135,9 @@ static sample_t classify_voxel(__global const VALUE_TYPE *values, __global const
  * i at dense[i + 1]); record them in `spans` and return their count. As the RLE decode_row, a
  * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque.
  * The spans recorded are the runs of visible voxels inside the stretches. */
-static int decode_source_row(__global const int *stretches, __global const VALUE_TYPE *values,
-                             __global const ushort *normals, __global const float *magnitude,
+static int decode_source_row(__global const int *stretches,
+                             __global const source_voxel_t *values,
+                             __global const float *magnitude,
                              __global const float *classes, __global const float2 *shade,
                              int k, int j, __global sample_t *dense, __global int2 *spans,
                              __global int *above, int has_above, __global int *below,
@@ -158,7 +174,7 @@ static int decode_source_row(__global const int *stretches, __global const VALUE
                 sample_t sample = classify_voxel(values, magnitude, &c, index);
                 if (ALPHA(sample) > 0.0f) {
 #if SHADED
-                    sample = shade_voxel(sample, shade[normals[index]]);
+                    sample = shade_voxel(sample, shade[VOXEL_NORMAL(values, index)]);
 #endif
                     /* Only visible voxels are written: outside the runs recorded in `spans`
                      * the dense row is zero already (and zeroed again after the slice). */

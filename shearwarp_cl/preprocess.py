@@ -30,7 +30,7 @@ from .errors import DeviceError, InputError
 from .shading import _NO_NORMAL_REL, _normal_components
 from .transfer import TransferFunction
 
-__all__ = ["DevicePreprocessor", "PACKED_FORMATS"]
+__all__ = ["DevicePreprocessor", "PACKED_FORMATS", "voxel_record_dtype"]
 
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
 PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
@@ -93,6 +93,12 @@ def _integer_normal_scale(data: np.ndarray, spacing) -> tuple[float, float] | No
     return None
 
 
+def voxel_record_dtype(dtype) -> np.dtype:
+    """The C layout of preprocess.cl's voxel_record_t for volume ``dtype``: the value, then
+    its uint16 normal code (4 bytes for 8- and 16-bit data, 8 for float32)."""
+    return np.dtype([("value", np.dtype(dtype)), ("normal", np.uint16)], align=True)
+
+
 class DevicePreprocessor:
     """The raw volume on one device with what classifying it needs.
 
@@ -124,6 +130,7 @@ class DevicePreprocessor:
         self.runtime = runtime
         self.shape = data.shape
         self._itemsize = data.dtype.itemsize
+        self._dtype = np.dtype(data.dtype)
         self.channels = transfer_function.channels
         self.normal_bits = normal_bits
         self.timings: dict[str, float] = {}
@@ -139,7 +146,7 @@ class DevicePreprocessor:
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
                                       "encode_runs", "count_runs_lockstep",
-                                      "normal_codes_dense", "gradient_magnitude_dense")}
+                                      "voxel_records_dense", "gradient_magnitude_dense")}
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -329,16 +336,18 @@ class DevicePreprocessor:
         """The raw volume on the device, ``[z][y][x]`` in its own dtype."""
         return self._data
 
-    def normal_codes_buffer(self):
-        """A device buffer of every voxel's normal code (uint16, ``[z][y][x]``), as the
-        encodings store them for their voxels; needs ``normal_bits``."""
+    def voxel_records(self):
+        """A device buffer of every voxel's value (in the volume's dtype) beside its normal
+        code (uint16), ``[z][y][x]``: the records the shaded on-the-fly compositing kernel reads
+        (NumPy layout :func:`voxel_record_dtype`), the codes as the encodings store them.
+        Needs ``normal_bits``."""
         if self.normal_bits is None:
             raise ValueError("normal codes need normal_bits (a shaded renderer)")
         cl = self._cl
-        nbytes = int(np.prod(self.shape)) * 2
-        self.runtime.check_allocation(nbytes, "the normal codes")
+        nbytes = int(np.prod(self.shape)) * voxel_record_dtype(self._dtype).itemsize
+        self.runtime.check_allocation(nbytes, "the voxel records (values and normal codes)")
         out = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, nbytes)
-        self._launch(self._kernels["normal_codes_dense"], self._rows(), self._data,
+        self._launch(self._kernels["voxel_records_dense"], self._rows(), self._data,
                      self._geometry, *self._shading_args[1:], out)
         return out
 

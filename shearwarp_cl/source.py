@@ -5,9 +5,11 @@ transfer function, keep the raw volume and classify on the fly. :class:`OctreeSo
 
 * per volume: the raw voxels in their own dtype (the device copy
   :class:`~shearwarp_cl.preprocess.DevicePreprocessor` made, read by the compositing kernel
-  with each principal axis's strides: no per-axis copy), the normal codes quantised once (only
-  when shaded), the gradient magnitudes (only once a transfer function uses them) and the
-  min-max octree over the classification inputs (:mod:`shearwarp_cl.octree`);
+  with each principal axis's strides: no per-axis copy); when shaded, the normal codes
+  quantised once, each stored beside its voxel's value (one cache line serves both; on this
+  loaded 2-core machine the gain on the CT head was within the noise, 0-20 %); the
+  gradient magnitudes (only once a transfer function uses them) and the min-max octree over
+  the classification inputs (:mod:`shearwarp_cl.octree`);
 * per transfer function: its lookup tables on the device and, through the octree's
   summed-area table, which base nodes are transparent everywhere;
 * per principal axis used (built on first use after each transfer function): the stretches
@@ -179,10 +181,10 @@ class OctreeSource:
                                                 transfer_function, normal_bits)
         self.timings["upload_volume"] = time.perf_counter() - start
         self._placeholder = runtime.upload(np.zeros(4, np.float32), "a placeholder")
-        self._normals = self._placeholder
+        self._voxels = self._preprocessor.data_buffer
         if normal_bits is not None:
             start = time.perf_counter()
-            self._normals = self._preprocessor.normal_codes_buffer()
+            self._voxels = self._preprocessor.voxel_records()  # values beside normal codes
             runtime.queue.finish()
             self.timings["normals"] = time.perf_counter() - start
         self._magnitude = None      # (device buffer, host array), once a TF needs it
@@ -262,8 +264,9 @@ class OctreeSource:
                     NODE_SHIFT=self.octree.node_shift, VOXEL_FORMAT=0)
 
     def buffers(self, axis: int) -> tuple:
-        """The kernel's five source arguments for principal ``axis``: stretches, raw values,
-        normal codes, gradient magnitudes and the transfer function's tables."""
+        """The kernel's five source arguments for principal ``axis``: stretches, the raw values
+        (shaded: beside their normal codes), a placeholder, gradient magnitudes and the
+        transfer function's tables."""
         stretches = self._stretches.get(axis)
         if stretches is None:
             start = time.perf_counter()
@@ -274,5 +277,5 @@ class OctreeSource:
             self._stretches[axis] = stretches
             self.timings[f"stretches_{'xyz'[axis]}"] = time.perf_counter() - start
         magnitude = self._magnitude[0] if self._magnitude is not None else self._placeholder
-        return (stretches, self._preprocessor.data_buffer, self._normals, magnitude,
+        return (stretches, self._voxels, self._placeholder, magnitude,
                 self._classes)

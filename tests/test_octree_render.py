@@ -188,10 +188,10 @@ def test_transfer_function_change_keeps_the_volume_on_the_device(demo):
     renderer = Renderer(demo, GRAY, classification="octree")
     renderer.render(Camera.orbit(30, 20), SIZE)
     source = renderer.source
-    values, normals = source.buffers(2)[1:3]
+    voxels = source.buffers(2)[1]  # the values beside their normal codes
     renderer.set_transfer_function(SKIN)
     assert renderer.source is source
-    assert source.buffers(2)[1] is values and source.buffers(2)[2] is normals
+    assert source.buffers(2)[1] is voxels
     renderer.render(Camera.orbit(30, 20), SIZE)
 
 
