@@ -282,3 +282,30 @@ def test_cli_classification_octree(tmp_path, capsys):
     err = capsys.readouterr().err
     assert code == 2 and err.startswith("shearwarp-cl: error: ") and "classification='nope'" in err
     assert len(err.strip().splitlines()) == 1
+
+
+@pytest.mark.parametrize("end", ["minimum", "maximum"])
+def test_value_visible_only_at_a_node_extreme_is_drawn(end):
+    """Every base node holds values 10..20; a transfer function visible at exactly 10 (every
+    node's minimum) or 20 (its maximum) must keep those voxels: an exclusive summed-area table
+    bound (VTK's) would call the nodes transparent and draw nothing."""
+    rng = np.random.default_rng(3)
+    data = rng.integers(10, 21, size=(16, 16, 16)).astype(np.uint8)
+    value = 10 if end == "minimum" else 20
+    tf = TransferFunction([(value - 1, 0.0), (value, 0.9), (value + 1, 0.0)])
+    _, reference, error = compare(Volume(data), tf, Camera.orbit(30, 20), size=(48, 48))
+    assert error < TOLERANCE
+    assert reference[..., 3].max() > 0.5
+
+
+def test_source_imports_no_later_stage():
+    """The on-the-fly source sits where classification and encoding do: it knows nothing of
+    compositing, warping or the renderer (tests/test_house.py's rule, for the new rooms)."""
+    from test_house import imports_of
+
+    later = {"shearwarp_cl.composite", "shearwarp_cl.source_composite", "shearwarp_cl.warp",
+             "shearwarp_cl.render", "shearwarp_cl.golden"}
+    assert not imports_of("shearwarp_cl.source") & later
+    assert not imports_of("shearwarp_cl.source_composite") & {"shearwarp_cl.render",
+                                                               "shearwarp_cl.warp",
+                                                               "shearwarp_cl.golden"}
