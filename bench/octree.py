@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import argparse
 import gc
+import os
 import statistics
 import sys
 import time
@@ -184,7 +185,11 @@ def markdown(results) -> str:
     env = results["environment"]
     return (run_line(results["run"], "octree.py")
             + f"{env.get('device', '?')}; VolPack: {results.get('volpack_device') or 'not measured'}."
-            + f" 512^2, gray, shaded, 8-bit, azimuth 30 / elevation 20; medians (p10-p90).\n\n"
+            + f" 512^2, gray, shaded, 8-bit, azimuth 30 / elevation 20; medians (p10-p90);"
+            + f" {results['conditions']['repeats']} repeat(s) of {results['conditions']['frames']}"
+            + f" frames, {results['conditions']['edits']} octree and"
+            + f" {results['conditions']['rle_edits']} RLE edits a repeat; load average"
+            + f" {env['loadavg_start'][0]:.2f} at the start, {env['loadavg_end'][0]:.2f} at the end.\n\n"
             + md_table(header, rows))
 
 
@@ -244,7 +249,7 @@ def main(argv=None) -> int:
             continue
         results["cases"].append(run_case(case, args, volpack_ok, log))
         gc.collect()
-    env["loadavg_end"] = list(__import__("os").getloadavg())
+    env["loadavg_end"] = list(os.getloadavg())
     results["wall_s"] = time.perf_counter() - t0
     text = markdown(results)
     print(text)

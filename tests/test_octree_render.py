@@ -91,10 +91,13 @@ def test_every_raw_dtype_matches_golden(dtype):
         assert reference[..., 3].max() > 0.3
 
 
-@pytest.mark.parametrize("shaded", [False, True])
-def test_gradient_opacity_matches_golden(shaded):
-    volume = blob()
-    tf = TransferFunction([(60, 0.0), (200, 0.9)], color=[(0, 0.8)],
+@pytest.mark.parametrize("shaded,dtype,color", [(False, np.uint8, 0.8), (True, np.uint8, 0.8),
+                                                (True, np.uint8, (1.0, 0.4, 0.2)),
+                                                (True, np.float32, 0.8),
+                                                (False, np.float32, (0.2, 0.5, 1.0))])
+def test_gradient_opacity_matches_golden(shaded, dtype, color):
+    volume = blob(dtype=dtype)
+    tf = TransferFunction([(60, 0.0), (200, 0.9)], color=[(0, color)],
                           gradient_opacity=[(0.0, 0.0), (6.0, 1.0)])
     renderer = Renderer(volume, tf, shading=Shading() if shaded else None,
                         classification="octree")
@@ -309,3 +312,24 @@ def test_source_imports_no_later_stage():
     assert not imports_of("shearwarp_cl.source_composite") & {"shearwarp_cl.render",
                                                                "shearwarp_cl.warp",
                                                                "shearwarp_cl.golden"}
+
+
+def test_bench_edits_and_targets():
+    """bench/octree.py's transfer-function edit and the issue's three targets."""
+    import sys
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "bench"))
+    import octree as bench
+
+    moved = bench.edited(GRAY, 50.0)
+    assert moved.opacity_points == tuple((v + 50.0, a) for v, a in GRAY.opacity_points)
+    assert moved.color_points == GRAY.color_points
+    stats = {"rle_frame": {"median": 6.0}, "octree_frame": {"median": 8.0},
+             "octree_edit": {"median": 17.0}, "volpack_octree": {"median": 10.0}}
+    t = bench.targets(stats)
+    assert t["edit_limit_ms"] == 16.0 and not t["edit_within_limit"]
+    assert t["octree_over_rle"] == pytest.approx(8 / 6) and t["octree_within_1_5x"]
+    assert t["both_faster_than_volpack_octree"]
+    stats["octree_frame"]["median"] = 10.5
+    assert not bench.targets(stats)["both_faster_than_volpack_octree"]
