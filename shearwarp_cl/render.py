@@ -251,7 +251,10 @@ class Renderer:
                 skip_opaque=self.skip_opaque, tables=self._tables)
             self.preprocessing.update(source.timings)
             self.preprocessing[f"kernel_{'xyz'[axis]}"] = time.perf_counter() - start
-        return self._compositors[axis]
+        compositor = self._compositors[axis]
+        compositor.refresh()  # a new transfer function's stretches: preprocessing, not frame
+        self.preprocessing.update(self._source.timings)
+        return compositor
 
     def factorize(self, camera: Camera, size):
         """The view factorization this renderer would use for ``camera`` at ``size``."""

@@ -48,8 +48,13 @@ class SourceCompositor(Compositor):
         channels or of gradient opacity needs another build)."""
         return self.defines == self.source.defines and self.channels == self.source.channels
 
-    def composite(self, view, *, max_ray_opacity: float, frame=None):
-        if self._version != self.source.version:  # a new transfer function: its buffers
+    def refresh(self) -> None:
+        """Bind the source's buffers for the current transfer function (building this axis's
+        stretch list), if it changed since the last frame."""
+        if self._version != self.source.version:
             self._bind_source(self.source.buffers(self.axis))
             self._version = self.source.version
+
+    def composite(self, view, *, max_ray_opacity: float, frame=None):
+        self.refresh()
         return super().composite(view, max_ray_opacity=max_ray_opacity, frame=frame)
