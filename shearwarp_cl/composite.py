@@ -87,16 +87,18 @@ class Compositor:
                     VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision])
 
     def _setup(self, runtime, axis, ni, channels, shaded, source_buffers, tables, *, skip_runs,
-               skip_opaque, **defines):
+               skip_opaque, rows=None, **defines):
         """Build the kernel for a voxel source (its -D ``defines`` and its five leading
-        ``source_buffers``, bound once) and the state every source shares."""
+        ``source_buffers``, bound once) and the state every source shares; ``rows``
+        intermediate scanlines a work-item (default :meth:`~shearwarp_cl.device.Runtime.
+        rows_per_item`)."""
         import pyopencl as cl
 
         self.runtime = runtime
         self.axis, self.ni = axis, ni
         self.channels = channels
         self.shaded = shaded
-        self.rows = runtime.rows_per_item()
+        self.rows = runtime.rows_per_item() if rows is None else int(rows)
         self.pixel_group = 4 if runtime.is_cpu else 1
         if tables is None:
             if self.shaded:

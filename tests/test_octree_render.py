@@ -333,3 +333,19 @@ def test_bench_edits_and_targets():
     assert t["both_faster_than_volpack_octree"]
     stats["octree_frame"]["median"] = 10.5
     assert not bench.targets(stats)["both_faster_than_volpack_octree"]
+
+
+@pytest.mark.parametrize("rows", [1, 3, 16])
+def test_rows_per_work_item_change_nothing(demo, rows):
+    """Bands of any height give the image of the default (8 on a CPU): the voxel rows shared
+    by two bands are classified in each."""
+    from shearwarp_cl.source_composite import SourceCompositor
+
+    camera = Camera.orbit(30, 20)
+    renderer = Renderer(demo, RGB, classification="octree")
+    default = renderer.render(camera, SIZE)
+    axis = renderer.last_view.axis
+    renderer._compositors[axis] = SourceCompositor(renderer.runtime, renderer.source, axis,
+                                                   tables=renderer._tables, rows_per_item=rows)
+    assert renderer._compositors[axis].rows == rows
+    np.testing.assert_allclose(renderer.render(camera, SIZE), default, atol=1e-6)
