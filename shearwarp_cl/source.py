@@ -174,8 +174,8 @@ class OctreeSource:
                              "uint16, int16 or float32")
         self._value_type, bias = _VALUE_TYPES[dtype]
         # Integer data: a table row per value the volume holds, row 0 its smallest.
-        self._values = value_range(volume.data) if bias is not None else None
-        self._bias = -self._values[0] if bias is not None else None
+        self._value_range = value_range(volume.data) if bias is not None else None
+        self._bias = -self._value_range[0] if bias is not None else None
         start = time.perf_counter()
         self._preprocessor = DevicePreprocessor(runtime, volume.data, volume.spacing,
                                                 transfer_function, normal_bits)
@@ -187,7 +187,7 @@ class OctreeSource:
             self._voxels = self._preprocessor.voxel_records()  # values beside normal codes
             runtime.queue.finish()
             self.timings["normals"] = time.perf_counter() - start
-        self._magnitude = None      # (device buffer, host array), once a TF needs it
+        self._magnitude = None      # (device buffer, host array until the octree has it)
         self.octree = None
         self._answers: dict = {}    # tf.key -> node transparency, the latest last
         self._stretches: dict = {}
@@ -213,7 +213,8 @@ class OctreeSource:
             self._answers = {}
         start = time.perf_counter()
         self._classes = self.runtime.upload(
-            transfer_tables(tf, self.volume.data.dtype, self.min_voxel_opacity, self._values),
+            transfer_tables(tf, self.volume.data.dtype, self.min_voxel_opacity,
+                            self._value_range),
             "the transfer function's tables")
         self.timings["tables"] = time.perf_counter() - start
         self.transfer_function = tf
@@ -223,6 +224,8 @@ class OctreeSource:
             self.octree = MinMaxOctree.build(self.volume.data, gradient_magnitude=magnitude,
                                              base=self._base)
             self.timings["octree"] = time.perf_counter() - start
+            if self._magnitude is not None:  # the host copy served the octree only
+                self._magnitude = (self._magnitude[0], None)
         start = time.perf_counter()
         transparent = self._answers.pop(tf.key, None)
         if transparent is None:
