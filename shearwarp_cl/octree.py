@@ -65,7 +65,8 @@ from .transfer import TransferFunction
 from .volume import PERMUTATIONS, permuted_order
 
 __all__ = [
-    "DEFAULT_BASE", "FLOAT_VALUE_BINS", "GRADIENT_BINS", "MAX_MEMORY_FRACTION", "SLACK",
+    "DEFAULT_BASE", "FLOAT_VALUE_BINS", "GRADIENT_BINS", "MAX_MEMORY_FRACTION",
+    "MAX_SAT_VALUE_CELLS", "SLACK",
     "IndexSpace", "MinMaxOctree", "OctreeLevel", "SummedAreaTable",
     "opacity_sat", "gradient_opacity_sat", "node_transparency", "stretch_lists",
 ]
@@ -78,8 +79,10 @@ DEFAULT_BASE = 4
 MAX_MEMORY_FRACTION = 0.05
 #: Uniform bins over the value range of float32 data.
 FLOAT_VALUE_BINS = 4096
-#: Uniform bins over [0, largest gradient magnitude]; at most 256 so that an index is a byte.
-GRADIENT_BINS = 256
+#: Uniform bins over [0, largest gradient magnitude] (at most 256: an index is a byte). With
+#: MAX_SAT_VALUE_CELLS they bound the 2-D table to 2048 x 64 cells, about a millisecond to
+#: cumulate (4096 x 256 took 4-8 ms, bench/octree_build.py).
+GRADIENT_BINS = 64
 #: Relative widening of a bin's value interval, and absolute and relative widening of its
 #: (non-zero) opacity bound: 2**-20 is 8 float32 ulps, room for the kernel's float32 evaluation
 #: of a curve whose control points are rounded to float32 and for numpy.interp's float64
@@ -219,36 +222,60 @@ class OctreeLevel:
 
 
 def _block_extrema(a: np.ndarray, factor: int, reduce) -> np.ndarray:
-    """``reduce`` (np.minimum or np.maximum) over blocks of ``factor``\\ ³ of a 3-D array; the
+    """``reduce`` (np.minimum or np.maximum) over blocks of factor³ voxels of a 3-D array; the
     blocks at the far edges are partial (as if padded with the edge voxel).
 
-    Axis 0 first: on the C-ordered volume that is an elementwise reduction of whole slices
-    (streaming, vectorised), and each later axis works on an array ``factor`` times smaller.
+    One axis at a time, axis 0 first (each later axis then works on an array ``factor`` times
+    smaller), as ``factor - 1`` elementwise operations on strided views (every ``factor``-th
+    slice, row or voxel): three times faster than ``reduce.reduce`` over a split axis, whose
+    inner loop along a short last axis does not vectorise (256^3 int16, min and max: 7 against
+    22 ms).
     """
     for axis in range(3):
         n = a.shape[axis]
         full = n // factor
+
+        def part(start, stop=None, step=None):
+            return a[(slice(None),) * axis + (slice(start, stop, step),)]
+
         parts = []
         if full:
-            head = a[(slice(None),) * axis + (slice(0, full * factor),)]
-            split = a.shape[:axis] + (full, factor) + a.shape[axis + 1:]
-            parts.append(reduce.reduce(head.reshape(split), axis=axis + 1))
+            out = reduce(part(0, full * factor, factor), part(1, full * factor, factor))
+            for k in range(2, factor):
+                reduce(out, part(k, full * factor, factor), out=out)
+            parts.append(out)
         if n % factor:
-            tail = a[(slice(None),) * axis + (slice(full * factor, None),)]
-            parts.append(reduce.reduce(tail, axis=axis, keepdims=True))
+            parts.append(reduce.reduce(part(full * factor), axis=axis, keepdims=True))
         a = parts[0] if len(parts) == 1 else np.concatenate(parts, axis=axis)
     return a
 
 
-def _octree_nbytes(shape, base, value_itemsize, gradient_itemsize) -> int:
-    """Bytes of an octree over ``shape`` with base nodes of ``base`` voxels."""
+def _octree_nbytes(shape, base, value_itemsize, gradient_level=None) -> int:
+    """Bytes of an octree over ``shape`` with base nodes of ``base`` voxels and (byte-sized)
+    gradient extrema from level ``gradient_level`` up (None: no gradient)."""
     counts = [-(-n // base) for n in shape]
-    total = 0
+    total, level = 0, 0
     while True:
-        total += 2 * (value_itemsize + gradient_itemsize) * int(np.prod(counts))
+        with_gradient = gradient_level is not None and level >= gradient_level
+        total += 2 * (value_itemsize + with_gradient) * int(np.prod(counts))
         if counts == [1, 1, 1]:
             return total
         counts = [-(-c // 2) for c in counts]
+        level += 1
+
+
+def _layout(shape, base, value_itemsize, with_gradient, volume_nbytes):
+    """(base, gradient_level): ``base`` or, when None, the smallest power of two from
+    DEFAULT_BASE that fits MAX_MEMORY_FRACTION, with the gradient extrema at the base level
+    when that fits too, else from level 1 up."""
+    limit = MAX_MEMORY_FRACTION * volume_nbytes
+    bases = [base] if base is not None else [DEFAULT_BASE << n for n in range(5)]
+    for b in bases:
+        levels = (None,) if not with_gradient else (0, 1)
+        for gradient_level in levels:
+            if _octree_nbytes(shape, b, value_itemsize, gradient_level) <= limit:
+                return b, gradient_level
+    return bases[-1], (1 if with_gradient else None)
 
 
 @dataclass(frozen=True, eq=False)
@@ -269,6 +296,11 @@ class MinMaxOctree:
         Index space of the data value.
     gradient_index : IndexSpace or None
         Index space of the gradient magnitude; None when built without it.
+    gradient_level : int or None
+        The lowest level holding gradient extrema (their arrays are None below it): 0, or 1
+        where base-level gradient extrema would take the octree past
+        :data:`MAX_MEMORY_FRACTION` (a base node then answers with its parent's gradient
+        range, which contains its own: conservative). None without gradient.
     volume_nbytes : int
         Bytes of the volume it was built from.
     build_seconds : float
@@ -279,6 +311,7 @@ class MinMaxOctree:
     levels: tuple
     value_index: IndexSpace
     gradient_index: IndexSpace | None
+    gradient_level: int | None
     volume_nbytes: int
     build_seconds: float = 0.0
 
@@ -298,7 +331,9 @@ class MinMaxOctree:
         base : int, optional
             Base node edge in voxels, a power of two from 2 to 64. Default: the smallest power
             of two from :data:`DEFAULT_BASE` whose octree takes at most
-            :data:`MAX_MEMORY_FRACTION` of the volume's bytes.
+            :data:`MAX_MEMORY_FRACTION` of the volume's bytes. The gradient extrema start at
+            the base level when that fits the limit too, else at level 1
+            (:attr:`gradient_level`).
 
         Raises
         ------
@@ -310,14 +345,8 @@ class MinMaxOctree:
         if gradient_magnitude is not None:
             gradient_magnitude = _check_gradient(gradient_magnitude, data.shape)
         value_bytes = 1 if data.dtype.itemsize == 1 else 2
-        gradient_bytes = 0 if gradient_magnitude is None else 1
-        if base is None:
-            base = DEFAULT_BASE
-            while (base < 64 and _octree_nbytes(data.shape, base, value_bytes, gradient_bytes)
-                   > MAX_MEMORY_FRACTION * data.nbytes):
-                base *= 2
-        else:
-            base = _check_base(base)
+        base, gradient_level = _layout(data.shape, None if base is None else _check_base(base),
+                                       value_bytes, gradient_magnitude is not None, data.nbytes)
 
         # Extrema of the raw values per base node, mapped to indices afterwards: the index map
         # is monotone, so this equals the extrema of the indices, without an index volume.
@@ -333,6 +362,7 @@ class MinMaxOctree:
             value_index = _value_space(data)
         arrays = [value_index.indices(raw_min), value_index.indices(raw_max)]
 
+        levels = _pyramid(arrays)
         gradient_index = None
         if gradient_magnitude is not None:
             g_min = _block_extrema(gradient_magnitude, base, np.minimum)
@@ -345,20 +375,19 @@ class MinMaxOctree:
                 raise InputError("gradient_magnitude: has negative entries; a magnitude is "
                                  "never negative")
             gradient_index = IndexSpace.bins(0.0, hi, GRADIENT_BINS)
-            arrays += [gradient_index.indices(g_min), gradient_index.indices(g_max)]
-
-        levels = [OctreeLevel(*arrays)]
-        while levels[-1].shape != (1, 1, 1):
-            arrays = [_block_extrema(a, 2, np.minimum if n % 2 == 0 else np.maximum)
-                      for n, a in enumerate(arrays)]
-            levels.append(OctreeLevel(*arrays))
+            gradients = _pyramid([gradient_index.indices(g_min), gradient_index.indices(g_max)])
+            gradient_level = min(gradient_level, len(levels) - 1)
+            levels = [OctreeLevel(level.value_min, level.value_max, *(
+                (g_level.value_min, g_level.value_max) if n >= gradient_level else (None, None)))
+                for n, (level, g_level) in enumerate(zip(levels, gradients))]
         for level in levels:
             for a in (level.value_min, level.value_max, level.gradient_min, level.gradient_max):
                 if a is not None:
                     a.flags.writeable = False
         return cls(shape=tuple(int(n) for n in data.shape), base=base, levels=tuple(levels),
                    value_index=value_index, gradient_index=gradient_index,
-                   volume_nbytes=int(data.nbytes), build_seconds=time.perf_counter() - start)
+                   gradient_level=gradient_level, volume_nbytes=int(data.nbytes),
+                   build_seconds=time.perf_counter() - start)
 
     @property
     def node_shift(self) -> int:
@@ -388,6 +417,17 @@ class MinMaxOctree:
     def memory_fraction(self) -> float:
         """:attr:`nbytes` over the volume's bytes."""
         return self.nbytes / self.volume_nbytes
+
+
+def _pyramid(extrema):
+    """Levels of (min, max) arrays from the base ones up to the root, each the extrema of
+    2x2x2 nodes of the one below: a list of OctreeLevel (only its value fields used)."""
+    levels = [OctreeLevel(*extrema)]
+    while levels[-1].shape != (1, 1, 1):
+        below = levels[-1]
+        levels.append(OctreeLevel(_block_extrema(below.value_min, 2, np.minimum),
+                                  _block_extrema(below.value_max, 2, np.maximum)))
+    return levels
 
 
 def _check_data(data):
@@ -451,8 +491,9 @@ class SummedAreaTable:
             # The common case, without index arithmetic: gathers straight from the index
             # arrays (np.take is about twice as fast as fancy indexing here).
             return np.take(self.sums[1:], value_max) - np.take(self.sums[:-1], value_min)
-        lo = (np.asarray(value_min, np.intp) - self.value_first) >> self.value_shift
-        hi = ((np.asarray(value_max, np.intp) - self.value_first) >> self.value_shift) + 1
+        # int32 index arithmetic (the tables hold < 2**31 entries): half the memory traffic.
+        lo = (np.asarray(value_min, np.int32) - self.value_first) >> self.value_shift
+        hi = ((np.asarray(value_max, np.int32) - self.value_first) >> self.value_shift) + 1
         if self.ndim == 1:
             return np.take(self.sums, hi) - np.take(self.sums, lo)
         if gradient_min is None or gradient_max is None:
@@ -460,8 +501,8 @@ class SummedAreaTable:
                              "range too")
         width = self.sums.shape[1]
         flat = self.sums.reshape(-1)
-        glo = np.asarray(gradient_min, np.intp)
-        ghi = np.asarray(gradient_max, np.intp) + 1
+        glo = np.asarray(gradient_min, np.int32)
+        ghi = np.asarray(gradient_max, np.int32) + 1
         lo *= width
         hi *= width
         return (np.take(flat, hi + ghi) - np.take(flat, lo + ghi) - np.take(flat, hi + glo)
@@ -496,11 +537,14 @@ def _value_opacity(tf: TransferFunction, space: IndexSpace) -> np.ndarray:
 
 
 def _cumulate(visible: np.ndarray) -> np.ndarray:
+    """The inclusive prefix sums of a 1-D or 2-D bool table behind a zero row (and column)."""
+    # Last axis first, then accumulating whole rows in place on a contiguous array: twice as
+    # fast as cumulating into the strided interior of the result.
+    counts = np.cumsum(visible, axis=-1, dtype=np.int32)
+    if visible.ndim == 2:
+        np.add.accumulate(counts, axis=0, out=counts)
     sums = np.zeros(tuple(n + 1 for n in visible.shape), np.int32)
-    inner = sums[(slice(1, None),) * visible.ndim]
-    np.cumsum(visible, axis=0, dtype=np.int32, out=inner)
-    for axis in range(1, visible.ndim):
-        np.cumsum(inner, axis=axis, out=inner)
+    sums[(slice(1, None),) * visible.ndim] = counts
     return sums
 
 
@@ -530,7 +574,7 @@ def opacity_sat(transfer_function, min_voxel_opacity, index) -> SummedAreaTable:
 
 
 #: Largest value axis of a 2-D table; a wider value range is grouped in powers of two.
-MAX_SAT_VALUE_CELLS = 4096
+MAX_SAT_VALUE_CELLS = 2048
 
 
 def gradient_opacity_sat(transfer_function, min_voxel_opacity, index, gradient_index,
@@ -587,13 +631,33 @@ def gradient_opacity_sat(transfer_function, min_voxel_opacity, index, gradient_i
 # -- per-node answers -------------------------------------------------------------------------
 
 
-def _level_transparency(sat, level, use_gradient):
-    if use_gradient:
-        count = sat.count(level.value_min, level.value_max, level.gradient_min,
-                          level.gradient_max)
-    else:
-        count = sat.count(level.value_min, level.value_max)
-    return count == 0
+def _level_transparency(sats, octree, n, nodes=None):
+    """Which nodes of level ``n`` (all, or the flat indices ``nodes``) ``sats`` (the value
+    table, then the 2-D table or None) call transparent: bool, of the level's shape (all) or
+    flat."""
+    value_sat, joint_sat = sats
+    level = octree.levels[n]
+    value_min, value_max = level.value_min, level.value_max
+    if nodes is not None:
+        value_min, value_max = value_min.reshape(-1)[nodes], value_max.reshape(-1)[nodes]
+    transparent = value_sat.count(value_min, value_max) == 0
+    if joint_sat is None:
+        return transparent
+    # The gradient factor is at most 1, so what the value table calls transparent is; the 2-D
+    # table (4 gathers a node instead of 2) looks only at the rest (256^3 phantom, B = 4: 1.6
+    # against 4-6 ms for every node through the 2-D table).
+    rest = np.flatnonzero(~transparent)
+    ids = rest if nodes is None else nodes[rest]
+    g_level = max(n, octree.gradient_level)
+    if g_level != n:  # the parent's gradient range, which contains the node's
+        coords = np.unravel_index(ids, level.shape)
+        ids = np.ravel_multi_index(tuple(c >> (g_level - n) for c in coords),
+                                   octree.levels[g_level].shape)
+    gradients = octree.levels[g_level]
+    transparent.reshape(-1)[rest] = joint_sat.count(
+        value_min.reshape(-1)[rest], value_max.reshape(-1)[rest],
+        gradients.gradient_min.reshape(-1)[ids], gradients.gradient_max.reshape(-1)[ids]) == 0
+    return transparent
 
 
 def node_transparency(octree: MinMaxOctree, transfer_function, min_voxel_opacity, *,
@@ -620,35 +684,32 @@ def node_transparency(octree: MinMaxOctree, transfer_function, min_voxel_opacity
     if not isinstance(octree, MinMaxOctree):
         raise InputError(f"octree: expected a MinMaxOctree, got {type(octree).__name__}")
     tf = _check_tf(transfer_function)
-    use_gradient = tf.needs_gradient
-    if use_gradient:
+    joint_sat = None
+    if tf.needs_gradient:
         if not octree.has_gradient:
             raise InputError("octree: the transfer function has gradient_opacity but the octree "
                              "was built without gradient magnitude; build it with "
                              "MinMaxOctree.build(data, gradient_magnitude=...)")
         root = octree.levels[-1]
-        sat = gradient_opacity_sat(tf, min_voxel_opacity, octree.value_index,
-                                   octree.gradient_index,
-                                   (int(root.value_min[0, 0, 0]), int(root.value_max[0, 0, 0])))
-    else:
-        sat = opacity_sat(tf, min_voxel_opacity, octree.value_index)
+        joint_sat = gradient_opacity_sat(tf, min_voxel_opacity, octree.value_index,
+                                         octree.gradient_index, (int(root.value_min.item()),
+                                                                 int(root.value_max.item())))
+    sats = (opacity_sat(tf, min_voxel_opacity, octree.value_index), joint_sat)
     if not top_down:
-        return _level_transparency(sat, octree.levels[0], use_gradient)
+        return _level_transparency(sats, octree, 0)
 
     # Coarse to fine: a node inside a transparent parent is transparent (its index ranges lie
     # within the parent's), so only the children of non-transparent nodes are looked up.
-    transparent = _level_transparency(sat, octree.levels[-1], use_gradient)
-    for level in reversed(octree.levels[:-1]):
-        nz, ny, nx = level.shape
+    transparent = _level_transparency(sats, octree, octree.depth - 1)
+    for n in range(octree.depth - 2, -1, -1):
+        nz, ny, nx = octree.levels[n].shape
         inherited = transparent[np.arange(nz)[:, None, None] >> 1, np.arange(ny)[None, :, None]
                                 >> 1, np.arange(nx)[None, None, :] >> 1]
         open_nodes = np.flatnonzero(~inherited)
         transparent = inherited.copy()
         if open_nodes.size:
-            sub = OctreeLevel(*(None if a is None else a.reshape(-1)[open_nodes]
-                                for a in (level.value_min, level.value_max, level.gradient_min,
-                                          level.gradient_max)))
-            transparent.reshape(-1)[open_nodes] = _level_transparency(sat, sub, use_gradient)
+            transparent.reshape(-1)[open_nodes] = _level_transparency(sats, octree, n,
+                                                                      open_nodes)
     return transparent
 
 

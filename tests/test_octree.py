@@ -10,7 +10,7 @@ from hypothesis import strategies as st
 from shearwarp_cl import TransferFunction
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.octree import (
-    MAX_MEMORY_FRACTION, IndexSpace, MinMaxOctree, gradient_opacity_sat, node_transparency,
+    MAX_MEMORY_FRACTION, MAX_SAT_VALUE_CELLS, IndexSpace, MinMaxOctree, gradient_opacity_sat, node_transparency,
     opacity_sat, stretch_lists,
 )
 from shearwarp_cl.shading import gradient_magnitude, gradients
@@ -79,15 +79,24 @@ def test_table_indices_are_the_transfer_functions(rng):
                                   classified_opacity(tf, data).ravel())
 
 
-def test_upper_levels_are_the_extrema_of_their_children_up_to_a_root(rng):
-    data = random_volume(rng, (21, 10, 17), np.uint16)
+@pytest.mark.parametrize("dtype", [np.uint16, np.float32])
+def test_upper_levels_are_the_extrema_of_their_children_up_to_a_root(dtype, rng):
+    data = random_volume(rng, (21, 10, 17), dtype)
     gm = rng.uniform(0, 10, size=data.shape).astype(np.float32)
     octree = MinMaxOctree.build(data, gm, base=2)
     for below, above in zip(octree.levels, octree.levels[1:]):
-        for name, reduce in (("value_min", np.min), ("value_max", np.max),
-                             ("gradient_min", np.min), ("gradient_max", np.max)):
+        for name, reduce in (("value_min", np.min), ("value_max", np.max)):
             expected = reduce(padded_blocks(getattr(below, name), 2), axis=-1)
             np.testing.assert_array_equal(getattr(above, name), expected)
+    # Gradient extrema from gradient_level up, each level's those of its voxels' indices.
+    g_index = octree.gradient_index.indices(gm)
+    for n, level in enumerate(octree.levels):
+        if n < octree.gradient_level:
+            assert level.gradient_min is None and level.gradient_max is None
+            continue
+        blocks = padded_blocks(g_index, octree.base << n)
+        np.testing.assert_array_equal(level.gradient_min, blocks.min(axis=-1))
+        np.testing.assert_array_equal(level.gradient_max, blocks.max(axis=-1))
     root = octree.levels[-1]
     assert root.shape == (1, 1, 1)
     index = octree.value_index.indices(data)
@@ -104,10 +113,13 @@ def test_default_octree_takes_at_most_five_percent_of_the_volume(dtype, with_gra
     assert octree.nbytes == sum(level.nbytes for level in octree.levels)
     assert octree.nbytes <= MAX_MEMORY_FRACTION * data.nbytes
     assert octree.memory_fraction == octree.nbytes / data.nbytes
-    # The default base is the smallest that fits: half of it would not.
-    if octree.base > 4:
-        assert MinMaxOctree.build(data, gm, base=octree.base // 2).memory_fraction > \
-            MAX_MEMORY_FRACTION
+    # Base nodes of 4^3 for every type: where base-level gradient extrema would not fit, they
+    # start one level up.
+    assert octree.base == 4
+    if with_gradient:
+        assert octree.gradient_level == (1 if data.itemsize < 4 else 0)
+        if octree.gradient_level:
+            assert octree.levels[0].gradient_min is None
 
 
 def test_build_does_not_widen_the_volume(rng):
@@ -317,18 +329,24 @@ def test_gradient_opacity_node_answers_are_conservative(data, tf, threshold):
                                              threshold)).all()
 
 
-def test_gradient_opacity_culls_homogeneous_regions():
-    # Bright everywhere, so the value table culls nothing; only an edge has a gradient.
-    data = np.full((16, 16, 16), 200, np.uint8)
-    data[:, :, 8:] = 220
+@pytest.mark.parametrize("dtype", [np.float32, np.uint8])
+def test_gradient_opacity_culls_homogeneous_regions(dtype):
+    # Bright everywhere, so the value table culls nothing; only an edge has a gradient, seen
+    # by central differences from x = 15 and x = 16.
+    data = np.full((16, 16, 32), 200, dtype)
+    data[:, :, 16:] = 220
     gm = gradient_magnitude(gradients(data, (1.0, 1.0, 1.0)))
     octree = MinMaxOctree.build(data, gm, base=4)
     tf = TransferFunction([(0, 0.8)], gradient_opacity=[(1.0, 0.0), (5.0, 1.0)])
     transparent = node_transparency(octree, tf, 0.05)
     voxel_max = node_voxel_opacity_max(classified_opacity(tf, data, gm), 4)
-    np.testing.assert_array_equal(transparent, voxel_max <= np.float32(0.05))
-    # Central differences see the edge from x = 7 and x = 8: the two middle node columns.
-    assert transparent.sum() == transparent.size // 2
+    assert not (transparent & (voxel_max > np.float32(0.05))).any()
+    if octree.gradient_level == 0:  # float32: base nodes answer for their own voxels
+        np.testing.assert_array_equal(transparent, voxel_max <= np.float32(0.05))
+    else:  # uint8 (1 byte a voxel): through their parents' gradient range, 8 voxels wide
+        assert octree.gradient_level == 1
+        np.testing.assert_array_equal(transparent[0, 0], [1, 1, 0, 0, 0, 0, 1, 1])
+    assert transparent.all(axis=(0, 1)).sum() == (6 if octree.gradient_level == 0 else 4)
 
 
 def test_wide_value_ranges_group_the_two_dimensional_table(rng):
@@ -340,7 +358,7 @@ def test_wide_value_ranges_group_the_two_dimensional_table(rng):
     root = octree.levels[-1]
     sat = gradient_opacity_sat(tf, 0.05, octree.value_index, octree.gradient_index,
                                (int(root.value_min.item()), int(root.value_max.item())))
-    assert sat.value_shift > 0 and sat.sums.shape[0] - 1 <= 4096
+    assert sat.value_shift > 0 and sat.sums.shape[0] - 1 <= MAX_SAT_VALUE_CELLS
     transparent = node_transparency(octree, tf, 0.05)
     voxel_max = node_voxel_opacity_max(classified_opacity(tf, data, gm), 2)
     assert not (transparent & (voxel_max > np.float32(0.05))).any()
