@@ -49,7 +49,25 @@ min_voxel_opacity) -> bool (nodes_z, nodes_y, nodes_x)`` (the caller caches it p
 row]:offsets[row + 1]]``, ``stretches`` int32 ``[M, 2]`` half-open voxel ranges ``[i0, i1)``
 along ``i`` with ``i1 <= ni``. The summed-area tables take the index space the octree uses as a
 third argument (``opacity_sat(tf, min_voxel_opacity, octree.value_index)``; a dtype also works
-for integer data): which entries exist depends on it.
+for integer data): which entries exist depends on it. The gradient magnitude given to
+``build`` must be the one the kernel classifies with (the slack covers float32 differences).
+
+Choices, as measured (``bench/octree_build.py``, 2-core Xeon, NumPy; CT head 256x256x108
+int16 "ct-bone", MRI Colin27 181x217x181 uint8 "mri-skin", 256^3 phantom int16 "ct-bone",
+min_voxel_opacity 0.05)
+----------------------------------------------------------------------------------------------
+* Base nodes of 4^3 voxels (VolPack's), for every type. Per frame the kernel classifies the
+  voxels inside stretches: with B = 4 13.0 / 57.1 / 10.0 % of the voxels of the three cases
+  (6.0 / 46.0 / 7.4 % are visible), with B = 8 21.5 / 63.4 / 13.4 %; a transfer-function
+  change costs the host 1.3-3.3 ms at B = 4 and 0.3-1.1 ms at B = 8, both within the budget of
+  10 ms, so the smaller classified fraction wins. B = 2 would classify 8.3 % of the phantom but
+  takes 29 % of the volume's bytes (the limit is 5 %). The octree takes 3.6-3.8 % at B = 4.
+* Gradient extrema would take another 1/64 byte a voxel at B = 4, past 5 % for uint8 and int16
+  volumes: they start one level up there (8^3 voxels), at the base level for float32 data
+  (:attr:`MinMaxOctree.gradient_level`); 3.8-4.2 % in all.
+* The flat pass over the base nodes beats the top-down one (1.3-2.2 against 1.7-3.3 ms): with
+  one lookup of two gathers per node, finding the children to visit costs more than it saves.
+  ``node_transparency(..., top_down=True)`` stays, as the measured alternative.
 """
 
 from __future__ import annotations
@@ -672,7 +690,7 @@ def node_transparency(octree: MinMaxOctree, transfer_function, min_voxel_opacity
     min_voxel_opacity : float in [0, 1)
     top_down : bool
         Decide the coarse levels first and look up only the children of non-transparent nodes
-        (same answer; see ``bench/octree_build.py`` for which is faster).
+        (same answer; slower as measured, see the module docstring).
 
     Returns
     -------

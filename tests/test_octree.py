@@ -441,6 +441,24 @@ def test_every_visible_voxel_lies_in_a_stretch_of_its_scanline(data, tf, thresho
     assert not node_of[kk // base, jj // base, ii // base].any()
 
 
+@pytest.mark.parametrize("shape", [(1, 1, 1), (1, 5, 1), (3, 1, 9)])
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_tiny_and_constant_volumes(shape, dtype):
+    data = np.full(shape, 7, dtype)
+    gm = np.zeros(shape, np.float32)
+    octree = MinMaxOctree.build(data, gm)
+    assert octree.levels[-1].shape == (1, 1, 1) and octree.gradient_level < octree.depth
+    shown = TransferFunction([(6, 0.0), (7, 0.5), (8, 0.0)], gradient_opacity=[(0, 1.0)])
+    hidden = TransferFunction([(6, 0.5), (7, 0.0), (8, 0.5)], gradient_opacity=[(0, 1.0)])
+    assert not node_transparency(octree, shown, 0.05).any()
+    assert node_transparency(octree, hidden, 0.05).all()
+    for axis in (0, 1, 2):
+        offsets, stretches = stretch_lists(node_transparency(octree, shown, 0.05), axis, shape,
+                                           octree.base)
+        ni = shape[permuted_order(axis)[2]]
+        assert stretches.tolist() == [[0, ni]] * (offsets.size - 1)
+
+
 # -- bad input ------------------------------------------------------------------------------
 
 
