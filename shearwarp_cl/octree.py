@@ -52,22 +52,24 @@ third argument (``opacity_sat(tf, min_voxel_opacity, octree.value_index)``; a dt
 for integer data): which entries exist depends on it. The gradient magnitude given to
 ``build`` must be the one the kernel classifies with (the slack covers float32 differences).
 
-Choices, as measured (``bench/octree_build.py``, 2-core Xeon, NumPy; CT head 256x256x108
-int16 "ct-bone", MRI Colin27 181x217x181 uint8 "mri-skin", 256^3 phantom int16 "ct-bone",
-min_voxel_opacity 0.05)
+Choices, as measured (``bench/results/octree_build.md``: 2-core Xeon, NumPy; CT head
+256x256x108 int16 "ct-bone", MRI Colin27 181x217x181 uint8 "mri-skin", 256^3 phantom int16
+"ct-bone", min_voxel_opacity 0.05)
 ----------------------------------------------------------------------------------------------
 * Base nodes of 4^3 voxels (VolPack's), for every type. Per frame the kernel classifies the
   voxels inside stretches: with B = 4 13.0 / 57.1 / 10.0 % of the voxels of the three cases
   (6.0 / 46.0 / 7.4 % are visible), with B = 8 21.5 / 63.4 / 13.4 %; a transfer-function
-  change costs the host 1.3-3.3 ms at B = 4 and 0.3-1.1 ms at B = 8, both within the budget of
-  10 ms, so the smaller classified fraction wins. B = 2 would classify 8.3 % of the phantom but
-  takes 29 % of the volume's bytes (the limit is 5 %). The octree takes 3.6-3.8 % at B = 4.
+  change costs the host 0.9-2.7 ms at B = 4 and 0.2-1.1 ms at B = 8, both well within the
+  10 ms budget, so the smaller classified fraction wins. B = 2 would classify 8.3 % of the
+  phantom but takes 29 % of the volume's bytes (the limit is 5 %) and 10-37 ms a change. The
+  octree takes 3.6-3.8 % of the volume at B = 4; it builds in 3-14 ms.
 * Gradient extrema would take another 1/64 byte a voxel at B = 4, past 5 % for uint8 and int16
   volumes: they start one level up there (8^3 voxels), at the base level for float32 data
   (:attr:`MinMaxOctree.gradient_level`); 3.8-4.2 % in all.
-* The flat pass over the base nodes beats the top-down one (1.3-2.2 against 1.7-3.3 ms): with
-  one lookup of two gathers per node, finding the children to visit costs more than it saves.
-  ``node_transparency(..., top_down=True)`` stays, as the measured alternative.
+* At B = 4 the flat pass over the base nodes beats the top-down one (0.5-1.8 against
+  1.3-2.2 ms): with one lookup of two gathers per node, finding the children to visit costs
+  more than it saves. Top-down wins only with many more nodes (B = 2, 256^3: 25 against 40
+  ms). ``node_transparency(..., top_down=True)`` stays, as the measured alternative.
 """
 
 from __future__ import annotations
