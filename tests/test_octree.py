@@ -10,8 +10,8 @@ from hypothesis import strategies as st
 from shearwarp_cl import TransferFunction
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.octree import (
-    MAX_MEMORY_FRACTION, MAX_SAT_VALUE_CELLS, IndexSpace, MinMaxOctree, gradient_opacity_sat, node_transparency,
-    opacity_sat, stretch_lists,
+    MAX_MEMORY_FRACTION, MAX_SAT_VALUE_CELLS, IndexSpace, MinMaxOctree, gradient_opacity_sat,
+    node_transparency, opacity_sat, stretch_lists,
 )
 from shearwarp_cl.shading import gradient_magnitude, gradients
 from shearwarp_cl.volume import permuted_order
