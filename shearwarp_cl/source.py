@@ -4,12 +4,13 @@ Lacroute & Levoy's third renderer: instead of a classified, run-length encoded v
 transfer function, keep the raw volume and classify on the fly. :class:`OctreeSource` holds:
 
 * per volume: the raw voxels in their own dtype (the device copy
-  :class:`~shearwarp_cl.preprocess.DevicePreprocessor` made, read by the compositing kernel
-  with each principal axis's strides: no per-axis copy); when shaded, the normal codes
-  quantised once, each stored beside its voxel's value (one cache line serves both; on this
-  loaded 2-core machine the gain on the CT head was within the noise, 0-20 %); the
-  gradient magnitudes (only once a transfer function uses them) and the min-max octree over
-  the classification inputs (:mod:`shearwarp_cl.octree`);
+  :class:`~shearwarp_cl.preprocess.DevicePreprocessor` made), read by the compositing kernel
+  with each principal axis's strides, with no per-axis copy: a copy would not pay, the
+  octree / RLE ratio on the CT head being 1.75 along z (contiguous), 1.78 and 1.77 along x
+  and y; when shaded, the normal codes quantised once, each stored beside its voxel's value
+  (one cache line serves both; on this loaded 2-core machine the gain on the CT head was
+  within the noise, 0-20 %); the gradient magnitudes (only once a transfer function uses
+  them) and the min-max octree over the classification inputs (:mod:`shearwarp_cl.octree`);
 * per transfer function: its lookup tables on the device and, through the octree's
   summed-area table, which base nodes are transparent everywhere;
 * per principal axis used (built on first use after each transfer function): the stretches
