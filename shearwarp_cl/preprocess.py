@@ -30,7 +30,7 @@ from .errors import DeviceError, InputError
 from .shading import _NO_NORMAL_REL, _normal_components
 from .transfer import TransferFunction
 
-__all__ = ["DevicePreprocessor", "PACKED_FORMATS"]
+__all__ = ["DevicePreprocessor", "PACKED_FORMATS", "voxel_record_dtype"]
 
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
 PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
@@ -93,6 +93,12 @@ def _integer_normal_scale(data: np.ndarray, spacing) -> tuple[float, float] | No
     return None
 
 
+def voxel_record_dtype(dtype) -> np.dtype:
+    """The C layout of preprocess.cl's voxel_record_t for volume ``dtype``: the value, then
+    its uint16 normal code (4 bytes for 8- and 16-bit data, 8 for float32)."""
+    return np.dtype([("value", np.dtype(dtype)), ("normal", np.uint16)], align=True)
+
+
 class DevicePreprocessor:
     """The raw volume on one device with what classifying it needs.
 
@@ -124,6 +130,7 @@ class DevicePreprocessor:
         self.runtime = runtime
         self.shape = data.shape
         self._itemsize = data.dtype.itemsize
+        self._dtype = np.dtype(data.dtype)
         self.channels = transfer_function.channels
         self.normal_bits = normal_bits
         self.timings: dict[str, float] = {}
@@ -138,7 +145,8 @@ class DevicePreprocessor:
         start = time.perf_counter()
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
-                                      "encode_runs", "count_runs_lockstep")}
+                                      "encode_runs", "count_runs_lockstep",
+                                      "voxel_records_dense", "gradient_magnitude_dense")}
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -320,3 +328,39 @@ class DevicePreprocessor:
             buf.release()
         return {"counts": (ni, nj, nk), "run_lengths": run_lengths, "run_offsets": run_offsets,
                 "voxel_offsets": voxel_offsets, "voxels": voxels, "normals": normals}
+
+    # -- fields for on-the-fly classification (shearwarp_cl.source) ------------------------
+
+    @property
+    def data_buffer(self):
+        """The raw volume on the device, ``[z][y][x]`` in its own dtype."""
+        return self._data
+
+    def voxel_records(self):
+        """A device buffer of every voxel's value (in the volume's dtype) beside its normal
+        code (uint16), ``[z][y][x]``: the records the shaded on-the-fly compositing kernel reads
+        (NumPy layout :func:`voxel_record_dtype`), the codes as the encodings store them.
+        Needs ``normal_bits``."""
+        if self.normal_bits is None:
+            raise ValueError("normal codes need normal_bits (a shaded renderer)")
+        cl = self._cl
+        nbytes = int(np.prod(self.shape)) * voxel_record_dtype(self._dtype).itemsize
+        self.runtime.check_allocation(nbytes, "the voxel records (values and normal codes)")
+        out = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, nbytes)
+        self._launch(self._kernels["voxel_records_dense"], self._rows(), self._data,
+                     self._geometry, *self._shading_args[1:], out)
+        return out
+
+    def gradient_magnitude(self):
+        """Every voxel's gradient magnitude ``|g|`` in data units per mm, float32
+        ``[z][y][x]``: ``(device buffer, host array)``, the arithmetic of
+        :func:`shearwarp_cl.shading.gradient_magnitude` of :func:`~shearwarp_cl.shading.
+        gradients`."""
+        cl = self._cl
+        host = np.empty(self.shape, np.float32)
+        self.runtime.check_allocation(host.nbytes, "the gradient magnitudes")
+        out = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, host.nbytes)
+        self._launch(self._kernels["gradient_magnitude_dense"], self._rows(), self._data,
+                     self._geometry, out)
+        cl.enqueue_copy(self.runtime.queue, host, out)
+        return out, host
