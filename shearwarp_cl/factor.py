@@ -1,10 +1,20 @@
-"""The shear-warp factorization of a parallel view: ``M_view = M_warp2d . S . P``.
+"""The shear-warp factorization of a view: ``M_view = M_warp2d . S . P``.
 
 ``P`` permutes the object axes so that the principal axis -- the one most parallel to the
 viewing direction -- becomes the slice axis ``k``; ``S`` translates slice ``k`` by
 ``(k * shear_i + offset_i, k * shear_j + offset_j)`` so that every viewing ray runs along ``k``;
 ``M_warp2d`` maps the resulting intermediate image to the final image. Everything here is a few
 dozen floating-point operations per frame on the host; the kernels consume the per-slice tables.
+
+Perspective views (last row of ``M`` not ``(0, 0, 0, 1)``) factor the same way with the eye
+``e`` moved into permuted coordinates: slice ``k`` is scaled by ``s_k = (k_near - e_k) / (k - e_k)``
+toward the eye's foot and translated, ``x = s_k * i + t_i(k)`` with
+``t_i(k) = (1 - s_k) * e_i + offset_i``, so the slice nearest the eye maps 1:1 and no slice is
+enlarged; ``M_warp2d`` is then a 3x3 homography, intermediate ``(x, y, 1)`` to
+``(u q, v q, q)``, and each ray crosses its own path length between slices,
+``sqrt(1 + ((x - x_e)^2 + (y - y_e)^2) / d^2)`` (``(x_e, y_e)``: the eye's foot in the
+intermediate image; ``d``: its distance to the nearest slice plane). See
+:func:`factorize_perspective`.
 
 Permuted coordinates follow VolPack's cyclic choice: for principal axis z the slice scanlines
 run along x and the rows along y; for x, along y and z; for y, along z and x.
@@ -22,10 +32,32 @@ from .errors import InputError
 # depend on this per-frame stage); they are re-exported here, where the factorization uses them.
 from .volume import AXIS_NAMES, PERMUTATIONS, permuted_order
 
-__all__ = ["ViewFactorization", "factorize_view", "permuted_order", "PERMUTATIONS", "AXIS_NAMES"]
+__all__ = ["ViewFactorization", "factorize_view", "permuted_order", "PERMUTATIONS", "AXIS_NAMES",
+           "is_perspective", "eye_position", "MAX_SHEAR", "MIN_SLICE_SCALE", "MINIFY_BELOW",
+           "PRINCIPAL_AXIS_RULES"]
 
 #: Largest intermediate image accepted, in pixels; only absurd zooms get there.
 MAX_INTERMEDIATE_PIXELS = 1 << 26
+
+#: Perspective: the largest sideways step per slice (in either slice direction) any ray through
+#: the volume may take along the principal axis. A parallel view's principal axis keeps every
+#: ray within 1; a perspective one cannot near a 45-degree view (the rays fan out), so the bound
+#: is looser, but beyond it a ray skips several voxels sideways between two samples (the
+#: zeroth-order interpolation between slices aliases) and the path length per slice grows past
+#: sqrt(1 + 2 * 4^2) = 5.7: an eye closer than that is refused with the distance that works.
+MAX_SHEAR = 4.0
+
+#: Perspective: the smallest scale a slice may take (the farthest slice against the nearest):
+#: the minifying filter's footprint, and so a band's scratch rows, grow as its inverse.
+MIN_SLICE_SCALE = 1.0 / 8.0
+
+#: Perspective: slices scaled below this average their voxel footprint (a tent of half-width
+#: 1/scale voxels, normalised); slices at or above it keep bilinear weights (a tent of
+#: half-width 1 voxel), whose aliasing there is below the footprint filter's blur.
+MINIFY_BELOW = 0.8
+
+#: How a perspective view's principal axis is chosen (see :func:`principal_axis`).
+PRINCIPAL_AXIS_RULES = ("central", "vote")
 
 
 @dataclass(frozen=True)
@@ -61,6 +93,19 @@ class ViewFactorization:
         Maps a world-space (per-mm) normal to an eye-space direction (normalise after).
     matrix : ndarray, shape (4, 4)
         The view matrix this was factored from.
+    perspective : bool
+        Whether the view is a perspective one; the fields below are its own (parallel views
+        leave them at their defaults). For a perspective view ``shear`` and ``path_length`` are
+        those of the central ray (informative only: every ray has its own), ``offset`` places the
+        slices (see :meth:`slice_translation`) and ``warp`` is None: use :attr:`homography`.
+    eye : ndarray, shape (3,)
+        The eye in permuted voxel-index coordinates ``(e_i, e_j, e_k)``.
+    eye_foot : tuple of float
+        ``(x_e, y_e)``: the eye's foot on the nearest slice plane, in intermediate pixels.
+    near_distance : float
+        ``d``: the eye's distance to the nearest slice plane, voxel-index units.
+    projective_warp : ndarray, shape (3, 3)
+        Intermediate ``(x, y, 1)`` to ``(u q, v q, q)``.
     """
 
     axis: int
@@ -75,6 +120,24 @@ class ViewFactorization:
     view_direction: np.ndarray
     normal_to_eye: np.ndarray
     matrix: np.ndarray
+    perspective: bool = False
+    eye: np.ndarray | None = None
+    eye_foot: tuple = (0.0, 0.0)
+    near_distance: float = 0.0
+    projective_warp: np.ndarray | None = None
+
+    @property
+    def homography(self) -> np.ndarray:
+        """The warp as a 3x3 map from intermediate ``(x, y, 1)`` to ``(u q, v q, q)`` (for a
+        parallel view the affine warp with the row ``(0, 0, 1)``)."""
+        if self.perspective:
+            return self.projective_warp
+        return np.vstack([self.warp, [0.0, 0.0, 1.0]])
+
+    @property
+    def k_near(self) -> int:
+        """The slice nearest the eye (the first composited)."""
+        return self.k_first
 
     @property
     def k_first(self) -> int:
@@ -89,7 +152,49 @@ class ViewFactorization:
     def slice_translation(self, k) -> tuple[np.ndarray, np.ndarray]:
         """Intermediate-image position ``(t_i, t_j)`` of voxel (0, 0) of slice(s) ``k``."""
         k = np.asarray(k, dtype=np.float64)
+        if self.perspective:
+            s = self.slice_scale(k)
+            return ((1.0 - s) * self.eye[0] + self.offset[0],
+                    (1.0 - s) * self.eye[1] + self.offset[1])
         return k * self.shear[0] + self.offset[0], k * self.shear[1] + self.offset[1]
+
+    def slice_scale(self, k) -> np.ndarray:
+        """Scale ``s_k`` of slice(s) ``k`` in the intermediate image: 1 for a parallel view;
+        ``(k_near - e_k) / (k - e_k)`` in (0, 1] for a perspective one."""
+        k = np.asarray(k, dtype=np.float64)
+        if not self.perspective:
+            return np.ones_like(k)
+        e_k = self.eye[2]
+        return (self.k_near - e_k) / (k - e_k)
+
+    @property
+    def min_slice_scale(self) -> float:
+        """The smallest slice scale of the view (its farthest slice's)."""
+        far = self.counts[2] - 1 - self.k_near
+        return float(self.slice_scale(far))
+
+    def perspective_slice_table(self) -> np.ndarray:
+        """Per slice, in compositing order, two float32 quadruples: ``(s, 1/s, t_i, t_j)`` and
+        ``(reach, 1/reach, 0, 0)``, where ``reach`` is the half-width in voxels of the slice's
+        resampling tent: 1 (bilinear) at scales of :data:`MINIFY_BELOW` and above, ``1/s``
+        (the voxel footprint of one intermediate pixel) below. Shape (nk, 8)."""
+        order = self.slice_order
+        s = self.slice_scale(order)
+        ti, tj = self.slice_translation(order)
+        reach = np.where(s < MINIFY_BELOW, 1.0 / s, 1.0)
+        table = np.zeros((len(order), 8), np.float32)
+        table[:, 0], table[:, 1], table[:, 2], table[:, 3] = s, 1.0 / s, ti, tj
+        table[:, 4], table[:, 5] = reach, 1.0 / reach
+        return table
+
+    def path_lengths(self, x, y) -> np.ndarray:
+        """Each ray's path length between two slices at intermediate pixels ``(x, y)``, in
+        voxel-index units (the exponent of its opacity correction)."""
+        x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+        if not self.perspective:
+            return np.full(np.broadcast(x, y).shape, self.path_length)
+        xe, ye = self.eye_foot
+        return np.sqrt(1.0 + ((x - xe) ** 2 + (y - ye) ** 2) / self.near_distance ** 2)
 
     def slice_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-slice integer shifts and bilinear weights, in compositing (front-to-back) order.
@@ -109,21 +214,37 @@ class ViewFactorization:
         p = np.asarray(points_xyz, dtype=np.float64)
         i, j, k = (p[..., a] for a in self.permutation)
         ti, tj = self.slice_translation(k)
+        if self.perspective:
+            s = self.slice_scale(k)
+            return np.stack([s * i + ti, s * j + tj, k], axis=-1)
         return np.stack([i + ti, j + tj, k], axis=-1)
 
     def intermediate_to_image(self, xy) -> np.ndarray:
         """Final image ``(u, v)`` of intermediate points ``(..., 2)``."""
         xy = np.asarray(xy, dtype=np.float64)
+        if self.perspective:
+            h = self.projective_warp
+            uvq = xy @ h[:, :2].T + h[:, 2]
+            return uvq[..., :2] / uvq[..., 2:]
         return xy @ self.warp[:, :2].T + self.warp[:, 2]
 
 
-def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None) -> ViewFactorization:
-    """Factor a parallel view matrix for a volume of ``shape`` ``(nz, ny, nx)``.
+def is_perspective(matrix) -> bool:
+    """Whether a view matrix is a perspective one (last row not ``(0, 0, 0, 1)``)."""
+    m = np.asarray(matrix, dtype=np.float64)
+    return not (np.all(m[3, :3] == 0.0) and m[3, 3] == 1.0)
+
+
+def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
+                   principal_rule="central") -> ViewFactorization:
+    """Factor a view matrix for a volume of ``shape`` ``(nz, ny, nx)``.
 
     Parameters
     ----------
     matrix : array_like, shape (4, 4)
-        Voxel-index-to-image matrix (see :mod:`shearwarp_cl.camera`), last row ``(0, 0, 0, 1)``.
+        Voxel-index-to-image matrix (see :mod:`shearwarp_cl.camera`): last row
+        ``(0, 0, 0, 1)`` for a parallel view, anything else is a perspective one
+        (:func:`factorize_perspective`).
     shape : tuple of int
         Volume shape ``(nz, ny, nx)``.
     spacing : tuple of float
@@ -132,12 +253,16 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None) -> ViewFac
     axis : int, optional
         Slice along this object axis instead of the principal one (for a volume resampled
         per axis, whose own principal axis must not change under the resampling).
+    principal_rule : {"central", "vote"}
+        Perspective only: how the principal axis is chosen (:func:`principal_axis`).
     """
     m = np.asarray(matrix, dtype=np.float64)
     if m.shape != (4, 4) or not np.all(np.isfinite(m)):
         raise InputError("view matrix must be a finite 4x4 array")
-    if not (np.all(m[3, :3] == 0.0) and m[3, 3] == 1.0):
-        raise InputError(f"view matrix last row {m[3].tolist()} is not (0, 0, 0, 1): not a parallel view")
+    if np.all(m[3, :3] == 0.0) and m[3, 3] != 0.0:
+        m = m / m[3, 3]  # an affine matrix in other homogeneous units: still parallel
+    if is_perspective(m):
+        return factorize_perspective(m, shape, spacing, axis=axis, principal_rule=principal_rule)
     linear, translation = m[:3, :3], m[:3, 3]
     try:
         inverse = np.linalg.inv(linear)
@@ -189,4 +314,231 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None) -> ViewFac
         view_direction=direction / np.linalg.norm(direction),
         normal_to_eye=normal_to_eye,
         matrix=m,
+    )
+
+
+def eye_position(matrix) -> np.ndarray:
+    """The eye of a perspective view matrix, in voxel-index coordinates ``(x, y, z)``: the point
+    that rows u, v and q of ``M`` send to zero."""
+    m = np.asarray(matrix, dtype=np.float64)
+    rows = m[[0, 1, 3]]
+    try:
+        return np.linalg.solve(rows[:, :3], -rows[:, 3])
+    except np.linalg.LinAlgError:
+        raise InputError("perspective view matrix has no eye: rows u, v and q of its 3x4 part "
+                         "are dependent; build it with Camera.orbit(..., fov=) or "
+                         "Camera.look_at") from None
+
+
+def _box_corners(counts_xyz) -> np.ndarray:
+    """The 8 corners (x, y, z) of the box of voxel centres."""
+    hi = np.asarray(counts_xyz, np.float64) - 1.0
+    return np.array([[x, y, z] for x in (0.0, hi[0]) for y in (0.0, hi[1]) for z in (0.0, hi[2])])
+
+
+def worst_shear(eye_xyz, counts_xyz, axis) -> float:
+    """The largest sideways step per slice, ``max(|p_i - e_i|, |p_j - e_j|) / |p_k - e_k|``, of a
+    ray from the eye through the box of voxel centres, slicing along ``axis``; inf when the eye
+    lies within the box's extent along that axis (no set of slices is all in front of it).
+    The ratio is quasi-convex over the box, so its corners give the maximum."""
+    eye = np.asarray(eye_xyz, np.float64)
+    n = np.asarray(counts_xyz, np.float64)
+    if 0.0 <= eye[axis] <= n[axis] - 1.0:
+        return math.inf
+    delta = _box_corners(counts_xyz) - eye
+    perm = PERMUTATIONS[axis]
+    side = np.maximum(np.abs(delta[:, perm[0]]), np.abs(delta[:, perm[1]]))
+    return float(np.max(side / np.abs(delta[:, axis])))
+
+
+def principal_axis(eye_xyz, counts_xyz, rule="central") -> int:
+    """The slice axis of a perspective view from ``eye_xyz`` (voxel-index coordinates) onto the
+    box of ``counts_xyz`` voxel centres.
+
+    ``"central"``: the axis most parallel to the ray from the eye through the box centre.
+    ``"vote"``: the axis most parallel to the most of the eight rays through the corners (VTK's
+    and Virvo's rule; ties go to the central ray's axis). Measured over random perspective views
+    (tests/test_factor_perspective.py, ``test_central_ray_errs_less_than_the_corner_vote``), the
+    central ray picks the axis of the smallest worst shear more often than the vote, and where
+    either misses, the vote's worst shear exceeds the best by more; ``"central"`` is the
+    default. Either way :func:`factorize_perspective` falls back to the axis of the smallest
+    worst shear where the rule's axis exceeds :data:`MAX_SHEAR`.
+    """
+    eye = np.asarray(eye_xyz, np.float64)
+    centre = (np.asarray(counts_xyz, np.float64) - 1.0) / 2.0
+    central = int(np.argmax(np.abs(centre - eye)))
+    if rule == "central":
+        return central
+    if rule != "vote":
+        raise InputError(f"principal_rule={rule!r} must be one of {PRINCIPAL_AXIS_RULES}")
+    votes = np.bincount(np.argmax(np.abs(_box_corners(counts_xyz) - eye), axis=1), minlength=3)
+    best = np.flatnonzero(votes == votes.max())
+    return central if central in best else int(best[0])
+
+
+def _serves(eye, counts_xyz, axis) -> bool:
+    """Whether slicing along ``axis`` serves a perspective view from ``eye``."""
+    if worst_shear(eye, counts_xyz, axis) > MAX_SHEAR:
+        return False
+    n = counts_xyz[axis]
+    near = 0.0 if eye[axis] < 0 else n - 1.0
+    far = n - 1.0 - near
+    return (near - eye[axis]) / (far - eye[axis]) >= MIN_SLICE_SCALE
+
+
+def smallest_distance(eye_xyz, counts_xyz, spacing_xyz, forward=None) -> float:
+    """The smallest distance (mm, from the volume's centre, along the eye's own direction) at
+    which some axis serves a perspective view (:data:`MAX_SHEAR`, :data:`MIN_SLICE_SCALE`) and,
+    given the view's ``forward`` direction (the q row's ``(x, y, z)`` part), the whole box lies
+    in front of the eye."""
+    eye = np.asarray(eye_xyz, np.float64)
+    centre = (np.asarray(counts_xyz, np.float64) - 1.0) / 2.0
+    spacing = np.asarray(spacing_xyz, np.float64)
+    direction = eye - centre
+    length = float(np.linalg.norm(direction * spacing))
+    if length == 0.0:
+        direction, length = np.array([0.0, 0.0, -1.0]) / spacing[2], 1.0
+    unit = direction / length  # one mm along the eye's direction, in index units
+
+    corners = _box_corners(counts_xyz)
+
+    def ok(t):
+        eye_t = centre + t * unit
+        if forward is not None and not np.all((corners - eye_t) @ forward > 0):
+            return False
+        return any(_serves(eye_t, counts_xyz, a) for a in range(3))
+
+    hi = max(length, float(np.linalg.norm((np.asarray(counts_xyz) - 1.0) * spacing)))
+    while not ok(hi):
+        hi *= 2.0
+    # Not monotone near the volume (another axis may serve for a while): the answer is the
+    # distance beyond which every distance works, so scan down from one that works to the
+    # first that fails, then bisect between them.
+    grid = hi * np.geomspace(1.0, 1e-3, 400)
+    lo = 0.0
+    for t in grid[1:]:
+        if not ok(t):
+            lo = float(t)
+            break
+        hi = float(t)
+    for _ in range(50):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (lo, mid) if ok(mid) else (mid, hi)
+    return hi
+
+
+def factorize_perspective(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
+                          principal_rule="central") -> ViewFactorization:
+    """Factor a perspective view matrix (last row not ``(0, 0, 0, 1)``); see the module notes.
+
+    The eye ``E`` (rows u, v, q of ``M (E, 1)`` vanish) moves into permuted coordinates
+    ``e = (e_i, e_j, e_k)``. The slice nearest the eye, ``k_near``, maps 1:1 into the
+    intermediate image; slice ``k`` shrinks toward the eye's foot by
+    ``s_k = (k_near - e_k) / (k - e_k)``: the point ``(i, j, k)`` lands where the ray from the eye
+    through it crosses the plane ``k = k_near``, shifted by ``offset`` so that nothing is negative.
+    The warp is ``M``'s rows u, v, q on that plane: a homography.
+
+    Raises InputError when the eye is inside the volume or so close that no slice axis keeps
+    every ray within :data:`MAX_SHEAR` and every slice scale at or above
+    :data:`MIN_SLICE_SCALE`; the message gives the smallest distance that works.
+    """
+    m = np.asarray(matrix, dtype=np.float64)
+    counts_xyz = tuple(int(n) for n in shape[::-1])
+    spacing_xyz = np.asarray(spacing, dtype=np.float64)[::-1]
+    eye = eye_position(m)
+    if not np.all(np.isfinite(eye)):
+        raise InputError("perspective view matrix puts the eye at infinity; use a parallel "
+                         "view (last row 0, 0, 0, 1) instead")
+    corners = _box_corners(counts_xyz)
+    q = np.c_[corners, np.ones(8)] @ m[3]
+    centre = (np.asarray(counts_xyz, np.float64) - 1.0) / 2.0
+    if np.all(q < 0):
+        raise InputError("the volume is behind the eye (q < 0 at every corner of its box): a "
+                         "perspective matrix has q > 0 in front of the eye; turn the camera "
+                         "around (look_at the volume) or negate the matrix if q is meant the "
+                         "other way")
+    distance_mm = float(np.linalg.norm((eye - centre) * spacing_xyz))
+    candidates = [a for a in range(3) if _serves(eye, counts_xyz, a)]
+    if not np.all(q > 0) or not candidates:
+        need = smallest_distance(eye, counts_xyz, spacing_xyz, forward=m[3, :3])
+        where = "inside" if np.all((eye >= 0) & (eye <= np.asarray(counts_xyz) - 1.0)) else \
+            "too close to"
+        raise InputError(
+            f"the eye is {where} the volume ({distance_mm:.4g} mm from its centre): no slice axis "
+            f"keeps every ray within a shear of {MAX_SHEAR:g} and every slice scale at or above "
+            f"{MIN_SLICE_SCALE:g}; move the eye to at least {need:.4g} mm from the centre "
+            "(Camera.orbit(..., fov=) with a smaller zoom or a narrower fov, or a larger "
+            "distance) or use a parallel view")
+    if axis is None:
+        axis = principal_axis(eye, counts_xyz, principal_rule)
+        if axis not in candidates:
+            axis = min(candidates, key=lambda a: worst_shear(eye, counts_xyz, a))
+    elif axis not in PERMUTATIONS:
+        raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
+    elif axis not in candidates:
+        raise InputError(f"axis {AXIS_NAMES[axis]} does not serve this perspective view")
+    perm = PERMUTATIONS[axis]
+    e = eye[list(perm)]
+    ni, nj, nk = (counts_xyz[a] for a in perm)
+    k_near = 0 if e[2] < 0 else nk - 1
+    k_far = nk - 1 - k_near
+    s_far = (k_near - e[2]) / (k_far - e[2])
+    # x = e_i + s (i - e_i) is bilinear in (s, i): its extremes lie at the corners.
+    lo, hi = [], []
+    for c, n in ((0, ni), (1, nj)):
+        xs = [e[c] + s * (i - e[c]) for s in (1.0, s_far) for i in (0.0, n - 1.0)]
+        lo.append(min(xs))
+        hi.append(max(xs))
+    offset_i, offset_j = -lo[0], -lo[1]
+    # The resampling footprint reaches one intermediate pixel past the outermost centres.
+    width = math.ceil(hi[0] - lo[0]) + 2
+    height = math.ceil(hi[1] - lo[1]) + 2
+    if width * height > MAX_INTERMEDIATE_PIXELS:
+        raise InputError(f"intermediate image {width}x{height} is too large for this view")
+
+    # Intermediate (x, y) is the point (x - offset_i, y - offset_j) of the plane k = k_near.
+    rows = m[[0, 1, 3]]
+    columns = rows[:, list(perm)]
+    h = np.empty((3, 3))
+    h[:, 0] = columns[:, 0]
+    h[:, 1] = columns[:, 1]
+    h[:, 2] = rows[:, 3] + columns[:, 2] * k_near - columns[:, 0] * offset_i - columns[:, 1] * offset_j
+    h /= np.abs(h).max()  # only ratios matter; keep the numbers near 1 for float32
+
+    # The central ray: its shear and path length (informative), and the shading frame, which
+    # a per-frame shade table can only take from one direction: the image's at the volume's
+    # centre (the derivative of (u/q, v/q) there, with depth along the central ray).
+    ray = centre - eye
+    d = ray[list(perm)]
+    shear_i, shear_j = -d[0] / d[2], -d[1] / d[2]
+    p = np.append(centre, 1.0)
+    uvq = m[[0, 1, 3]] @ p
+    jac_uv = (m[:2, :3] * uvq[2] - np.outer(uvq[:2], m[3, :3])) / uvq[2] ** 2
+    jac_world = jac_uv / spacing_xyz
+    ray_world = ray * spacing_xyz
+    ray_world /= np.linalg.norm(ray_world)
+    scale = float(np.mean(np.linalg.norm(jac_world, axis=1)))
+    linear_world = np.vstack([jac_world, scale * ray_world])
+    try:
+        normal_to_eye = np.linalg.inv(linear_world).T
+    except np.linalg.LinAlgError:
+        raise InputError("perspective view matrix is singular at the volume's centre") from None
+    return ViewFactorization(
+        axis=axis,
+        permutation=perm,
+        counts=(ni, nj, nk),
+        shear=(float(shear_i), float(shear_j)),
+        offset=(float(offset_i), float(offset_j)),
+        k_step=1 if k_near == 0 else -1,
+        intermediate_size=(int(width), int(height)),
+        warp=None,
+        path_length=float(math.sqrt(1.0 + shear_i**2 + shear_j**2)),
+        view_direction=ray / np.linalg.norm(ray),
+        normal_to_eye=normal_to_eye,
+        matrix=m,
+        perspective=True,
+        eye=e,
+        eye_foot=(float(e[0] + offset_i), float(e[1] + offset_j)),
+        near_distance=float(abs(k_near - e[2])),
+        projective_warp=h,
     )

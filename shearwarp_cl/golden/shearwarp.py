@@ -15,6 +15,13 @@ shading table. Resampling, correction and compositing are written again, plainly
 * the final pixel ``(u, v)`` samples the intermediate image (zero-padded bilinear) at the
   inverse warp of ``(u, v)`` and is composited over the background (premultiplied here, from
   its definition).
+
+Perspective views (:func:`composite_slices_perspective`): slice ``k`` is also scaled by
+``s_k``, so intermediate pixel ``(x, y)`` samples it at ``((x - t_i) / s_k, (y - t_j) / s_k)``
+with a separable tent of half-width ``r`` voxels normalised to unit sum -- ``r = 1``
+(bilinear) for ``s_k >= MINIFY_BELOW``, ``r = 1 / s_k`` (the pixel's voxel footprint) below --
+each ray's opacity is corrected for its own path length through a slice, and the warp is the
+factorization's homography.
 """
 
 from __future__ import annotations
@@ -23,13 +30,15 @@ import numpy as np
 
 from ..camera import Camera, validate_size
 from ..classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
-from ..factor import factorize_view, permuted_order
+from ..errors import InputError
+from ..factor import MINIFY_BELOW, factorize_view, permuted_order
 from ..resample import resampled_view, upsample_classified, upsampling_factors
 from ..shading import Shading
 from .background import premultiplied_background
 from .shade import shaded_voxels
 
-__all__ = ["render", "composite_slices", "resample_linear", "warp_image"]
+__all__ = ["render", "composite_slices", "composite_slices_perspective", "resample_linear",
+           "tent_weights", "warp_image"]
 
 
 def resample_linear(values: np.ndarray, positions: np.ndarray, axis: int) -> np.ndarray:
@@ -48,15 +57,68 @@ def resample_linear(values: np.ndarray, positions: np.ndarray, axis: int) -> np.
     return np.moveaxis(out, 0, axis)
 
 
+def tent_weights(positions: np.ndarray, count: int, scale: float) -> np.ndarray:
+    """``[len(positions), count]`` weights of voxels ``0 .. count - 1`` for samples at voxel
+    coordinates ``positions`` of a slice scaled by ``scale``: a tent of half-width ``reach``
+    (1 at ``scale >= MINIFY_BELOW``, else ``1 / scale``), divided by its sum over *all*
+    integers -- voxels beyond the slice are zeros that keep their weight."""
+    reach = 1.0 if scale >= MINIFY_BELOW else 1.0 / scale
+    positions = np.asarray(positions, np.float64)[:, None]
+    span = int(np.ceil(reach)) + 1
+    base = np.floor(positions)
+    every = base + np.arange(-span, span + 1)  # all integers within reach, in or out
+    total = np.maximum(0.0, 1.0 - np.abs(every - positions) / reach).sum(axis=1, keepdims=True)
+    voxels = np.arange(count, dtype=np.float64)[None, :]
+    weights = np.maximum(0.0, 1.0 - np.abs(voxels - positions) / reach)
+    return weights / total
+
+
+def composite_slices_perspective(voxels, view, max_ray_opacity) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`composite_slices` for a perspective ``view``: per slice the scaled tent
+    resampling of :func:`tent_weights` and, per pixel, the opacity correction of its own ray's
+    path length through a slice."""
+    slices = np.asarray(voxels, dtype=np.float64).transpose(permuted_order(view.axis) + (3,))
+    width, height = view.intermediate_size
+    nk, nj, ni = slices.shape[:3]
+    image = np.zeros((height, width, slices.shape[-1]))
+    ambiguous = np.zeros((height, width), dtype=bool)
+    xs, ys = np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64)
+    path = view.path_lengths(xs[None, :], ys[:, None])
+    for k in view.slice_order:
+        s = float(view.slice_scale(k))
+        t_i, t_j = view.slice_translation(k)
+        wx = tent_weights((xs - t_i) / s, ni, s)   # [width, ni]
+        wy = tent_weights((ys - t_j) / s, nj, s)   # [height, nj]
+        sample = np.einsum("yj,jic,xi->yxc", wy, slices[k], wx)
+        alpha = sample[..., -1]
+        corrected = 1.0 - (1.0 - np.clip(alpha, 0.0, 1.0)) ** path
+        ratio = np.divide(corrected, alpha, out=np.zeros_like(alpha), where=alpha > 0)
+        acc = image[..., -1]
+        weight = (1.0 - acc) * corrected
+        ambiguous |= (np.abs(acc - max_ray_opacity) < 1e-5) & (weight > 1e-4)
+        live = ((alpha > 0) & (acc < max_ray_opacity))[..., None]
+        image += np.where(live, (1.0 - acc)[..., None] * ratio[..., None] * sample, 0.0)
+    return image, ambiguous
+
+
 def warp_image(intermediate: np.ndarray, warp, size) -> np.ndarray:
     """Sample ``intermediate`` ``[h, w, C]`` at the inverse ``warp`` of every pixel of an image
-    of ``size`` ``(W, H)``: zero-padded bilinear, float64."""
+    of ``size`` ``(W, H)``: zero-padded bilinear, float64. ``warp`` is the 2x3 affine map of a
+    parallel view or the 3x3 homography ``(x, y, 1) -> (u q, v q, q)`` of a perspective one."""
     width, height = size
-    forward = np.vstack([np.asarray(warp, dtype=np.float64), [0.0, 0.0, 1.0]])
-    inv = np.linalg.inv(forward)[:2]
+    warp = np.asarray(warp, dtype=np.float64)
+    forward = warp if warp.shape == (3, 3) else np.vstack([warp, [0.0, 0.0, 1.0]])
+    inv = np.linalg.inv(forward)
     v, u = np.mgrid[0:height, 0:width].astype(np.float64)
     x = inv[0, 0] * u + inv[0, 1] * v + inv[0, 2]
     y = inv[1, 0] * u + inv[1, 1] * v + inv[1, 2]
+    if warp.shape == (3, 3):
+        lam = inv[2, 0] * u + inv[2, 1] * v + inv[2, 2]
+        # lam = 1 / q (times the homography's positive scale): a pixel whose ray would meet
+        # the intermediate plane behind the eye (lam <= 0) sees nothing.
+        front = lam > 0
+        x = np.where(front, x / np.where(front, lam, 1.0), -2.0)
+        y = np.where(front, y / np.where(front, lam, 1.0), -2.0)
     h, w = intermediate.shape[:2]
     padded = np.zeros((h + 2, w + 2) + intermediate.shape[2:])
     padded[1:-1, 1:-1] = intermediate
@@ -121,6 +183,9 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
     view = factorize_view(matrix, volume.shape, volume.spacing)
     classified = classify_volume(volume, transfer_function, shading)
     factors = upsampling_factors(view.axis, slice_interpolation, intermediate_scale)
+    if factors != (1, 1, 1) and view.perspective:
+        raise InputError("slice_interpolation and intermediate_scale are for parallel views; "
+                         "leave them at 1 for a perspective camera")
     if factors != (1, 1, 1):
         classified = upsample_classified(classified, factors)
         view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
@@ -129,13 +194,16 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
                                  validate_precision(voxel_precision, min_voxel_opacity))
     voxels = shaded_voxels(voxels, classified.normals, shading, view.normal_to_eye)
     voxels[~classified.stored(min_voxel_opacity)] = 0.0
-    image, ambiguous = composite_slices(voxels, view, max_ray_opacity)
-
-    final = warp_image(image, view.warp, size)
+    if view.perspective:
+        image, ambiguous = composite_slices_perspective(voxels, view, max_ray_opacity)
+    else:
+        image, ambiguous = composite_slices(voxels, view, max_ray_opacity)
+    warp = view.homography if view.perspective else view.warp
+    final = warp_image(image, warp, size)
     if final.shape[-1] == 2:
         final = np.concatenate([np.repeat(final[..., :1], 3, axis=-1), final[..., 1:]], axis=-1)
     final = final + (1.0 - final[..., 3:]) * bg
     final = final.astype(np.float32)
     if not return_ambiguous:
         return final
-    return final, warp_image(ambiguous.astype(np.float64)[..., None], view.warp, size)[..., 0] > 0
+    return final, warp_image(ambiguous.astype(np.float64)[..., None], warp, size)[..., 0] > 0
