@@ -52,6 +52,10 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--elevation", type=float, help="degrees (default 20)")
     render.add_argument("--roll", type=float, help="degrees (default 0)")
     render.add_argument("--zoom", type=float, help="1 fits the volume (default)")
+    render.add_argument("--fov", type=float, help="vertical field of view in degrees: a "
+                        "perspective view (default 0: parallel)")
+    render.add_argument("--distance", type=float, help="with --fov: eye distance from the volume "
+                        "centre in mm (default: where the volume just fits at zoom 1)")
     render.add_argument("--matrix", help="16 comma-separated numbers, row by row: an explicit 4x4 "
                         "voxel-index-to-pixel matrix instead of the orbit angles")
     render.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=(512, 512))
@@ -200,9 +204,10 @@ def _camera(args):
     from .camera import Camera
 
     orbit = {"--azimuth": args.azimuth, "--elevation": args.elevation, "--roll": args.roll,
-             "--zoom": args.zoom}
+             "--zoom": args.zoom, "--fov": args.fov, "--distance": args.distance}
     if args.matrix is None:
-        defaults = {"--azimuth": 30.0, "--elevation": 20.0, "--roll": 0.0, "--zoom": 1.0}
+        defaults = {"--azimuth": 30.0, "--elevation": 20.0, "--roll": 0.0, "--zoom": 1.0,
+                    "--fov": 0.0, "--distance": None}
         return Camera.orbit(*[defaults[k] if v is None else v for k, v in orbit.items()])
     given = [name for name, value in orbit.items() if value is not None]
     if given:

@@ -152,6 +152,11 @@ def hostile_inputs(tmp_path, npy, out):
          ["--raw-byte-order"]),
         ("matrix with azimuth", ["render", "-o", out, "--matrix", identity, "--azimuth", "10"],
          ["--matrix", "--azimuth"]),
+        ("matrix with fov", ["render", "-o", out, "--matrix", identity, "--fov", "30"],
+         ["--matrix", "--fov"]),
+        ("fov 180", ["render", "-o", out, "--fov", "180"], ["fov=180", "180 degrees"]),
+        ("distance without fov", ["render", "-o", out, "--distance", "500"],
+         ["distance=500", "fov"]),
         ("empty device", ["render", "-o", out, "--device", ""], ["device ''", "names no device"]),
         ("colon device", ["render", "-o", out, "--device", ":"], ["device ':'"]),
         ("zero matrix", ["render", "-o", out, "--matrix", ",".join(["0"] * 16)], ["all zeros"]),
@@ -164,10 +169,10 @@ def hostile_inputs(tmp_path, npy, out):
     ]
 
 
-@pytest.mark.parametrize("index", range(37))
+@pytest.mark.parametrize("index", range(40))
 def test_bad_input_gives_one_clear_line(tmp_path, capsys, index):
     cases = bad_inputs(tmp_path)
-    assert len(cases) == 37
+    assert len(cases) == 40
     name, argv, words = cases[index]
     existing = tmp_path / "out.png"
     existing.write_bytes(b"previous result")
