@@ -27,6 +27,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .camera import eye_position, is_perspective
 from .errors import InputError
 # The axis permutations belong to the volume's axes (the encoding needs them too, and must not
 # depend on this per-frame stage); they are re-exported here, where the factorization uses them.
@@ -229,12 +230,6 @@ class ViewFactorization:
         return xy @ self.warp[:, :2].T + self.warp[:, 2]
 
 
-def is_perspective(matrix) -> bool:
-    """Whether a view matrix is a perspective one (last row not ``(0, 0, 0, 1)``)."""
-    m = np.asarray(matrix, dtype=np.float64)
-    return not (np.all(m[3, :3] == 0.0) and m[3, 3] == 1.0)
-
-
 def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
                    principal_rule="central") -> ViewFactorization:
     """Factor a view matrix for a volume of ``shape`` ``(nz, ny, nx)``.
@@ -315,19 +310,6 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         normal_to_eye=normal_to_eye,
         matrix=m,
     )
-
-
-def eye_position(matrix) -> np.ndarray:
-    """The eye of a perspective view matrix, in voxel-index coordinates ``(x, y, z)``: the point
-    that rows u, v and q of ``M`` send to zero."""
-    m = np.asarray(matrix, dtype=np.float64)
-    rows = m[[0, 1, 3]]
-    try:
-        return np.linalg.solve(rows[:, :3], -rows[:, 3])
-    except np.linalg.LinAlgError:
-        raise InputError("perspective view matrix has no eye: rows u, v and q of its 3x4 part "
-                         "are dependent; build it with Camera.orbit(..., fov=) or "
-                         "Camera.look_at") from None
 
 
 def _box_corners(counts_xyz) -> np.ndarray:
