@@ -26,6 +26,9 @@
  *                      opaque (CPUs); 1: one pixel at a time (GPUs, where work-items are
  *                      the parallelism)
  *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm
+ *   PERSPECTIVE        0 (default): parallel; 1: each slice also scaled, resampled with a
+ *                      tent that follows its scale and composited with each ray's own
+ *                      opacity correction (kernels/resample_perspective.h), pixel by pixel
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -45,6 +48,10 @@ typedef uchar2 unorm8_t;
 #define VLOAD_HALF vload_half4
 typedef uchar4 unorm8_t;
 #define CONVERT_UNORM8 convert_float4
+#endif
+
+#ifndef PERSPECTIVE
+#define PERSPECTIVE 0
 #endif
 
 #include "shade_voxel.h"
@@ -118,24 +125,36 @@ static int span_opaque(__global int *links, int present, int x, int end)
     return links[x] != 0 && next_open(links, x) >= end;
 }
 
+#if PERSPECTIVE
+#include "resample_perspective.h"
+/* The band rows [row_lo, row_hi] a voxel row feeds, through the slice's scale and tent. */
+#define FEED_PARAMS __global int *skip, int y_first, int link_stride, int row_lo, int row_hi, \
+                    float scale, float t_i, float reach, int width
+#define RUN_HIDDEN(i, end) rows_opaque(skip, y_first, link_stride, row_lo, row_hi, (i), (end), \
+                                       scale, t_i, reach, width)
+#else
+/* The band rows above and below a voxel row, one pixel right of its voxels. */
+#define FEED_PARAMS __global int *above, int has_above, __global int *below, int has_below, \
+                    int shift_i
+/* Voxels [i, end) feed pixels [i, end] of both rows, in voxel-index terms. */
+#define RUN_HIDDEN(i, end) (span_opaque(above, has_above, (i) + shift_i, (end) + shift_i + 1) \
+                            && span_opaque(below, has_below, (i) + shift_i, (end) + shift_i + 1))
+#endif
+
 /* Decode and shade the stored runs of one voxel scanline into its dense row (voxel i at
  * dense[i + 1]); record the runs decoded in `spans` and return their count. A run is skipped
- * when every pixel it feeds, in the band rows `above` and `below`, is already opaque. */
+ * when every pixel it feeds, in the band rows it feeds (FEED_PARAMS), is already opaque. */
 static int decode_row(__global const ushort *run_lengths, int run, int run_end, int voxel,
                       __global const voxel_t *voxels,
                       __global const ushort *normals, __global const float2 *shade,
-                      __global sample_t *dense, __global int2 *spans,
-                      __global int *above, int has_above, __global int *below, int has_below,
-                      int shift_i)
+                      __global sample_t *dense, __global int2 *spans, FEED_PARAMS)
 {
     int count = 0;
     int i = run_lengths[run];  /* the leading transparent run */
     for (int r = run + 1; r < run_end; r += 2) {
         const int end = i + run_lengths[r];
 #if SKIP_OPAQUE
-        /* Voxels [i, end) feed pixels [i, end] of both rows, in voxel-index terms. */
-        const int x0 = i + shift_i, x1 = end + shift_i + 1;
-        if (!(span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1)))
+        if (!RUN_HIDDEN(i, end))
 #endif
         {
             int v = i;
@@ -270,6 +289,10 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
     return i;
 }
 
+#if PERSPECTIVE
+#include "composite_perspective.h"
+#endif
+
 __kernel void composite(
     __global const ushort *run_lengths,   /* all scanlines' runs */
     __global const int *run_offsets,      /* per voxel scanline k * nj + j, and one past */
@@ -285,7 +308,11 @@ __kernel void composite(
     __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque */
     __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
                                              then PIXEL_GROUP samples of padding */
-    __global int2 *scratch_spans)         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
+    __global int2 *scratch_spans          /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
+#if PERSPECTIVE
+    , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
+#endif
+    )
 {
     const int ni = frame->ni, nj = frame->nj, nk = frame->nk;
     const int k_first = frame->k_first, k_step = frame->k_step;
@@ -299,11 +326,19 @@ __kernel void composite(
         return;
     const int rows = y_first + ROWS < height ? ROWS : height - y_first;
     const int row_stride = ni + 2, span_stride = ni / 2 + 1;
+#if PERSPECTIVE
+    /* Scratch rows per work-item: as many voxel rows as a band needs at the frame's smallest
+     * slice scale (the host's count). */
+    const int band_rows = frame->dense_rows;
+    int span_count[DENSE_ROWS_MAX];
+#else
+    const int band_rows = ROWS + 1;
+    int span_count[ROWS + 1];
+#endif
     /* A group may run three samples past a row's end: padding keeps that off the next
      * work-item's rows. */
-    __global sample_t *dense = scratch + (size_t)item * ((ROWS + 1) * row_stride + PIXEL_GROUP);
-    __global int2 *spans = scratch_spans + (size_t)item * (ROWS + 1) * span_stride;
-    int span_count[ROWS + 1];
+    __global sample_t *dense = scratch + (size_t)item * (band_rows * row_stride + PIXEL_GROUP);
+    __global int2 *spans = scratch_spans + (size_t)item * band_rows * span_stride;
 
     /* The image's layout follows the frame's size, so each frame clears its own border too:
      * the first work-item the row above the image, the last the row below, every work-item
@@ -319,9 +354,14 @@ __kernel void composite(
         for (int x = 0; x <= width; ++x)
             links[x] = 0;
     }
-    for (int p = 0; p < (ROWS + 1) * row_stride; ++p)
+    for (int p = 0; p < band_rows * row_stride; ++p)
         dense[p] = ZERO_SAMPLE;
 
+#if PERSPECTIVE
+    composite_band_perspective(run_lengths, run_offsets, voxel_offsets, voxels, normals, shade,
+                               frame, image, skip, dense, spans, span_count, path_table,
+                               y_first, rows);
+#else
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
         const float4 slice = slices[s];  /* floor t_i, floor t_j, frac t_i, frac t_j */
@@ -394,4 +434,5 @@ __kernel void composite(
                 clear_span(d, sp[n].x, sp[n].y);
         }
     }
+#endif
 }

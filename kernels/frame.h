@@ -11,11 +11,23 @@ typedef struct {
     float max_ray_opacity;
     float path_length;            /* ray length per slice, voxel-index units */
     float normal_to_eye[9];       /* row-major: world normal -> eye direction */
-    float inverse[6];             /* intermediate (x, y) = inverse * (u, v, 1), row-major 2x3 */
-    int unused[2];
-} frame_t;                        /* 112 bytes, so the float4 slice table after it is aligned */
+    float inverse[6];             /* intermediate (x, y) = inverse * (u, v, 1), row-major 2x3;
+                                     perspective: divided by inverse_q * (u, v, 1) */
+    float inverse_q[3];           /* perspective: the inverse homography's last row */
+    float eye_x, eye_y;           /* perspective: the eye's foot, intermediate pixels */
+    float inverse_d2;             /* perspective: 1 / d^2, d the eye's distance to the nearest
+                                     slice plane (voxel-index units) */
+    int dense_rows;               /* perspective: scratch voxel rows per compositing work-item */
+    int unused[3];
+} frame_t;                        /* 144 bytes, so the float4 slice table after it is aligned */
 
-/* Per slice, in compositing order: (floor t_i, floor t_j, frac t_i, frac t_j). */
+#ifndef PERSPECTIVE
+#define PERSPECTIVE 0
+#endif
+/* Per slice, in compositing order: parallel (floor t_i, floor t_j, frac t_i, frac t_j);
+ * perspective two float4s, (s, 1/s, t_i, t_j) and (reach, 1/reach, 0, 0). */
+#define FRAME_SLICE_QUADS (PERSPECTIVE ? 2 : 1)
 #define FRAME_SLICES(frame) ((__global const float4 *)((frame) + 1))
 /* Then the opacity-correction table: CORRECTION_SIZE + 1 ratios alpha'/alpha. */
-#define FRAME_CORRECTION(frame) ((__global const float *)(FRAME_SLICES(frame) + (frame)->nk))
+#define FRAME_CORRECTION(frame) \
+    ((__global const float *)(FRAME_SLICES(frame) + FRAME_SLICE_QUADS * (frame)->nk))

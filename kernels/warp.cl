@@ -9,7 +9,14 @@
  *   ROW_LOOP   1: a work-item warps a whole output row, spending the sampling work only on
  *              the stretch of the row that the intermediate image covers (CPUs, where
  *              per-work-item overhead dominates a per-pixel launch); 0: one pixel each (GPUs)
+ *   PERSPECTIVE 0: the inverse warp is affine; 1: projective, (x, y) = (inverse * (u, v, 1)) /
+ *              (inverse_q * (u, v, 1)), one divide per pixel, and nothing where the
+ *              denominator is not positive (the ray would meet the slices behind the eye)
  */
+
+#ifndef PERSPECTIVE
+#define PERSPECTIVE 0
+#endif
 
 #include "frame.h"
 
@@ -34,10 +41,16 @@ typedef float4 pixel_t;
  * at (y + 1) * pitch + x + 1), so a sample's four neighbours are always inside the buffer:
  * no per-tap bounds tests, and the body is branch-free for the vectoriser. */
 static float4 warp_pixel(__global const sample_t *image, int width, int height,
-                         float8 inverse, float4 background, int u, int v)
+                         float8 inverse, float inverse_q2, float4 background, int u, int v)
 {
     float x = inverse.s0 * (float)u + inverse.s1 * (float)v + inverse.s2;
     float y = inverse.s3 * (float)u + inverse.s4 * (float)v + inverse.s5;
+#if PERSPECTIVE
+    const float q = inverse.s6 * (float)u + inverse.s7 * (float)v + inverse_q2;
+    const float r = q > 0.0f ? 1.0f / q : 0.0f;
+    x = q > 0.0f ? x * r : -1.0f;
+    y = q > 0.0f ? y * r : -1.0f;
+#endif
     /* Outside the footprint, sample at -1 (all taps on the zero border); testing before
      * converting also keeps far-away x from overflowing the int conversion. */
     x = x > -1.0f && x < (float)width ? x : -1.0f;
@@ -58,7 +71,37 @@ static float4 warp_pixel(__global const sample_t *image, int width, int height,
 /* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
  * intermediate image, widened by a pixel on each side against rounding (warp_pixel still tests
  * every pixel exactly). */
-static int2 covered_span(float8 inverse, int width, int height, int v, int out_width)
+#if PERSPECTIVE
+/* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
+ * intermediate image: each bound, x > -1 with q > 0 say, is linear in u once multiplied by q
+ * (x q > -q), so the row's covered stretch is the intersection of five half-lines. Widened by
+ * a pixel each side against rounding; warp_pixel still tests every pixel exactly. */
+static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
+                         int out_width)
+{
+    float lo = -1.0f, hi = (float)out_width + 1.0f;
+    const float qa = inverse.s6, qb = inverse.s7 * (float)v + inverse_q2;
+    const float xa = inverse.s0, xb = inverse.s1 * (float)v + inverse.s2;
+    const float ya = inverse.s3, yb = inverse.s4 * (float)v + inverse.s5;
+    /* a u + b > 0 for each (a, b): q > 0, x > -1, x < width, y > -1, y < height. */
+    const float a[5] = {qa, xa + qa, (float)width * qa - xa, ya + qa, (float)height * qa - ya};
+    const float b[5] = {qb, xb + qb, (float)width * qb - xb, yb + qb, (float)height * qb - yb};
+    for (int c = 0; c < 5; ++c) {
+        if (a[c] > 0.0f)
+            lo = fmax(lo, -b[c] / a[c]);
+        else if (a[c] < 0.0f)
+            hi = fmin(hi, -b[c] / a[c]);
+        else if (!(b[c] > 0.0f))
+            hi = lo;
+    }
+    int first = (int)floor(fmax(lo, -2.0f)) - 1, last = (int)ceil(fmin(hi, (float)out_width + 2.0f)) + 1;
+    first = first < 0 ? 0 : (first > out_width ? out_width : first);
+    last = last < first ? first : (last > out_width ? out_width : last);
+    return (int2)(first, last);
+}
+#else
+static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
+                         int out_width)
 {
     float lo = -1.0f, hi = (float)out_width + 1.0f;
     const float bx = inverse.s1 * (float)v + inverse.s2;
@@ -80,6 +123,7 @@ static int2 covered_span(float8 inverse, int width, int height, int v, int out_w
     last = last < first ? first : (last > out_width ? out_width : last);
     return (int2)(first, last);
 }
+#endif
 
 __kernel void warp(
     __global const sample_t *image,   /* intermediate image, (width + 2) * (height + 2) */
@@ -90,19 +134,27 @@ __kernel void warp(
     const int width = frame->width, height = frame->height;
     const int out_width = frame->out_width, out_height = frame->out_height;
     __global const float *m = frame->inverse;
-    /* (x, y) = (s0 u + s1 v + s2, s3 u + s4 v + s5) */
+    /* (x, y) = (s0 u + s1 v + s2, s3 u + s4 v + s5), perspective divided by
+     * q = s6 u + s7 v + inverse_q2 */
+#if PERSPECTIVE
+    const float8 inverse = (float8)(m[0], m[1], m[2], m[3], m[4], m[5],
+                                    frame->inverse_q[0], frame->inverse_q[1]);
+    const float inverse_q2 = frame->inverse_q[2];
+#else
     const float8 inverse = (float8)(m[0], m[1], m[2], m[3], m[4], m[5], 0.0f, 0.0f);
+    const float inverse_q2 = 1.0f;
+#endif
 #if ROW_LOOP
     const int v = get_global_id(0);
     if (v >= out_height)
         return;
     __global pixel_t *row = out + (size_t)v * out_width;
-    const int2 span = covered_span(inverse, width, height, v, out_width);
+    const int2 span = covered_span(inverse, inverse_q2, width, height, v, out_width);
     const pixel_t fill = to_pixel(background);
     for (int u = 0; u < span.x; ++u)
         row[u] = fill;
     for (int u = span.x; u < span.y; ++u)
-        row[u] = to_pixel(warp_pixel(image, width, height, inverse, background, u, v));
+        row[u] = to_pixel(warp_pixel(image, width, height, inverse, inverse_q2, background, u, v));
     for (int u = span.y; u < out_width; ++u)
         row[u] = fill;
 #else
@@ -110,6 +162,6 @@ __kernel void warp(
     const int v = get_global_id(1);
     if (u >= out_width || v >= out_height)
         return;
-    out[(size_t)v * out_width + u] = to_pixel(warp_pixel(image, width, height, inverse, background, u, v));
+    out[(size_t)v * out_width + u] = to_pixel(warp_pixel(image, width, height, inverse, inverse_q2, background, u, v));
 #endif
 }

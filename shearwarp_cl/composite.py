@@ -13,17 +13,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
+import math
+
 from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
-from .factor import ViewFactorization
+from .factor import MIN_SLICE_SCALE, ViewFactorization
 from .rle import RunLengthVolume
-from .frame import FrameRecords
-from .tables import CORRECTION_SIZE, DeviceTables
+from .frame import FrameRecords, dense_rows
+from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables,
+                     path_correction_table)
 
 __all__ = ["Compositor", "CompositeResult"]
 
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
 _ARG_SHADE, _ARG_FRAME = 5, 6
 _ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
+_ARG_PATH_TABLE = 11  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -92,20 +96,46 @@ class Compositor:
                 raise ValueError("a shaded encoding needs the renderer's DeviceTables")
             tables = DeviceTables(runtime, None)
         self.tables = tables
-        program = runtime.program(
-            "composite_parallel.cl", CHANNELS=self.channels, SHADED=self.shaded,
-            SKIP_RUNS=skip_runs, SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE,
-            ROWS=self.rows, VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
-            PIXEL_GROUP=self.pixel_group)
-        # Own kernel object: the encoding's arguments are set once and stay set.
-        self._kernel = cl.Kernel(program, "composite")
-        for index, buffer in enumerate((self._runs, self._run_offsets, self._voxel_offsets,
-                                        self._voxels, self._normals)):
-            self._kernel.set_arg(index, buffer)
-        self._kernel.set_arg(_ARG_SHADE, tables.shade)
+        self._defines = dict(
+            CHANNELS=self.channels, SHADED=self.shaded, SKIP_RUNS=skip_runs,
+            SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE, ROWS=self.rows,
+            VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision], PIXEL_GROUP=self.pixel_group)
+        self._kernels: dict = {}  # perspective (bool) -> its kernel, built on first use
+        self._kernel = self._kernel_for(False)
         self._buffers: dict = {}
         self._bound = None
         self._records = None  # frame records of its own, when the caller passes none
+
+    def _kernel_for(self, perspective: bool):
+        """The compositing kernel of one projection (its own object: the encoding's arguments
+        are set once and stay set)."""
+        import pyopencl as cl
+
+        kernel = self._kernels.get(perspective)
+        if kernel is not None:
+            return kernel
+        defines = dict(self._defines)
+        if perspective:
+            # The most tent taps along one axis and the most scratch rows a frame may ask for,
+            # both at the smallest slice scale the factorization allows.
+            footprint = math.ceil(1.0 / MIN_SLICE_SCALE)
+            table = path_correction_table()
+            defines.update(PERSPECTIVE=1, MAX_TAPS=2 * footprint + 3,
+                           DENSE_ROWS_MAX=(self.rows + 1) * footprint + 4,
+                           PATH_ALPHA_SIZE=PATH_ALPHA_SIZE, PATH_Q_STEP=f"{PATH_Q_STEP!r}f",
+                           PATH_Q_ROWS=table.shape[0])
+        program = self.runtime.program("composite_parallel.cl", **defines)
+        kernel = cl.Kernel(program, "composite")
+        for index, buffer in enumerate((self._runs, self._run_offsets, self._voxel_offsets,
+                                        self._voxels, self._normals)):
+            kernel.set_arg(index, buffer)
+        kernel.set_arg(_ARG_SHADE, self.tables.shade)
+        if perspective:
+            self._path_table = self.runtime.upload(np.ascontiguousarray(table),
+                                                   "the perspective correction table")
+            kernel.set_arg(_ARG_PATH_TABLE, self._path_table)
+        self._kernels[perspective] = kernel
+        return kernel
 
     def _buffer(self, name, nbytes, what):
         """Device buffer ``name``, grown (never shrunk) to ``nbytes``: a sweep's intermediate
@@ -120,23 +150,26 @@ class Compositor:
             self._buffers[name] = buffer
         return buffer
 
-    def _frame_buffers(self, width, height, nk):
-        """The intermediate image, skip links and scratch for a frame, bound to the kernel."""
+    def _frame_buffers(self, width, height, kernel, band_rows):
+        """The intermediate image, skip links and scratch for a frame, bound to ``kernel``;
+        ``band_rows`` voxel rows of scratch per work-item."""
         pixel_bytes = 4 * (self.channels + 1)
         items = -(-height // self.rows)
         ni = self.encoding.counts[0]
         buffers = (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
             self._buffer("skip", (width + 1) * height * 4, "the skip links"),
-            self._buffer("scratch", items * ((self.rows + 1) * (ni + 2) + self.pixel_group)
+            self._buffer("scratch", items * (band_rows * (ni + 2) + self.pixel_group)
                          * pixel_bytes, "the compositing scratch rows"),
-            self._buffer("spans", items * (self.rows + 1) * (ni // 2 + 1) * 8,
+            self._buffer("spans", items * band_rows * (ni // 2 + 1) * 8,
                          "the compositing scratch runs"),
         )
-        if buffers != self._bound:
+        bound = self._bound if isinstance(self._bound, dict) else {}
+        if bound.get(id(kernel)) != buffers:
             for offset, buffer in enumerate(buffers):
-                self._kernel.set_arg(_ARG_IMAGE + offset, buffer)
-            self._bound = buffers
+                kernel.set_arg(_ARG_IMAGE + offset, buffer)
+            bound[id(kernel)] = buffers
+            self._bound = bound
         return buffers[0]
 
     def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
@@ -151,17 +184,19 @@ class Compositor:
         if view.axis != self.encoding.axis:
             raise ValueError("the view's principal axis does not match this encoding")
         width, height = view.intermediate_size
-        image = self._frame_buffers(width, height, view.counts[2])
+        kernel = self._kernel_for(view.perspective)
+        band_rows = dense_rows(view, self.rows) if view.perspective else self.rows + 1
+        image = self._frame_buffers(width, height, kernel, band_rows)
         own = frame is None
         if own:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
             frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
         tables_event = self.tables.build(frame)
-        self._kernel.set_arg(_ARG_FRAME, frame)
+        kernel.set_arg(_ARG_FRAME, frame)
         local = self.runtime.local_size("composite")
         event = cl.enqueue_nd_range_kernel(
-            self.runtime.queue, self._kernel,
+            self.runtime.queue, kernel,
             self.runtime.launch_size((-(-height // self.rows),), local), local)
         if own:
             self._records.used(event)

@@ -10,31 +10,46 @@ writes it in place, nothing is enqueued), else in a buffer written once a frame 
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from .factor import ViewFactorization
+from .factor import MINIFY_BELOW, ViewFactorization
 from .tables import CORRECTION_SIZE, correction_table
 
-__all__ = ["FRAME_DTYPE", "FrameRecords"]
+__all__ = ["FRAME_DTYPE", "FrameRecords", "dense_rows"]
 
 #: The record's layout: kernels/frame.h's frame_t.
 FRAME_DTYPE = np.dtype([
     ("ni", "<i4"), ("nj", "<i4"), ("nk", "<i4"), ("k_first", "<i4"), ("k_step", "<i4"),
     ("width", "<i4"), ("height", "<i4"), ("out_width", "<i4"), ("out_height", "<i4"),
     ("max_ray_opacity", "<f4"), ("path_length", "<f4"),
-    ("normal_to_eye", "<f4", (9,)), ("inverse", "<f4", (6,)), ("unused", "<i4", (2,)),
+    ("normal_to_eye", "<f4", (9,)), ("inverse", "<f4", (6,)),
+    ("inverse_q", "<f4", (3,)), ("eye_x", "<f4"), ("eye_y", "<f4"), ("inverse_d2", "<f4"),
+    ("dense_rows", "<i4"), ("unused", "<i4", (3,)),
 ])
-assert FRAME_DTYPE.itemsize == 112
+assert FRAME_DTYPE.itemsize == 144
+
+
+def dense_rows(view: ViewFactorization, rows: int) -> int:
+    """Scratch voxel rows a compositing work-item of ``rows`` intermediate rows needs per slice
+    of a perspective ``view``: the voxel rows within its tent's reach of any of them, at the
+    frame's smallest slice scale (where the band covers the most voxel rows), plus one each
+    side against rounding."""
+    s = view.min_slice_scale
+    reach = 1.0 / s if s < MINIFY_BELOW else 1.0
+    return int(math.ceil((rows - 1) / s + 2.0 * reach)) + 3
 
 
 class _Record:
     """One record's host view, its device handle and the last work that read it."""
 
-    def __init__(self, runtime, slices: int, shared: bool):
+    def __init__(self, runtime, slices: int, shared: bool, quads: int = 1):
         import pyopencl as cl
 
-        nbytes = FRAME_DTYPE.itemsize + 16 * slices + 4 * (CORRECTION_SIZE + 1)
+        nbytes = FRAME_DTYPE.itemsize + 16 * quads * slices + 4 * (CORRECTION_SIZE + 1)
         self.slices = slices
+        self.quads = quads
         if shared:
             flags = cl.svm_mem_flags.READ_ONLY | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
             self.host = cl.svm_empty(runtime.context, flags, nbytes, np.uint8)
@@ -44,8 +59,8 @@ class _Record:
             self.handle = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY, nbytes)
         self.header = self.host[:FRAME_DTYPE.itemsize].view(FRAME_DTYPE)
         tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
-        self.table = tail[:4 * slices].reshape(slices, 4)
-        self.correction = tail[4 * slices:]
+        self.table = tail[:4 * quads * slices].reshape(slices, 4 * quads)
+        self.correction = tail[4 * quads * slices:]
         self.path_length = None  # that the correction table holds
         self.last_use = None
 
@@ -72,7 +87,8 @@ class FrameRecords:
               inverse_warp=None, out_size=(0, 0), intermediate_size=None,
               normal_to_eye=None, path_length=None):
         """Fill the next record and return its device handle: the compositing fields from
-        ``view`` (when given), the warp's from ``inverse_warp``, ``out_size`` ``(W, H)`` and
+        ``view`` (when given), the warp's from ``inverse_warp`` (2x3 affine, or the 3x3
+        inverse homography of a perspective view), ``out_size`` ``(W, H)`` and
         the intermediate size (``view``'s unless given); ``normal_to_eye`` and
         ``path_length`` override the view's (the tables alone need only those)."""
         import pyopencl as cl
@@ -80,9 +96,10 @@ class FrameRecords:
         side = self._turn
         self._turn ^= 1
         nk = view.counts[2] if view is not None else 0
+        quads = 2 if view is not None and view.perspective else 1
         record = self._records[side]
-        if record is None or record.slices != nk:
-            record = self._records[side] = _Record(self.runtime, nk, self.shared)
+        if record is None or record.slices != nk or record.quads != quads:
+            record = self._records[side] = _Record(self.runtime, nk, self.shared, quads)
         elif record.last_use is not None:
             record.last_use.wait()  # the frame before last: long finished in a render loop
         h = record.header[0]
@@ -91,15 +108,23 @@ class FrameRecords:
             h["k_first"], h["k_step"] = view.k_first, view.k_step
             h["max_ray_opacity"] = max_ray_opacity
             h["normal_to_eye"] = np.asarray(view.normal_to_eye).ravel()
-            shift, frac = view.slice_tables()
-            record.table[:, :2] = shift
-            record.table[:, 2:] = frac
+            if view.perspective:
+                record.table[:] = view.perspective_slice_table()
+                h["eye_x"], h["eye_y"] = view.eye_foot
+                h["inverse_d2"] = 1.0 / view.near_distance ** 2
+                h["dense_rows"] = dense_rows(view, self.runtime.rows_per_item())
+            else:
+                shift, frac = view.slice_tables()
+                record.table[:, :2] = shift
+                record.table[:, 2:] = frac
             intermediate_size = intermediate_size or view.intermediate_size
         if intermediate_size is not None:
             h["width"], h["height"] = intermediate_size
         h["out_width"], h["out_height"] = out_size
         if inverse_warp is not None:
-            h["inverse"] = np.asarray(inverse_warp).ravel()
+            inverse_warp = np.asarray(inverse_warp)
+            h["inverse"] = inverse_warp[:2].ravel()
+            h["inverse_q"] = inverse_warp[2] if inverse_warp.shape[0] == 3 else (0.0, 0.0, 1.0)
         if normal_to_eye is not None:
             h["normal_to_eye"] = np.asarray(normal_to_eye).ravel()
         if path_length is None and view is not None:

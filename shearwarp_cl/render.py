@@ -27,7 +27,7 @@ from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
 from .frame import FrameRecords
-from .warp import Warper, check_out_array, inverse_affine, validate_background, validate_dtype
+from .warp import Warper, check_out_array, inverse_warp, validate_background, validate_dtype
 
 __all__ = ["Renderer", "METHODS"]
 
@@ -190,7 +190,12 @@ class Renderer:
                              "use Camera.orbit(...) or Camera.from_matrix(M)")
         size = validate_size(size)
         matrix = camera.matrix(self.volume.shape, self.volume.spacing, size)
-        return factorize_view(matrix, self.volume.shape, self.volume.spacing), size
+        view = factorize_view(matrix, self.volume.shape, self.volume.spacing)
+        if view.perspective and (self.slice_interpolation, self.intermediate_scale) != (1, 1) \
+                and self.method == "shear-warp":
+            raise InputError("slice_interpolation and intermediate_scale are for parallel views; "
+                             "leave them at 1 for a perspective camera")
+        return view, size
 
     def render(self, camera: Camera, size=(512, 512), out=None, dtype="float32") -> np.ndarray:
         """Render one frame: ``[H, W, 4]`` premultiplied RGBA.
@@ -236,14 +241,17 @@ class Renderer:
         factors = self._factors(view.axis)
         if factors != (1, 1, 1):
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
+        warp = view.homography if view.perspective else view.warp
         # One record holds every number the frame's kernels need: no per-kernel arguments.
         frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
-                                    inverse_warp=inverse_affine(view.warp), out_size=size)
+                                    inverse_warp=inverse_warp(warp), out_size=size)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
-        warper = self._warpers.get(dtype.name)
+        key = (dtype.name, view.perspective)
+        warper = self._warpers.get(key)
         if warper is None:
-            warper = self._warpers[dtype.name] = Warper(self.runtime, compositor.channels, dtype)
-        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out,
+            warper = self._warpers[key] = Warper(self.runtime, compositor.channels, dtype,
+                                                 perspective=view.perspective)
+        image, warp_event = warper.warp(result, warp, size, self.background, out=out,
                                         frame=frame)
         self._records.used(warp_event)
         done = time.perf_counter()

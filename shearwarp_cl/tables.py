@@ -12,12 +12,14 @@ tenth of PoCL's expm1/log1p. The float64 definitions are
 from __future__ import annotations
 
 import functools
+import math
 
 import numpy as np
 
 from .shading import VIEW_DIRECTION, Shading, normal_table
 
-__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table"]
+__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table", "path_correction_table",
+           "PATH_ALPHA_SIZE", "PATH_Q_STEP", "PATH_Q_MAX"]
 
 #: Intervals of the opacity-correction table, which the kernel interpolates linearly: ``alpha'``
 #: errs by about 3e-6 at most for the steepest shear (path sqrt(3)).
@@ -46,6 +48,29 @@ def correction_table(path_length: float, size: int = CORRECTION_SIZE, out=None) 
     # p * log1p(-1) = -inf, and -expm1(-inf) = 1: the last entry is exact.
     ratio[1:] = -np.expm1(path_length * log1p) / alpha
     return ratio
+
+
+#: Perspective: every ray has its own path length p per slice, so its correction comes from a
+#: 2-D table over (alpha, p^2), interpolated bilinearly (p^2 needs no square root per pixel):
+#: ``PATH_ALPHA_SIZE`` intervals of alpha, rows every ``PATH_Q_STEP`` of p^2 from 1 to
+#: ``PATH_Q_MAX``. Measured (tests/test_tables.py): alpha' errs by under 4e-5 anywhere, 2.1 MB
+#: once per device (a frame touches only the rows of its own rays).
+PATH_ALPHA_SIZE = 512
+PATH_Q_STEP = 1.0 / 32.0
+#: The largest p^2: a ray within factor.MAX_SHEAR sideways per slice in both directions, 1 + 2 * 4^2.
+PATH_Q_MAX = 33.0
+
+
+@functools.lru_cache(maxsize=2)
+def path_correction_table(alpha_size: int = PATH_ALPHA_SIZE, q_step: float = PATH_Q_STEP,
+                          q_max: float = PATH_Q_MAX) -> np.ndarray:
+    """``alpha' / alpha`` at ``alpha = a / alpha_size`` (columns) for rays of squared path length
+    ``q = 1 + r * q_step`` per slice (rows, up to one past ``q_max``), where
+    ``alpha' = 1 - (1 - alpha) ** sqrt(q)``; float32 ``[rows, alpha_size + 1]``, read-only."""
+    q = 1.0 + q_step * np.arange(int(math.ceil((q_max - 1.0) / q_step)) + 2)
+    table = np.stack([correction_table(float(np.sqrt(v)), alpha_size) for v in q])
+    table.flags.writeable = False
+    return table
 
 
 def _light_records(shading: Shading) -> np.ndarray:

@@ -11,8 +11,8 @@ import numpy as np
 from .errors import InputError
 from .frame import FrameRecords
 
-__all__ = ["Warper", "OUTPUT_DTYPES", "check_out_array", "inverse_affine", "validate_background",
-           "validate_dtype"]
+__all__ = ["Warper", "OUTPUT_DTYPES", "check_out_array", "inverse_affine", "inverse_warp",
+           "validate_background", "validate_dtype"]
 
 #: Output pixel types: float32 premultiplied RGBA in [0, 1], or 8-bit premultiplied RGBA
 #: (each value rounded to the nearest of 0..255 by the warp kernel itself).
@@ -39,6 +39,21 @@ def inverse_affine(warp) -> np.ndarray:
         raise InputError("the warp is singular: the view collapses the intermediate image")
     ia, ib, id_, ie = e / det, -b / det, -d / det, a / det
     return np.array([[ia, ib, -(ia * c + ib * f)], [id_, ie, -(id_ * c + ie * f)]])
+
+
+def inverse_warp(warp) -> np.ndarray:
+    """The inverse of a warp: 2x3 for a 2x3 affine map (:func:`inverse_affine`); for a 3x3
+    homography ``(x, y, 1) -> (u q, v q, q)`` the 3x3 map ``(u, v, 1) -> (x, y, 1) / q``, scaled
+    so that its largest entry is 1 (only ratios matter; float32 keeps them best near 1) and
+    its last row is positive where ``q`` is."""
+    warp = np.asarray(warp, dtype=np.float64)
+    if warp.shape != (3, 3):
+        return inverse_affine(warp)
+    det = np.linalg.det(warp)
+    if det == 0.0 or not np.isfinite(det):
+        raise InputError("the warp is singular: the view collapses the intermediate image")
+    inverse = np.linalg.inv(warp)
+    return inverse / np.abs(inverse).max()
 
 
 def validate_background(background) -> np.ndarray:
@@ -74,15 +89,18 @@ def check_out_array(out, size, dtype=np.float32) -> None:
 class Warper:
     """Launches the warp kernel on one device for intermediate images of ``channels``."""
 
-    def __init__(self, runtime, channels: int, dtype="float32"):
+    def __init__(self, runtime, channels: int, dtype="float32", perspective=False):
         import pyopencl as cl
 
         self.runtime = runtime
         self.channels = channels
         self.dtype = validate_dtype(dtype)
         self.row_loop = runtime.is_cpu
-        program = runtime.program("warp.cl", CHANNELS=channels, ROW_LOOP=self.row_loop,
-                                  UINT8=self.dtype == np.uint8)
+        self.perspective = bool(perspective)
+        defines = dict(CHANNELS=channels, ROW_LOOP=self.row_loop, UINT8=self.dtype == np.uint8)
+        if self.perspective:  # the parallel program keeps its exact build options
+            defines["PERSPECTIVE"] = 1
+        program = runtime.program("warp.cl", **defines)
         # Own kernel object, so arguments that do not change between frames stay set.
         self._kernel = cl.Kernel(program, "warp")
         self._target = None       # (array, buffer) of the last frame's output
@@ -111,7 +129,8 @@ class Warper:
 
     def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None,
              frame=None):
-        """Warp ``intermediate`` (a CompositeResult) to a ``[H, W, 4]`` image of ``size``
+        """Warp ``intermediate`` (a CompositeResult) with ``warp_matrix`` (2x3 affine, or the
+        3x3 homography of a perspective view for a perspective warper) to a ``[H, W, 4]`` image of ``size``
         ``(W, H)`` and this warper's dtype, after ``wait_for`` events (the queue is in order,
         so none are needed for work enqueued before); returns ``(image, event)``. ``out``, when
         given, is the array to fill (validated by the caller). ``frame`` is the frame's record
@@ -129,7 +148,7 @@ class Warper:
         if own:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
-            frame = self._records.write(inverse_warp=inverse_affine(warp_matrix), out_size=size,
+            frame = self._records.write(inverse_warp=inverse_warp(warp_matrix), out_size=size,
                                         intermediate_size=intermediate.size)
         self._set(0, intermediate.image)
         self._set(1, frame)

@@ -1,0 +1,141 @@
+/* The slice loop of composite_parallel.cl's -D PERSPECTIVE=1 specialisation: one work-item's
+ * band of intermediate rows [y_first, y_first + rows), every slice front to back. Included by
+ * composite_parallel.cl after decode_row and clear_span; the resampling is in
+ * resample_perspective.h. */
+
+static void composite_band_perspective(
+    __global const ushort *run_lengths, __global const int *run_offsets,
+    __global const int *voxel_offsets, __global const voxel_t *voxels,
+    __global const ushort *normals, __global const float2 *shade,
+    __global const frame_t *frame, __global sample_t *image, __global int *skip,
+    __global sample_t *dense, __global int2 *spans, int *span_count,
+    __global const float *path_table, int y_first, int rows)
+{
+    const int ni = frame->ni, nj = frame->nj, nk = frame->nk;
+    const int k_first = frame->k_first, k_step = frame->k_step;
+    const int width = frame->width;
+    const float max_ray_opacity = frame->max_ray_opacity;
+    const float eye_x = frame->eye_x, eye_y = frame->eye_y, inverse_d2 = frame->inverse_d2;
+    const int dense_rows = frame->dense_rows;
+    __global const float4 *slices = FRAME_SLICES(frame);
+    const int row_stride = ni + 2, span_stride = ni / 2 + 1;
+    const int pitch = width + 2, link_stride = width + 1;
+
+    for (int s = 0; s < nk; ++s) {
+        const int k = k_first + s * k_step;
+        const float4 sa = slices[2 * s], sb = slices[2 * s + 1];
+        const float scale = sa.x, inverse_scale = sa.y, t_i = sa.z, t_j = sa.w;
+        const float reach = sb.x, inverse_reach = sb.y;
+
+        /* The voxel rows any row of the band takes taps from. */
+        int j_min = ifloor(((float)y_first - t_j) * inverse_scale - reach) + 1;
+        int j_max = iceil(((float)(y_first + rows - 1) - t_j) * inverse_scale + reach) - 1;
+        j_min = j_min > 0 ? j_min : 0;
+        j_max = j_max < nj - 1 ? j_max : nj - 1;
+        j_max = j_max < j_min + dense_rows - 1 ? j_max : j_min + dense_rows - 1;
+        if (j_max < j_min)
+            continue;
+        const int count = j_max - j_min + 1;
+        for (int t = 0; t < count; ++t) {
+            const int j = j_min + t;
+            const int line = k * nj + j;
+            /* Band rows y with |(y - t_j) / s - j| < reach, a row wider each way (rounding). */
+            int row_lo = ifloor(scale * ((float)j - reach) + t_j) - y_first;
+            int row_hi = iceil(scale * ((float)j + reach) + t_j) - y_first;
+            row_lo = row_lo > 0 ? row_lo : 0;
+            row_hi = row_hi < rows - 1 ? row_hi : rows - 1;
+            span_count[t] = decode_row(run_lengths, run_offsets[line], run_offsets[line + 1],
+                                       voxel_offsets[line], voxels, normals, shade,
+                                       dense + t * row_stride, spans + t * span_stride,
+                                       skip, y_first, link_stride, row_lo, row_hi,
+                                       scale, t_i, reach, width);
+        }
+
+        for (int b = 0; b < rows; ++b) {
+            const int y = y_first + b;
+            float wy[MAX_TAPS];
+            int j_first;
+            const int n = tent_taps(((float)y - t_j) * inverse_scale, reach, inverse_reach,
+                                    wy, &j_first);
+            /* Only decoded rows: the others are outside the volume (zeros). */
+            const int a = j_min > j_first ? j_min - j_first : 0;
+            const int e = j_max + 1 - j_first < n ? j_max + 1 - j_first : n;
+            if (e <= a)
+                continue;
+            const int t0 = j_first + a - j_min, taps = e - a;
+#if SKIP_RUNS
+            int any = 0;
+            for (int r = 0; r < taps; ++r)
+                any |= span_count[t0 + r];
+            if (!any)
+                continue;
+#endif
+            __global sample_t *row = image + (size_t)(y + 1) * pitch + 1;
+            __global int *links = skip + (size_t)y * link_stride;
+            __global const sample_t *dense_first = dense + t0 * row_stride;
+            const float dy = (float)y - eye_y;
+            const float dy2 = dy * dy;
+#if SKIP_RUNS
+            /* Walk the union of the tap rows' decoded runs, in order of their starts; the
+             * pixels a run [u.x, u.y) feeds are those within reach of its voxels. */
+            int cursor[MAX_TAPS];
+            for (int r = 0; r < taps; ++r)
+                cursor[r] = 0;
+            int reached = 0;
+            for (;;) {
+                int best = -1, start = 0;
+                for (int r = 0; r < taps; ++r) {
+                    if (cursor[r] < span_count[t0 + r]) {
+                        const int x = spans[(t0 + r) * span_stride + cursor[r]].x;
+                        if (best < 0 || x < start)
+                            best = r, start = x;
+                    }
+                }
+                if (best < 0)
+                    break;
+                int2 u = spans[(t0 + best) * span_stride + cursor[best]++];
+                for (int grew = 1; grew;) {
+                    grew = 0;
+                    for (int r = 0; r < taps; ++r) {
+                        while (cursor[r] < span_count[t0 + r]) {
+                            const int2 v = spans[(t0 + r) * span_stride + cursor[r]];
+                            if (v.x > u.y)
+                                break;
+                            u.y = v.y > u.y ? v.y : u.y;
+                            ++cursor[r];
+                            grew = 1;
+                        }
+                    }
+                }
+                int x0 = ifloor(scale * ((float)u.x - reach) + t_i);
+                int x1 = iceil(scale * ((float)(u.y - 1) + reach) + t_i);
+                x0 = x0 > reached ? x0 : reached;
+                x0 = x0 > 0 ? x0 : 0;
+                x1 = x1 < width - 1 ? x1 : width - 1;
+                if (x1 >= x0)
+                    reached = composite_span_perspective(
+                        x0, x1, y, ni, dense_first, row_stride, j_first + a, taps, wy + a,
+                        inverse_scale, t_i, reach, inverse_reach, eye_x, dy2, inverse_d2,
+                        row, links, path_table, max_ray_opacity);
+            }
+#else
+            /* Every pixel the slice reaches: the dense reference. */
+            int x0 = ifloor(scale * (-reach) + t_i);
+            int x1 = iceil(scale * ((float)(ni - 1) + reach) + t_i);
+            x0 = x0 > 0 ? x0 : 0;
+            x1 = x1 < width - 1 ? x1 : width - 1;
+            composite_span_perspective(x0, x1, y, ni, dense_first, row_stride, j_first + a, taps,
+                                       wy + a, inverse_scale, t_i, reach, inverse_reach, eye_x,
+                                       dy2, inverse_d2, row, links, path_table, max_ray_opacity);
+#endif
+        }
+
+        /* Back to zeros where this slice decoded, for the next slice. */
+        for (int t = 0; t < count; ++t) {
+            __global sample_t *d = dense + t * row_stride;
+            __global const int2 *sp = spans + t * span_stride;
+            for (int r = 0; r < span_count[t]; ++r)
+                clear_span(d, sp[r].x, sp[r].y);
+        }
+    }
+}
