@@ -51,6 +51,7 @@ static void composite_band_perspective(
                                        scale, t_i, reach, width);
         }
 
+        const int bilinear = reach == 1.0f;
         for (int b = 0; b < rows; ++b) {
             const int y = y_first + b;
             float wy[MAX_TAPS];
@@ -75,6 +76,20 @@ static void composite_band_perspective(
             __global const sample_t *dense_first = dense + t0 * row_stride;
             const float dy = (float)y - eye_y;
             const float dy2 = dy * dy;
+            /* Bilinear: the two tap rows (a missing one -- outside the volume -- at weight 0,
+             * read from a row that is there). */
+            __global const sample_t *d0 = dense_first;
+            __global const sample_t *d1 = taps > 1 ? dense_first + row_stride : dense_first;
+            const float w0 = wy[a], w1 = taps > 1 ? wy[a + 1] : 0.0f;
+#define COMPOSITE_SPAN(x0, x1) \
+            (bilinear ? composite_span_bilinear((x0), (x1), ni, d0, d1, w0, w1, inverse_scale, \
+                                                t_i, eye_x, dy2, inverse_d2, row, links, \
+                                                path_table, max_ray_opacity) \
+                      : composite_span_perspective((x0), (x1), y, ni, dense_first, row_stride, \
+                                                   j_first + a, taps, wy + a, inverse_scale, \
+                                                   t_i, reach, inverse_reach, eye_x, dy2, \
+                                                   inverse_d2, row, links, path_table, \
+                                                   max_ray_opacity))
 #if SKIP_RUNS
             /* Walk the union of the tap rows' decoded runs, in order of their starts; the
              * pixels a run [u.x, u.y) feeds are those within reach of its voxels. */
@@ -113,10 +128,7 @@ static void composite_band_perspective(
                 x0 = x0 > 0 ? x0 : 0;
                 x1 = x1 < width - 1 ? x1 : width - 1;
                 if (x1 >= x0)
-                    reached = composite_span_perspective(
-                        x0, x1, y, ni, dense_first, row_stride, j_first + a, taps, wy + a,
-                        inverse_scale, t_i, reach, inverse_reach, eye_x, dy2, inverse_d2,
-                        row, links, path_table, max_ray_opacity);
+                    reached = COMPOSITE_SPAN(x0, x1);
             }
 #else
             /* Every pixel the slice reaches: the dense reference. */
@@ -124,10 +136,9 @@ static void composite_band_perspective(
             int x1 = iceil(scale * ((float)(ni - 1) + reach) + t_i);
             x0 = x0 > 0 ? x0 : 0;
             x1 = x1 < width - 1 ? x1 : width - 1;
-            composite_span_perspective(x0, x1, y, ni, dense_first, row_stride, j_first + a, taps,
-                                       wy + a, inverse_scale, t_i, reach, inverse_reach, eye_x,
-                                       dy2, inverse_d2, row, links, path_table, max_ray_opacity);
+            COMPOSITE_SPAN(x0, x1);
 #endif
+#undef COMPOSITE_SPAN
         }
 
         /* Back to zeros where this slice decoded, for the next slice. */

@@ -140,3 +140,46 @@ static int composite_span_perspective(int x_first, int x_last, int y, int ni,
     }
     return x;
 }
+
+/* composite_span_perspective for a slice of reach 1 (bilinear): two taps a row, no weight
+ * arrays. Rows d0 (voxel row j0) and d1 (j0 + 1) with weights w0, w1 (a row outside the
+ * volume comes with weight 0). */
+static int composite_span_bilinear(int x_first, int x_last, int ni,
+                                   __global const sample_t *d0, __global const sample_t *d1,
+                                   float w0, float w1, float inverse_scale, float t_i,
+                                   float eye_x, float dy2, float inverse_d2,
+                                   __global sample_t *row, __global int *links,
+                                   __global const float *path_table, float max_ray_opacity)
+{
+    int x = x_first;
+    while (x <= x_last) {
+#if SKIP_OPAQUE
+        if (links[x] != 0) {
+            x = next_open(links, x);
+            continue;
+        }
+#endif
+        const float xc = ((float)x - t_i) * inverse_scale;
+        int i0 = ifloor(xc);
+        const float f = xc - (float)i0;
+        /* Voxels -1 and ni are the dense rows' zero ends: clamp there (rounding only). */
+        i0 = i0 < -1 ? -1 : (i0 > ni - 1 ? ni - 1 : i0);
+        /* d[i + 1] is voxel i. */
+        const sample_t v = w0 * ((1.0f - f) * d0[i0 + 1] + f * d0[i0 + 2])
+                         + w1 * ((1.0f - f) * d1[i0 + 1] + f * d1[i0 + 2]);
+        const float alpha = ALPHA(v);
+        sample_t acc = row[x];
+        const float acc_a = ALPHA(acc);
+        const float dx = (float)x - eye_x;
+        const float q = 1.0f + (dx * dx + dy2) * inverse_d2;
+        const float gain = alpha > 0.0f && acc_a < max_ray_opacity
+                         ? (1.0f - acc_a) * path_correction_ratio(path_table, alpha, q) : 0.0f;
+        acc += gain * v;
+        row[x] = acc;
+#if SKIP_OPAQUE
+        links[x] = ALPHA(acc) >= max_ray_opacity ? x + 1 : 0;  /* it was 0 */
+#endif
+        ++x;
+    }
+    return x;
+}
