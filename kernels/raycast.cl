@@ -1,4 +1,5 @@
-/* Reference ray caster for parallel projection: one work-item per output pixel.
+/* Reference ray caster for parallel and (-D PERSPECTIVE=1) perspective projection: one
+ * work-item per output pixel.
  *
  * Geometry. The camera matrix M maps voxel-index points p = (x, y, z) to (u, v, w). The ray of
  * pixel (u, v) is p(s) = p0 + s * dir, where p0 = origin + (u - uc) * du + (v - vc) * dv is the
@@ -9,6 +10,14 @@
  * out a pixel spans thousands of voxels, and origin(0, 0) + u * du would cancel). The classified
  * field is supported on the padded box (-1, n) per axis (zero-padded trilinear), so the ray is
  * clipped to that box.
+ *
+ * Perspective (PERSPECTIVE=1): p0 is the ray's point on the plane through the volume centre
+ * parallel to the image plane (depth 0 for orbit and look-at cameras), still origin +
+ * (u - uc) du + (v - vc) dv, and each ray has its own direction, that from the eye E through p0:
+ * dir = normalise(p0 - E), formed as eye_ray + ray_scale ((u - uc) du + (v - vc) dv), where
+ * eye_ray = ray_scale (origin - E) comes from the host in float64 (scaled to at most 1e15 voxels:
+ * only the direction matters beyond). Samples keep the lattice s_m = (m + 0.5) step from p0 and
+ * are taken only in front of the eye, s > -|p0 - E| (reach = |eye_ray| * reach_scale).
  *
  * Sampling rule (reproduced exactly by shearwarp_cl.golden.raycast_golden). Samples lie on the
  * fixed lattice s_m = (m + 0.5) * step, m integer, anchored at the depth-0 plane (the volume
@@ -32,6 +41,7 @@
  *   SHADED             0/1
  *   GRADIENT_OPACITY   0/1 (POST only): opacity times a table over gradient magnitude
  *   NUM_LIGHTS         1..4 (POST and SHADED only)
+ *   PERSPECTIVE        0/1: rays from the eye through each pixel centre (see above)
  *   SKIP_EMPTY         0/1: jump over blocks of 8^3 cells flagged empty (whose samples are all
  *                      exactly transparent); the same samples are composited either way
  * POST gradients are in units of the data range R = vmax - vmin (the magnitude for a constant
@@ -69,6 +79,10 @@
 #ifndef SKIP_EMPTY
 #define SKIP_EMPTY 1
 #endif
+#ifndef PERSPECTIVE
+#define PERSPECTIVE 0
+#endif
+#define PARALLEL_EPS 1e-9f  /* a direction component below this runs along that axis's slabs */
 #define BLOCK 16          /* samples between exact re-anchorings of the position */
 #define BLOCK_SHIFT 3     /* empty-space blocks are 8 cells a side */
 #if POST_CLASSIFIED
@@ -105,6 +119,9 @@ typedef struct {
     float value_min, value_scale;  /* POST: table coordinate = (value - min) * scale */
     float gradient_scale;   /* POST+GRADIENT_OPACITY: per (range unit / mm) */
     float normal_eps;       /* POST+SHADED: range units per mm, like inv_2h */
+    float eye_ray[4];       /* PERSPECTIVE: ray_scale (origin - eye) */
+    float ray_scale;        /* PERSPECTIVE: <= 1, keeps |eye_ray| <= 1e15 */
+    float reach_scale;      /* PERSPECTIVE: |p0 - eye| = |eye_ray + ...| * reach_scale */
 } ray_params;
 
 
@@ -359,13 +376,15 @@ __kernel void raycast(
 #define F4(A) ((float4)((A)[0], (A)[1], (A)[2], (A)[3]))
 #define I4(A) ((int4)((A)[0], (A)[1], (A)[2], (A)[3]))
     const float4 origin = F4(params.origin), du = F4(params.du), dv = F4(params.dv);
-    const float4 dir = F4(params.dir), inv_dir = F4(params.inv_dir), inv_2h = F4(params.inv_2h);
+    const float4 inv_2h = F4(params.inv_2h);
+#if !PERSPECTIVE
+    const float4 dir = F4(params.dir), inv_dir = F4(params.inv_dir);
+    const int4 parallel = I4(params.parallel);
+#endif
     const float4 n0 = F4(params.n0), n1 = F4(params.n1), n2 = F4(params.n2);
     const float4 phong = F4(params.phong), background = F4(params.background);
-    const int4 parallel = I4(params.parallel), blocks = I4(params.blocks);
+    const int4 blocks = I4(params.blocks);
     const int4 cell_max = I4(params.cell_max);
-#undef F4
-#undef I4
     const int uc = params.uc, vc = params.vc, nx = params.nx, ny = params.ny, nz = params.nz;
     const int width = params.width, height = params.height;
     const int table_last = params.table_last, gradient_last = params.gradient_last;
@@ -385,6 +404,39 @@ __kernel void raycast(
     /* Slab intersection with the padded box (-1, n). */
     float lo = -1e30f, hi = 1e30f;
     int empty = 0;
+#if PERSPECTIVE
+    float4 dir, inv_dir;
+    int4 parallel;
+    {
+        /* This pixel's ray from the eye: p0 - E, scaled by ray_scale. Its length is formed from
+         * components divided by the largest, so that the squares neither overflow nor
+         * underflow; the samples lie in front of the eye, s > -reach. */
+        const float4 eye_ray = F4(params.eye_ray);
+        const float scale = params.ray_scale;
+        const float rx = eye_ray.x + scale * (ou * du.x + ov * dv.x);
+        const float ry = eye_ray.y + scale * (ou * du.y + ov * dv.y);
+        const float rz = eye_ray.z + scale * (ou * du.z + ov * dv.z);
+        const float ax = rx < 0.0f ? -rx : rx, ay = ry < 0.0f ? -ry : ry, az = rz < 0.0f ? -rz : rz;
+        float big = ax > ay ? ax : ay;
+        big = big > az ? big : az;
+        if (big > 0.0f) {
+            const float inv_big = 1.0f / big;
+            const float qx = rx * inv_big, qy = ry * inv_big, qz = rz * inv_big;
+            const float norm = sqrt(qx * qx + qy * qy + qz * qz);
+            const float inv_norm = 1.0f / norm;
+            dir = (float4)(qx * inv_norm, qy * inv_norm, qz * inv_norm, 0.0f);
+            lo = -(big * norm) * params.reach_scale;
+        } else {
+            dir = (float4)(0.0f, 0.0f, 1.0f, 0.0f);  /* p0 at the eye: a ray of no direction */
+            empty = 1;
+        }
+        parallel = (int4)(!(dir.x > PARALLEL_EPS || dir.x < -PARALLEL_EPS),
+                          !(dir.y > PARALLEL_EPS || dir.y < -PARALLEL_EPS),
+                          !(dir.z > PARALLEL_EPS || dir.z < -PARALLEL_EPS), 0);
+        inv_dir = (float4)(parallel.x ? 0.0f : 1.0f / dir.x, parallel.y ? 0.0f : 1.0f / dir.y,
+                           parallel.z ? 0.0f : 1.0f / dir.z, 0.0f);
+    }
+#endif
 #define SLAB(P, D, INV, PAR, N) \
     if (PAR) { \
         empty |= !(P > -1.0f && P < (float)(N)); \

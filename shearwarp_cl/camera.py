@@ -25,6 +25,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Camera", "MAX_IMAGE_SIDE", "ZOOM_RANGE", "MATRIX_SCALE_RANGE", "FOV_RANGE",
+           "MAX_EYE_DISTANCE",
            "validate_size", "is_perspective", "eye_position"]
 
 #: Largest image side accepted; larger sizes are almost always a unit mistake and would
@@ -40,6 +41,10 @@ MATRIX_SCALE_RANGE = (1e-12, 1e12)
 #: Vertical fields of view accepted, in degrees, besides 0 (parallel): from 1e-6 (closer to
 #: parallel than float32 can tell) up to, not including, 180 (a focal length of zero).
 FOV_RANGE = (1e-6, 180.0)
+#: Farthest eye accepted, in bounding radii of the volume from its centre: farther, the volume
+#: is far inside one pixel even at the largest zoom and the finest field of view, and the
+#: projective matrix's entries underflow float64.
+MAX_EYE_DISTANCE = 1e30
 #: A perspective matrix whose rows u, v and q have a 3x3 block this close to singular
 #: (|det| over the product of its row lengths) has no single eye point.
 _SINGULAR_RATIO = 1e-12
@@ -174,6 +179,14 @@ def _bounding_radius(shape, spacing) -> float:
                                       * np.array(spacing[::-1], dtype=np.float64)))
 
 
+def _check_eye_distance(distance, radius):
+    if distance > MAX_EYE_DISTANCE * radius:
+        raise InputError(
+            f"the eye is {distance:g} mm from the volume centre, over {MAX_EYE_DISTANCE:g} times "
+            f"the volume's bounding radius ({radius:g} mm): the volume is far inside one pixel "
+            "and the projection loses every digit; bring the eye (distance) closer")
+
+
 class Camera:
     """A parallel or perspective camera.
 
@@ -257,17 +270,17 @@ class Camera:
         eye, target, up = _point("eye", eye), _point("target", target), _point("up", up)
         fov = _fov(fov)
         forward = target - eye
-        length = float(np.linalg.norm(forward))
+        length = math.hypot(*forward)
         if length == 0.0 or length <= 1e-12 * max(np.abs(eye).max(), np.abs(target).max()):
             raise InputError(f"eye={eye.tolist()} and target={target.tolist()} are the same point; "
                              "the view direction is target - eye")
         forward = forward / length
-        up_length = float(np.linalg.norm(up))
+        up_length = math.hypot(*up)
         if up_length == 0.0:
             raise InputError("up=(0, 0, 0) has no direction; give the world direction that "
                              "points up in the image, e.g. (0, -1, 0)")
         down = -(up - (up @ forward) * forward)
-        if np.linalg.norm(down) <= 1e-9 * up_length:
+        if math.hypot(*down) <= 1e-9 * up_length:
             raise InputError(f"up={up.tolist()} is parallel to the view direction target - eye "
                              f"{(target - eye).tolist()}; give an up that is not")
         return cls(look=(eye, target, up, fov))
@@ -366,12 +379,15 @@ class Camera:
             # shorter side's half-angle at zoom 1.
             half_angle = math.atan((min(width, height) / 2.0) / focal)
             distance = _bounding_radius(shape, spacing) / math.sin(half_angle)
+        _check_eye_distance(distance, _bounding_radius(shape, spacing))
         eye_world = -distance * rotation[2]
         return _perspective_matrix(rotation, eye_world, zoom * focal, size, shape, spacing, distance)
 
     def _look_at_matrix(self, shape, spacing, size) -> np.ndarray:
         eye, target, up, fov = self._look
-        forward = (target - eye) / np.linalg.norm(target - eye)
+        if fov > 0.0:
+            _check_eye_distance(math.hypot(*eye), _bounding_radius(shape, spacing))
+        forward = (target - eye) / math.hypot(*(target - eye))
         down = -(up - (up @ forward) * forward)
         down = down / np.linalg.norm(down)
         rotation = np.stack([np.cross(down, forward), down, forward])

@@ -264,6 +264,7 @@ def _render(args) -> int:
         # render of the same view gives the steady frame time.
         renderer.render(camera, size=tuple(args.size), dtype=dtype)
         steady = renderer.timings
+        view = renderer.last_view
         report = {
             "device": renderer.device_name,
             "volume": {"name": volume.name, "shape_zyx": list(volume.shape),
@@ -271,9 +272,10 @@ def _render(args) -> int:
             "transfer_function": tf_name,
             "shading": not args.no_shading,
             "method": renderer.method,
+            # A perspective ray cast has no factorization: null.
             "view": {"camera": repr(camera),
-                     "principal_axis": AXIS_NAMES[renderer.last_view.axis],
-                     "intermediate_size": list(renderer.last_view.intermediate_size)},
+                     "principal_axis": view and AXIS_NAMES[view.axis],
+                     "intermediate_size": view and list(view.intermediate_size)},
             "size": list(args.size),
             "min_voxel_opacity": renderer.min_voxel_opacity,
             "max_ray_opacity": renderer.max_ray_opacity,

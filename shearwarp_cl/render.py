@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from .camera import Camera, validate_size
+from .camera import Camera, is_perspective, validate_size
 from .classify import (ClassifiedVolume, check_scene, classify_volume, validate_precision,
                        validate_thresholds)
 from .composite import Compositor
@@ -183,13 +183,17 @@ class Renderer:
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]
 
-    def factorize(self, camera: Camera, size):
-        """The view factorization this renderer would use for ``camera`` at ``size``."""
+    def _view_matrix(self, camera: Camera, size):
+        """``(matrix, size)``: the voxel-index-to-image matrix of ``camera`` at ``size``."""
         if not isinstance(camera, Camera):
             raise InputError(f"camera must be a shearwarp_cl.Camera, not {type(camera).__name__}; "
                              "use Camera.orbit(...) or Camera.from_matrix(M)")
         size = validate_size(size)
-        matrix = camera.matrix(self.volume.shape, self.volume.spacing, size)
+        return camera.matrix(self.volume.shape, self.volume.spacing, size), size
+
+    def factorize(self, camera: Camera, size):
+        """The view factorization this renderer would use for ``camera`` at ``size``."""
+        matrix, size = self._view_matrix(camera, size)
         return factorize_view(matrix, self.volume.shape, self.volume.spacing), size
 
     def render(self, camera: Camera, size=(512, 512), out=None, dtype="float32") -> np.ndarray:
@@ -211,7 +215,16 @@ class Renderer:
         """
         start = time.perf_counter()
         dtype = validate_dtype(dtype)
-        view, size = self.factorize(camera, size)
+        if self.method == "raycast":
+            # The ray caster takes the matrix itself: it needs no principal axis, so it renders
+            # any perspective view. last_view keeps a parallel view's factorization (None in
+            # perspective).
+            matrix, size = self._view_matrix(camera, size)
+            view = (None if is_perspective(matrix)
+                    else factorize_view(matrix, self.volume.shape, self.volume.spacing))
+        else:
+            view, size = self.factorize(camera, size)
+            matrix = view.matrix
         if out is not None:
             check_out_array(out, size, dtype)
         if self.method == "raycast":
@@ -224,7 +237,7 @@ class Renderer:
                     self.min_voxel_opacity, self.max_ray_opacity, step=self.raycast_step,
                     classification=self.raycast_classification,
                     classified=self.classified if self.raycast_classification == "pre" else None)
-            image = self._raycaster.render(view.matrix, size, self.background,
+            image = self._raycaster.render(matrix, size, self.background,
                                            background_premultiplied=True, out=out)
             self.timings = {"raycast_ms": self._raycaster.timings["raycast_ms"],
                             "frame_ms": (time.perf_counter() - start) * 1e3}

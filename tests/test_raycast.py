@@ -230,7 +230,8 @@ def test_bad_scene_and_frame_inputs(runtime, small):
     matrix = Camera.orbit().matrix(small.shape, small.spacing, (16, 16))
     perspective = matrix.copy()
     perspective[3, 2] = 0.01
-    with pytest.raises(InputError, match="perspective"):
+    perspective[2] *= -1  # depth toward the eye
+    with pytest.raises(InputError, match="shrinks away from the eye"):
         caster.render(perspective, (16, 16))
     with pytest.raises(InputError, match="singular"):
         caster.render(np.diag([1.0, 1.0, 0.0, 1.0]), (16, 16))

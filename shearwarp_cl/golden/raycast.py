@@ -9,10 +9,10 @@ import numpy as np
 
 from ..camera import Camera, validate_size
 from ..classify import OPAQUE, check_scene, classify_volume, validate_thresholds
-from ..factor import factorize_view
 from ..raycast.tables import (PARALLEL_EPS, check_post_classification, classification_tables,
-                              gradient_unit, light_rows, normal_floor, ray_geometry,
-                              unit_normal_matrix, validate_raycast_options, view_matrix)
+                              gradient_unit, light_rows, normal_floor, pixel_rays,
+                              ray_geometry, shading_frame, unit_normal_matrix,
+                              validate_raycast_options, view_matrix)
 from ..shading import Shading
 from .background import premultiplied_background
 from .shade import shaded_voxels
@@ -85,25 +85,24 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
         matrix = camera.matrix(volume.shape, volume.spacing, (width, height))
     else:
         matrix = view_matrix(camera)
-    geometry = ray_geometry(matrix)
+    geometry = ray_geometry(matrix, volume.shape)
     nz, ny, nx = volume.shape
     counts = np.array([nx, ny, nz], dtype=np.float64)
     channels = transfer_function.channels
 
-    # Rays: p(s) = p0 + s d, clipped to the padded box (-1, n).
+    # Rays: p(s) = p0 + s d, clipped to the padded box (-1, n) and, in perspective, to the part
+    # in front of the eye (s > -reach); d is per ray in perspective.
     v_idx, u_idx = np.mgrid[0:height, 0:width].astype(np.float64)
-    p0 = (geometry["origin"] + u_idx[..., None] * geometry["du"]
-          + v_idx[..., None] * geometry["dv"]).reshape(-1, 3)
-    d = geometry["dir"]
-    lo = np.full(p0.shape[0], -np.inf)
+    p0, d, reach = (a.reshape(-1, *a.shape[2:]) for a in pixel_rays(geometry, u_idx, v_idx))
+    lo = -reach
     hi = np.full(p0.shape[0], np.inf)
     for a in range(3):
-        if abs(d[a]) < PARALLEL_EPS:
-            outside = (p0[:, a] <= -1.0) | (p0[:, a] >= counts[a])
-            hi[outside] = -np.inf
-            continue
-        t1 = (-1.0 - p0[:, a]) / d[a]
-        t2 = (counts[a] - p0[:, a]) / d[a]
+        along = np.abs(d[:, a]) >= PARALLEL_EPS
+        outside = ~along & ((p0[:, a] <= -1.0) | (p0[:, a] >= counts[a]))
+        hi[outside] = -np.inf
+        da = np.where(along, d[:, a], 1.0)
+        t1 = np.where(along, (-1.0 - p0[:, a]) / da, -np.inf)
+        t2 = np.where(along, (counts[a] - p0[:, a]) / da, np.inf)
         lo = np.maximum(lo, np.minimum(t1, t2))
         hi = np.minimum(hi, np.maximum(t1, t2))
     hit = hi > lo
@@ -113,7 +112,7 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
     # The sampled field.
     if classification == "pre":
         classified = classify_volume(volume, transfer_function, shading)
-        normal_to_eye = factorize_view(matrix, volume.shape, volume.spacing).normal_to_eye
+        normal_to_eye = shading_frame(matrix, volume.shape, volume.spacing)
         voxels = shaded_voxels(classified.voxels, classified.normals, shading, normal_to_eye)
         voxels[~classified.stored(min_voxel_opacity)] = 0.0
         padded = np.zeros((nz + 2, ny + 2, nx + 2, channels + 1))
@@ -132,8 +131,7 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
         unit = gradient_unit(volume.value_range)   # gradients in range units per mm
         half_inv = 0.5 / (spacing_xyz * unit)
         if shading is not None:
-            view = factorize_view(matrix, volume.shape, volume.spacing)
-            to_eye = unit_normal_matrix(view.normal_to_eye)
+            to_eye = unit_normal_matrix(shading_frame(matrix, volume.shape, volume.spacing))
             floor = normal_floor(volume)
             lights = light_rows(shading)
 
@@ -189,7 +187,7 @@ def raycast_golden(volume, transfer_function, camera, size=(512, 512), shading=S
             if rays.size == 0:
                 continue
             s = (m + 0.5) * step
-            p = p0[rays] + s * d
+            p = p0[rays] + s * d[rays]
             value = sample(p[:, 0], p[:, 1], p[:, 2])
             alpha = value[:, -1]
             with np.errstate(divide="ignore"):  # alpha = 1: log1p(-1) = -inf, corrected 1

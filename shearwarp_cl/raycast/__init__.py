@@ -22,6 +22,18 @@ its opacity is corrected to ``alpha' = 1 - (1 - alpha) ** step`` and its premult
 scaled by ``alpha' / alpha``, then composited with "over". With early termination a ray stops
 once its opacity reaches ``max_ray_opacity``; without, it integrates the whole segment.
 
+Perspective views (:meth:`~shearwarp_cl.Camera.orbit` with ``fov``, ``look_at``, a projective
+matrix) keep the rule with a ray per pixel from the eye ``E``: ``p0`` is the ray's point on the
+plane through the volume centre parallel to the image plane (depth ``w = 0`` for orbit and
+look-at cameras; where the centre is not in front of the eye, a plane through the box corner
+nearest the front), ``d = (p0 - E) / |p0 - E|``, and the lattice ``s_m = (m + 0.5) * step`` runs
+from ``p0`` as before, only in front of the eye: ``s_m > -|p0 - E|`` (an eye inside the volume
+sees what lies ahead of it). The step stays in voxel-index units along each ray, so the opacity
+correction is the same for every sample. Shading uses one frame for the whole image, the
+image's at the volume centre (:func:`~shearwarp_cl.raycast.tables.shading_frame`): lights and
+viewer at infinity, as the shear-warp's per-frame shade table. ``kernels/raycast.cl`` is built
+with ``-D PERSPECTIVE=1`` for them.
+
 Classification
 --------------
 ``"pre"`` (the shear-warp path's semantics): the premultiplied classified voxels of
@@ -63,10 +75,10 @@ from __future__ import annotations
 from .caster import RayCaster
 from .occupancy import BLOCK_SHIFT, occupancy_post, occupancy_pre
 from .tables import (CLASSIFICATIONS, GRADIENT_TABLE_SIZE, MAX_POST_LIGHTS, MIN_STEP, NORMAL_EPS,
-                     TABLE_SIZE, classification_tables, gradient_unit, ray_geometry,
-                     validate_raycast_options)
+                     TABLE_SIZE, classification_tables, gradient_unit, pixel_rays, ray_geometry,
+                     shading_frame, validate_raycast_options)
 
-__all__ = ["RayCaster", "ray_geometry", "classification_tables", "gradient_unit",
+__all__ = ["RayCaster", "ray_geometry", "pixel_rays", "shading_frame", "classification_tables", "gradient_unit",
            "validate_raycast_options", "occupancy_pre", "occupancy_post", "BLOCK_SHIFT",
            "CLASSIFICATIONS", "MIN_STEP", "TABLE_SIZE", "GRADIENT_TABLE_SIZE", "MAX_POST_LIGHTS",
            "NORMAL_EPS"]

@@ -11,16 +11,15 @@ from ..camera import Camera, validate_size
 from ..classify import (OPAQUE, ClassifiedVolume, check_scene, classify_volume,
                         validate_thresholds)
 from ..errors import InputError
-from ..factor import factorize_view
 from ..shading import Shading, no_normal_code, shade_table
 from ..transfer import TransferFunction
 from ..volume import Volume
 from ..warp import check_out_array, validate_background
 from .occupancy import occupancy_post, occupancy_pre
-from .tables import (GRADIENT_TABLE_SIZE, NO_TERMINATION, PARALLEL_EPS, centre_pixel,
-                     check_post_classification, classification_tables, gradient_unit,
-                     light_rows, normal_floor, ray_geometry, unit_normal_matrix,
-                     validate_raycast_options, view_matrix)
+from .tables import (GRADIENT_TABLE_SIZE, MAX_EYE_OFFSET, NO_TERMINATION, PARALLEL_EPS,
+                     centre_pixel, check_post_classification, classification_tables,
+                     gradient_unit, light_rows, normal_floor, ray_geometry, shading_frame,
+                     unit_normal_matrix, validate_raycast_options, view_matrix)
 
 __all__ = ["RayCaster", "PARAMS"]
 
@@ -34,7 +33,8 @@ PARAMS = np.dtype([
     ("uc", "<i4"), ("vc", "<i4"), ("nx", "<i4"), ("ny", "<i4"), ("nz", "<i4"),
     ("width", "<i4"), ("height", "<i4"), ("table_last", "<i4"), ("gradient_last", "<i4"),
     ("two_sided", "<i4"), ("step", "<f4"), ("max_ray_opacity", "<f4"), ("value_min", "<f4"),
-    ("value_scale", "<f4"), ("gradient_scale", "<f4"), ("normal_eps", "<f4")])
+    ("value_scale", "<f4"), ("gradient_scale", "<f4"), ("normal_eps", "<f4"),
+    ("eye_ray", *_F4), ("ray_scale", "<f4"), ("reach_scale", "<f4")])
 
 
 class RayCaster:
@@ -152,7 +152,9 @@ class RayCaster:
         if classification == "post":
             defines["GRADIENT_OPACITY"] = transfer_function.needs_gradient
             defines["NUM_LIGHTS"] = len(shading.lights) if self.shaded else 1
-        self._kernel = runtime.kernel("raycast.cl", "raycast", **defines)
+        self._defines = defines
+        # Parallel and perspective views each get their specialisation, built on first use.
+        self._kernels = {}
         self._out = None
         self._out_size = None
 
@@ -185,11 +187,17 @@ class RayCaster:
                 raise InputError("a premultiplied background must be 4 numbers (r, g, b, a)")
         else:
             bg = validate_background(background)
-        geometry = ray_geometry(m)
+        geometry = ray_geometry(m, self.volume.shape)
+        perspective = geometry["perspective"]
         nz, ny, nx = self.volume.shape
-        d = geometry["dir"]
-        parallel = np.abs(d) < PARALLEL_EPS
-        inv_dir = np.where(parallel, 0.0, 1.0 / np.where(parallel, 1.0, d))
+        if perspective:
+            d = np.zeros(3)
+            parallel = np.zeros(3, dtype=bool)
+            inv_dir = np.zeros(3)
+        else:
+            d = geometry["dir"]
+            parallel = np.abs(d) < PARALLEL_EPS
+            inv_dir = np.where(parallel, 0.0, 1.0 / np.where(parallel, 1.0, d))
         queue = self.runtime.queue
         ctx = self.runtime.context
 
@@ -198,15 +206,15 @@ class RayCaster:
         phong = (0.0, 0.0, 0.0, 1.0)
         two_sided = 0
         if self.shaded:
-            view = factorize_view(m, self.volume.shape, self.volume.spacing)
+            normal_to_eye = shading_frame(m, self.volume.shape, self.volume.spacing)
             two_sided = int(self.shading.two_sided)
             phong = (self.shading.ambient, self.shading.diffuse, self.shading.specular,
                      self.shading.shininess)
             if self.classification == "pre":
-                table = np.stack(shade_table(self.shading, view.normal_to_eye), axis=1)
+                table = np.stack(shade_table(self.shading, normal_to_eye), axis=1)
                 shade_buf = self.runtime.upload(table.astype(np.float32), "the shading table")
             else:
-                rows = list(unit_normal_matrix(view.normal_to_eye))
+                rows = list(unit_normal_matrix(normal_to_eye))
         if shade_buf is None:
             shade_buf = self.runtime.upload(np.zeros((1, 2), np.float32), "the shading table")
         if self._out_size != (width, height):
@@ -246,7 +254,20 @@ class RayCaster:
         params["value_min"], params["value_scale"] = tables["value_min"], tables["scale"]
         params["gradient_scale"] = tables["gradient_scale"] * unit
         params["normal_eps"] = normal_floor(self.volume)
-        event = self._kernel(
+        if perspective:
+            # float64 here: the eye may lie far from the volume, where float32 p0 - E would
+            # keep no digit of the pixel's offset.
+            eye_ray = origin - geometry["eye"]
+            length = float(np.linalg.norm(eye_ray))
+            scale = min(1.0, MAX_EYE_OFFSET / length) if length > 0.0 else 1.0
+            params["eye_ray"][:3] = scale * eye_ray
+            params["ray_scale"] = scale
+            params["reach_scale"] = min(1.0 / scale, 1e20)
+        kernel = self._kernels.get(perspective)
+        if kernel is None:
+            kernel = self._kernels[perspective] = self.runtime.kernel(
+                "raycast.cl", "raycast", PERSPECTIVE=perspective, **self._defines)
+        event = kernel(
             queue, global_size, local,
             self._voxels, self._normals, shade_buf, self._scalar, self._tf_table,
             self._gradient_table, self._lights, self._occupancy, params, self._out)

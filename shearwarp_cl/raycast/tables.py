@@ -12,12 +12,13 @@ import math
 
 import numpy as np
 
-from ..camera import Camera
+from ..camera import Camera, eye_position, is_perspective
 from ..errors import InputError
+from ..factor import factorize_view
 from ..transfer import TransferFunction
 
 __all__ = ["validate_raycast_options", "check_post_classification", "view_matrix",
-           "ray_geometry", "classification_tables", "gradient_unit", "normal_floor",
+           "ray_geometry", "pixel_rays", "shading_frame", "MAX_EYE_OFFSET", "classification_tables", "gradient_unit", "normal_floor",
            "centre_pixel", "unit_normal_matrix", "light_rows", "CLASSIFICATIONS", "MIN_STEP",
            "TABLE_SIZE", "GRADIENT_TABLE_SIZE", "MAX_POST_LIGHTS", "NORMAL_EPS",
            "MAGNITUDE_EPS", "PARALLEL_EPS", "NO_TERMINATION"]
@@ -68,25 +69,111 @@ def check_post_classification(volume, shading):
 
 def view_matrix(matrix) -> np.ndarray:
     """A 4x4 view matrix, validated and normalised like :meth:`Camera.from_matrix`."""
-    # Camera.from_matrix validates (4x4, finite, parallel, invertible) and normalises.
+    # Camera.from_matrix validates (4x4, finite, invertible; a perspective one has one eye and
+    # depth growing away from it) and normalises.
     return Camera.from_matrix(matrix).matrix((1, 1, 1), (1.0, 1.0, 1.0), (1, 1))
 
-def ray_geometry(matrix) -> dict:
-    """Per-pixel ray parameters of a parallel view matrix, float64.
 
-    Returns ``origin`` (the voxel-index point of pixel (0, 0) at depth 0), ``du`` and ``dv`` (its
-    change per pixel column and row) and ``dir`` (unit ray direction in voxel-index space): the
-    ray of pixel ``(u, v)`` is ``origin + u * du + v * dv + s * dir``.
+#: A perspective ray's offset from the eye is handed to float32 scaled to at most this length
+#: (voxel-index units): only its direction matters beyond, and float32 squares it safely.
+MAX_EYE_OFFSET = 1e15
+
+
+def _reference_depth(m, shape) -> float:
+    """q of the plane the perspective rays are anchored on: the volume centre's, or where the
+    centre is not in front of the eye, the nearest-to-front corner's (any q > 0 will do when
+    the whole box is behind the eye: no ray then meets it)."""
+    counts = np.array(shape[::-1], dtype=np.float64)
+    centre = np.append((counts - 1.0) / 2.0, 1.0)
+    q = float(m[3] @ centre)
+    if q > 0.0:
+        return q
+    corners = np.array([[x, y, z, 1.0] for x in (-1.0, counts[0]) for y in (-1.0, counts[1])
+                        for z in (-1.0, counts[2])])
+    q = float((corners @ m[3]).max())
+    return q if q > 0.0 else float(np.abs(m[3]).max())
+
+
+def ray_geometry(matrix, shape=None) -> dict:
+    """Per-pixel ray parameters of a view matrix, float64.
+
+    Returns ``origin`` (the voxel-index point of pixel (0, 0) at depth 0, see below), ``du`` and
+    ``dv`` (its change per pixel column and row) and ``perspective``. Parallel: ``dir`` is the
+    unit ray direction in voxel-index space, shared by every ray: the ray of pixel ``(u, v)`` is
+    ``origin + u * du + v * dv + s * dir``, depth 0 being ``w = 0``. Perspective (``shape``, the
+    volume's ``(nz, ny, nx)``, needed): depth 0 is the plane through the volume centre parallel
+    to the image plane (``q = q_centre``; it is ``w = 0`` for orbit and look-at cameras), ``eye``
+    the centre of projection, and the ray of pixel ``(u, v)`` starts at ``eye`` and runs along
+    ``normalise(origin + u * du + v * dv - eye)``.
     """
     m = view_matrix(matrix)
+    if is_perspective(m):
+        if shape is None:
+            raise InputError("a perspective view's rays need the volume shape (their depth-0 "
+                             "plane runs through its centre)")
+        rows = m[[0, 1, 3]]
+        inverse = np.linalg.inv(rows[:, :3])
+        q_ref = _reference_depth(m, shape)
+        # On the plane q = q_ref, (u q, v q, q) = rows (x, 1) is affine in (u, v).
+        return {
+            "perspective": True,
+            "origin": inverse @ (np.array([0.0, 0.0, q_ref]) - rows[:, 3]),
+            "du": q_ref * inverse[:, 0],
+            "dv": q_ref * inverse[:, 1],
+            "eye": eye_position(m),
+        }
     inverse = np.linalg.inv(m[:3, :3])
     direction = inverse[:, 2]
     return {
+        "perspective": False,
         "origin": -inverse @ m[:3, 3],
         "du": inverse[:, 0].copy(),
         "dv": inverse[:, 1].copy(),
         "dir": direction / np.linalg.norm(direction),
     }
+
+
+def pixel_rays(geometry, u, v) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``(p0, d, reach)`` of the rays of pixels ``(u, v)`` (arrays), float64: depth-0 points
+    ``(..., 3)``, unit directions ``(..., 3)`` and the path length ``reach`` from the eye to
+    ``p0`` (inf in parallel): samples are taken only at ``s > -reach``."""
+    u = np.asarray(u, dtype=np.float64)[..., None]
+    v = np.asarray(v, dtype=np.float64)[..., None]
+    p0 = geometry["origin"] + u * geometry["du"] + v * geometry["dv"]
+    if not geometry["perspective"]:
+        d = np.broadcast_to(geometry["dir"], p0.shape)
+        return p0, d, np.full(p0.shape[:-1], np.inf)
+    offset = p0 - geometry["eye"]
+    reach = np.linalg.norm(offset, axis=-1)
+    return p0, offset / reach[..., None], reach
+
+
+def shading_frame(matrix, shape, spacing) -> np.ndarray:
+    """``normal_to_eye``: the 3x3 map from a world-space (per-mm) normal to an eye-space
+    direction. Parallel: that of :func:`~shearwarp_cl.factor.factorize_view`. Perspective: a
+    per-frame shade table takes one frame for the whole image, the image's at the volume centre:
+    the derivative of ``(u/q, v/q)`` there, per mm, with depth along the central ray (from the
+    eye through the centre), scaled like u and v. Shading then sees an infinite viewer and
+    infinitely distant lights, as in parallel views (the highlight's half vector is the same
+    for every ray)."""
+    m = view_matrix(matrix)
+    if not is_perspective(m):
+        return factorize_view(m, shape, spacing).normal_to_eye
+    spacing_xyz = np.array(spacing[::-1], dtype=np.float64)
+    centre = (np.array(shape[::-1], dtype=np.float64) - 1.0) / 2.0
+    eye = eye_position(m)
+    uvq = m[[0, 1, 3]] @ np.append(centre, 1.0)
+    jacobian = (m[:2, :3] * uvq[2] - np.outer(uvq[:2], m[3, :3])) / uvq[2] ** 2  # per voxel
+    jacobian_world = jacobian / spacing_xyz
+    ray_world = (centre - eye) * spacing_xyz
+    ray_world /= np.linalg.norm(ray_world)
+    scale = float(np.mean(np.linalg.norm(jacobian_world, axis=1)))
+    linear_world = np.vstack([jacobian_world, scale * ray_world])
+    try:
+        return np.linalg.inv(linear_world).T
+    except np.linalg.LinAlgError:
+        raise InputError("perspective view matrix is singular at the volume's centre "
+                         "(the centre lies in the eye's focal plane)") from None
 
 
 def classification_tables(transfer_function: TransferFunction, value_range,
@@ -150,7 +237,10 @@ def centre_pixel(matrix, shape, size, geometry) -> tuple[int, int, np.ndarray]:
     nz, ny, nx = shape
     width, height = size
     centre = np.array([(nx - 1) / 2.0, (ny - 1) / 2.0, (nz - 1) / 2.0, 1.0])
-    u, v = (np.asarray(matrix, dtype=np.float64) @ centre)[:2]
+    u, v, _, q = np.asarray(matrix, dtype=np.float64) @ centre
+    if geometry["perspective"]:
+        # The centre's pixel, or the image's where the centre is not in front of the eye.
+        u, v = (u / q, v / q) if q > 0.0 else ((width - 1) / 2.0, (height - 1) / 2.0)
     uc = int(np.clip(np.rint(u), 0, width - 1))
     vc = int(np.clip(np.rint(v), 0, height - 1))
     return uc, vc, geometry["origin"] + uc * geometry["du"] + vc * geometry["dv"]
