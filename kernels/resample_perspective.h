@@ -51,6 +51,26 @@ static float path_correction_ratio(__global const float *table, float a, float q
     return c0 + fq * (c1 - c0);
 }
 
+/* One pixel's gain and compositing, the same in every resampler: "over" with the opacity
+ * correction of its own ray (squared path length q), and its skip link. */
+#define COMPOSITE_PIXEL(v, x, q)                                                              \
+    do {                                                                                      \
+        const float alpha_ = ALPHA(v);                                                        \
+        sample_t acc_ = row[x];                                                               \
+        const float acc_a_ = ALPHA(acc_);                                                     \
+        const float gain_ = alpha_ > 0.0f && acc_a_ < max_ray_opacity                         \
+                          ? (1.0f - acc_a_) * path_correction_ratio(path_table, alpha_, (q))  \
+                          : 0.0f;                                                             \
+        acc_ += gain_ * (v);                                                                  \
+        row[x] = acc_;                                                                        \
+        LINK_PIXEL(x, ALPHA(acc_));                                                           \
+    } while (0)
+#if SKIP_OPAQUE
+#define LINK_PIXEL(x, a) (links[x] = (a) >= max_ray_opacity ? (x) + 1 : 0)  /* it was 0 */
+#else
+#define LINK_PIXEL(x, a) ((void)0)
+#endif
+
 /* The tent taps of a sample centred at voxel coordinate c: the first voxel index and the
  * normalised weights of voxels first, first + 1, ..., first + count - 1 (all integers strictly
  * within reach, in the slice or not). Returns count. */
@@ -124,27 +144,65 @@ static int composite_span_perspective(int x_first, int x_last, int y, int ni,
                 h += wx[t] * d[t];
             v += wy[r] * h;
         }
-        const float alpha = ALPHA(v);
-        sample_t acc = row[x];
-        const float acc_a = ALPHA(acc);
         const float dx = (float)x - eye_x;
         const float q = 1.0f + (dx * dx + dy2) * inverse_d2;
-        const float gain = alpha > 0.0f && acc_a < max_ray_opacity
-                         ? (1.0f - acc_a) * path_correction_ratio(path_table, alpha, q) : 0.0f;
-        acc += gain * v;
-        row[x] = acc;
-#if SKIP_OPAQUE
-        links[x] = ALPHA(acc) >= max_ray_opacity ? x + 1 : 0;  /* it was 0 */
-#endif
+        COMPOSITE_PIXEL(v, x, q);
         ++x;
     }
     return x;
 }
 
+#if PIXEL_GROUP == 4
+/* Four pixels' samples as one group vector (gathered: each pixel has its own taps). */
+#if CHANNELS == 1
+#define GATHER_GROUP(d, at) ((float8)((d)[(at).x], (d)[(at).y], (d)[(at).z], (d)[(at).w]))
+#else
+#define GATHER_GROUP(d, at) ((float16)((d)[(at).x], (d)[(at).y], (d)[(at).z], (d)[(at).w]))
+#endif
+
+/* Four open pixels x .. x + 3 of a bilinear slice at once: the scalar path's arithmetic,
+ * operation for operation, on vectors (FP_CONTRACT is off), so the image does not depend on
+ * which pixels went through which path. */
+static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
+                                     __global const sample_t *d1, float w0, float w1,
+                                     float inverse_scale, float t_i, float eye_x, float dy2,
+                                     float inverse_d2, __global sample_t *row,
+                                     __global int *links, __global const float *path_table,
+                                     float max_ray_opacity)
+{
+    const float4 xs = (float4)((float)x, (float)(x + 1), (float)(x + 2), (float)(x + 3));
+    const float4 xc = (xs - t_i) * inverse_scale;
+    int4 i0 = convert_int4(xc);
+    i0 = convert_float4(i0) > xc ? i0 - 1 : i0;                /* floor */
+    const float4 f = xc - convert_float4(i0);
+    i0 = i0 < -1 ? (int4)(-1) : (i0 > ni - 1 ? (int4)(ni - 1) : i0);
+    const int4 left = i0 + 1, right = i0 + 2;
+    const group_t f8 = SPREAD(f), g8 = SPREAD(1.0f - f);
+    const group_t v = w0 * (g8 * GATHER_GROUP(d0, left) + f8 * GATHER_GROUP(d0, right))
+                    + w1 * (g8 * GATHER_GROUP(d1, left) + f8 * GATHER_GROUP(d1, right));
+    const float4 a = GROUP_ALPHA(v);
+    group_t acc = VLOAD_GROUP(row + x);
+    const float4 acc_a = GROUP_ALPHA(acc);
+    const float4 dx = xs - eye_x;
+    const float4 q = 1.0f + (dx * dx + dy2) * inverse_d2;
+    const float4 ratio = (float4)(path_correction_ratio(path_table, a.x, q.x),
+                                  path_correction_ratio(path_table, a.y, q.y),
+                                  path_correction_ratio(path_table, a.z, q.z),
+                                  path_correction_ratio(path_table, a.w, q.w));
+    const float4 gain = a > 0.0f && acc_a < max_ray_opacity ? (1.0f - acc_a) * ratio : 0.0f;
+    acc += SPREAD(gain) * v;
+    VSTORE_GROUP(acc, row + x);
+#if SKIP_OPAQUE
+    const int4 next = (int4)(x + 1, x + 2, x + 3, x + 4);
+    vstore4(GROUP_ALPHA(acc) >= max_ray_opacity ? next : (int4)(0), 0, links + x);
+#endif
+}
+#endif
+
 /* composite_span_perspective for a slice of reach 1 (bilinear): two taps a row, no weight
- * arrays. Rows d0 (voxel row j0) and d1 (j0 + 1) with weights w0, w1 (a row outside the
- * volume comes with weight 0). */
-static int composite_span_bilinear(int x_first, int x_last, int ni,
+ * arrays, four open pixels at a time where it can. Rows d0 (voxel row j0) and d1 (j0 + 1)
+ * with weights w0, w1 (a row outside the volume comes with weight 0). */
+static int composite_span_bilinear(int x_first, int x_last, int ni, int width,
                                    __global const sample_t *d0, __global const sample_t *d1,
                                    float w0, float w1, float inverse_scale, float t_i,
                                    float eye_x, float dy2, float inverse_d2,
@@ -159,6 +217,23 @@ static int composite_span_bilinear(int x_first, int x_last, int ni,
             continue;
         }
 #endif
+#if PIXEL_GROUP == 4
+        /* A group may run up to three pixels past x_last (never past the image's width): each
+         * is computed exactly from the dense rows -- zero where nothing is stored, decoded
+         * wherever an open pixel needs it -- so that changes nothing but saves the tail. */
+        if (x + 3 < width) {
+#if SKIP_OPAQUE
+            const int4 open = vload4(0, links + x);
+            if ((open.y | open.z | open.w) == 0)
+#endif
+            {
+                composite_group_bilinear(x, ni, d0, d1, w0, w1, inverse_scale, t_i, eye_x, dy2,
+                                         inverse_d2, row, links, path_table, max_ray_opacity);
+                x += 4;
+                continue;
+            }
+        }
+#endif
         const float xc = ((float)x - t_i) * inverse_scale;
         int i0 = ifloor(xc);
         const float f = xc - (float)i0;
@@ -167,18 +242,67 @@ static int composite_span_bilinear(int x_first, int x_last, int ni,
         /* d[i + 1] is voxel i. */
         const sample_t v = w0 * ((1.0f - f) * d0[i0 + 1] + f * d0[i0 + 2])
                          + w1 * ((1.0f - f) * d1[i0 + 1] + f * d1[i0 + 2]);
-        const float alpha = ALPHA(v);
-        sample_t acc = row[x];
-        const float acc_a = ALPHA(acc);
         const float dx = (float)x - eye_x;
         const float q = 1.0f + (dx * dx + dy2) * inverse_d2;
-        const float gain = alpha > 0.0f && acc_a < max_ray_opacity
-                         ? (1.0f - acc_a) * path_correction_ratio(path_table, alpha, q) : 0.0f;
-        acc += gain * v;
-        row[x] = acc;
+        COMPOSITE_PIXEL(v, x, q);
+        ++x;
+    }
+    return x;
+}
+
+/* The four tent weights of a sample at voxel coordinate c for reach < 2 (at most four integers
+ * lie strictly within reach): voxels first .. first + 3, normalised over all four, then zero
+ * for voxels outside [0, n) (zeros that keep their weight in the normalisation). No arrays,
+ * no loops: the minifying slices of a moderate perspective all take this path. */
+static float4 tent4_weights(float c, float reach, float inverse_reach, int n, int *first)
+{
+    const int lo = ifloor(c - reach) + 1;
+    const float4 d = (float4)((float)lo - c, (float)lo + 1.0f - c, (float)lo + 2.0f - c,
+                              (float)lo + 3.0f - c);
+    const float4 ad = d < 0.0f ? -d : d;
+    float4 w = 1.0f - ad * inverse_reach;
+    w = w > 0.0f ? w : (float4)(0.0f);
+    const float sum = w.x + w.y + w.z + w.w;
+    w *= sum > 0.0f ? 1.0f / sum : 0.0f;
+    const int4 i = (int4)(lo, lo + 1, lo + 2, lo + 3);
+    w = i >= 0 && i < n ? w : (float4)(0.0f);
+    *first = lo;
+    return w;
+}
+
+/* composite_span_perspective for slices of reach below 2: up to four taps along each axis in
+ * straight-line code. d[r] are the four tap rows' dense rows (any row where its weight
+ * wy[r] is 0). */
+static int composite_span_tent4(int x_first, int x_last, int ni,
+                                __global const sample_t *d0, __global const sample_t *d1,
+                                __global const sample_t *d2, __global const sample_t *d3,
+                                float4 wy, float inverse_scale, float t_i, float reach,
+                                float inverse_reach, float eye_x, float dy2, float inverse_d2,
+                                __global sample_t *row, __global int *links,
+                                __global const float *path_table, float max_ray_opacity)
+{
+    int x = x_first;
+    while (x <= x_last) {
 #if SKIP_OPAQUE
-        links[x] = ALPHA(acc) >= max_ray_opacity ? x + 1 : 0;  /* it was 0 */
+        if (links[x] != 0) {
+            x = next_open(links, x);
+            continue;
+        }
 #endif
+        int lo;
+        const float4 wx = tent4_weights(((float)x - t_i) * inverse_scale, reach, inverse_reach,
+                                        ni, &lo);
+        /* d[i + 1] is voxel i; taps outside [0, ni) have weight 0 and read in range. */
+        const int4 i = (int4)(lo, lo + 1, lo + 2, lo + 3) + 1;
+        const int4 at = i < 0 ? (int4)(0) : (i > ni + 1 ? (int4)(ni + 1) : i);
+        const sample_t h0 = wx.x * d0[at.x] + wx.y * d0[at.y] + wx.z * d0[at.z] + wx.w * d0[at.w];
+        const sample_t h1 = wx.x * d1[at.x] + wx.y * d1[at.y] + wx.z * d1[at.z] + wx.w * d1[at.w];
+        const sample_t h2 = wx.x * d2[at.x] + wx.y * d2[at.y] + wx.z * d2[at.z] + wx.w * d2[at.w];
+        const sample_t h3 = wx.x * d3[at.x] + wx.y * d3[at.y] + wx.z * d3[at.z] + wx.w * d3[at.w];
+        const sample_t v = wy.x * h0 + wy.y * h1 + wy.z * h2 + wy.w * h3;
+        const float dx = (float)x - eye_x;
+        const float q = 1.0f + (dx * dx + dy2) * inverse_d2;
+        COMPOSITE_PIXEL(v, x, q);
         ++x;
     }
     return x;

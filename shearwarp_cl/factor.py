@@ -107,6 +107,9 @@ class ViewFactorization:
         ``d``: the eye's distance to the nearest slice plane, voxel-index units.
     projective_warp : ndarray, shape (3, 3)
         Intermediate ``(x, y, 1)`` to ``(u q, v q, q)``.
+    minify_below : float
+        Slices scaled below this average their voxel footprint; at or above it they keep
+        bilinear weights (:data:`MINIFY_BELOW`; a field so that a study can vary it).
     """
 
     axis: int
@@ -126,6 +129,7 @@ class ViewFactorization:
     eye_foot: tuple = (0.0, 0.0)
     near_distance: float = 0.0
     projective_warp: np.ndarray | None = None
+    minify_below: float = MINIFY_BELOW
 
     @property
     def homography(self) -> np.ndarray:
@@ -174,15 +178,25 @@ class ViewFactorization:
         far = self.counts[2] - 1 - self.k_near
         return float(self.slice_scale(far))
 
+    def slice_reach(self, k) -> np.ndarray:
+        """Half-width in voxels of slice(s) ``k``'s resampling tent: 1 (bilinear) at scales of
+        :attr:`minify_below` and above, ``1/s`` (the voxel footprint of one intermediate pixel)
+        below."""
+        s = self.slice_scale(k)
+        return np.where(s < self.minify_below, 1.0 / s, 1.0)
+
+    @property
+    def max_reach(self) -> float:
+        """The largest tent half-width of the view's slices (its farthest slice's)."""
+        return float(self.slice_reach(self.counts[2] - 1 - self.k_near))
+
     def perspective_slice_table(self) -> np.ndarray:
         """Per slice, in compositing order, two float32 quadruples: ``(s, 1/s, t_i, t_j)`` and
-        ``(reach, 1/reach, 0, 0)``, where ``reach`` is the half-width in voxels of the slice's
-        resampling tent: 1 (bilinear) at scales of :data:`MINIFY_BELOW` and above, ``1/s``
-        (the voxel footprint of one intermediate pixel) below. Shape (nk, 8)."""
+        ``(reach, 1/reach, 0, 0)`` (:meth:`slice_reach`). Shape (nk, 8)."""
         order = self.slice_order
         s = self.slice_scale(order)
         ti, tj = self.slice_translation(order)
-        reach = np.where(s < MINIFY_BELOW, 1.0 / s, 1.0)
+        reach = self.slice_reach(order)
         table = np.zeros((len(order), 8), np.float32)
         table[:, 0], table[:, 1], table[:, 2], table[:, 3] = s, 1.0 / s, ti, tj
         table[:, 4], table[:, 5] = reach, 1.0 / reach

@@ -14,7 +14,7 @@ import math
 
 import numpy as np
 
-from .factor import MINIFY_BELOW, ViewFactorization
+from .factor import ViewFactorization
 from .tables import CORRECTION_SIZE, correction_table
 
 __all__ = ["FRAME_DTYPE", "FrameRecords", "dense_rows"]
@@ -36,9 +36,7 @@ def dense_rows(view: ViewFactorization, rows: int) -> int:
     of a perspective ``view``: the voxel rows within its tent's reach of any of them, at the
     frame's smallest slice scale (where the band covers the most voxel rows), plus one each
     side against rounding."""
-    s = view.min_slice_scale
-    reach = 1.0 / s if s < MINIFY_BELOW else 1.0
-    return int(math.ceil((rows - 1) / s + 2.0 * reach)) + 3
+    return int(math.ceil((rows - 1) / view.min_slice_scale + 2.0 * view.max_reach)) + 3
 
 
 class _Record:

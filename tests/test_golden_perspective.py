@@ -43,9 +43,11 @@ def test_minifying_tent_averages_the_footprint(scale, rng):
 def test_a_tiny_fov_renders_the_parallel_image(small):
     tf = preset("ct-bone")
     size = (64, 56)
-    parallel = golden.render(small, tf, Camera.orbit(30, 20), size)
+    # no early termination: it may stop a ray a slice apart where the views' tiny difference
+    # straddles the threshold
+    parallel = golden.render(small, tf, Camera.orbit(30, 20), size, max_ray_opacity=1.0)
     m = perspective_matrix(small.shape, small.spacing, size, 30, 20, 1e-3)
-    perspective = golden.render(small, tf, Camera(matrix=m), size)
+    perspective = golden.render(small, tf, Camera(matrix=m), size, max_ray_opacity=1.0)
     assert parallel[..., 3].max() > 0.5
     assert np.abs(perspective - parallel).max() <= 1e-3
 

@@ -14,7 +14,8 @@ factorization, the classification and the shading tables.
 
 from .raycast import raycast_golden
 from .shade import shaded_voxels
-from .shearwarp import composite_slices, render, resample_linear, warp_image
+from .shearwarp import (composite_slices, composite_slices_perspective, render, resample_linear,
+                        warp_image)
 
-__all__ = ["render", "composite_slices", "raycast_golden", "resample_linear", "shaded_voxels",
-           "warp_image"]
+__all__ = ["render", "composite_slices", "composite_slices_perspective", "raycast_golden",
+           "resample_linear", "shaded_voxels", "warp_image"]

@@ -57,12 +57,13 @@ def resample_linear(values: np.ndarray, positions: np.ndarray, axis: int) -> np.
     return np.moveaxis(out, 0, axis)
 
 
-def tent_weights(positions: np.ndarray, count: int, scale: float) -> np.ndarray:
+def tent_weights(positions: np.ndarray, count: int, scale: float,
+                 minify_below: float = MINIFY_BELOW) -> np.ndarray:
     """``[len(positions), count]`` weights of voxels ``0 .. count - 1`` for samples at voxel
     coordinates ``positions`` of a slice scaled by ``scale``: a tent of half-width ``reach``
-    (1 at ``scale >= MINIFY_BELOW``, else ``1 / scale``), divided by its sum over *all*
+    (1 at ``scale >= minify_below``, else ``1 / scale``), divided by its sum over *all*
     integers -- voxels beyond the slice are zeros that keep their weight."""
-    reach = 1.0 if scale >= MINIFY_BELOW else 1.0 / scale
+    reach = 1.0 if scale >= minify_below else 1.0 / scale
     positions = np.asarray(positions, np.float64)[:, None]
     span = int(np.ceil(reach)) + 1
     base = np.floor(positions)
@@ -87,8 +88,8 @@ def composite_slices_perspective(voxels, view, max_ray_opacity) -> tuple[np.ndar
     for k in view.slice_order:
         s = float(view.slice_scale(k))
         t_i, t_j = view.slice_translation(k)
-        wx = tent_weights((xs - t_i) / s, ni, s)   # [width, ni]
-        wy = tent_weights((ys - t_j) / s, nj, s)   # [height, nj]
+        wx = tent_weights((xs - t_i) / s, ni, s, view.minify_below)   # [width, ni]
+        wy = tent_weights((ys - t_j) / s, nj, s, view.minify_below)   # [height, nj]
         sample = np.einsum("yj,jic,xi->yxc", wy, slices[k], wx)
         alpha = sample[..., -1]
         corrected = 1.0 - (1.0 - np.clip(alpha, 0.0, 1.0)) ** path
