@@ -56,10 +56,21 @@ static void composite_band_perspective(
         const int bilinear = reach == 1.0f, four = reach < 2.0f;
         for (int b = 0; b < rows; ++b) {
             const int y = y_first + b;
+            const float yc = ((float)y - t_j) * inverse_scale;
             float wy[MAX_TAPS];
-            int j_first;
-            const int n = tent_taps(((float)y - t_j) * inverse_scale, reach, inverse_reach,
-                                    wy, &j_first);
+            int j_first, n;
+            if (bilinear) {
+                j_first = ifloor(yc);
+                const float g = yc - (float)j_first;
+                wy[0] = 1.0f - g, wy[1] = g;
+                n = 2;
+            } else if (four) {
+                const float4 w = tent4_weights(yc, reach, inverse_reach, nj, &j_first);
+                wy[0] = w.x, wy[1] = w.y, wy[2] = w.z, wy[3] = w.w;
+                n = 4;
+            } else {
+                n = tent_taps(yc, reach, inverse_reach, wy, &j_first);
+            }
             /* Only decoded rows: the others are outside the volume (zeros). */
             const int a = j_min > j_first ? j_min - j_first : 0;
             const int e = j_max + 1 - j_first < n ? j_max + 1 - j_first : n;
@@ -78,20 +89,19 @@ static void composite_band_perspective(
             __global const sample_t *dense_first = dense + t0 * row_stride;
             const float dy = (float)y - eye_y;
             const float dy2 = dy * dy;
-            /* Bilinear: the two tap rows (a missing one -- outside the volume -- at weight 0,
-             * read from a row that is there). */
+            /* Bilinear and four taps: the tap rows (a missing one -- outside the volume -- at
+             * weight 0, read from a row that is there). */
             __global const sample_t *d0 = dense_first;
             __global const sample_t *d1 = taps > 1 ? dense_first + row_stride : dense_first;
-            const float w0 = wy[a], w1 = taps > 1 ? wy[a + 1] : 0.0f;
-            /* Four taps: the same, up to four rows. */
             __global const sample_t *d2 = taps > 2 ? dense_first + 2 * row_stride : dense_first;
             __global const sample_t *d3 = taps > 3 ? dense_first + 3 * row_stride : dense_first;
+            const float w0 = wy[a], w1 = taps > 1 ? wy[a + 1] : 0.0f;
             const float4 w4 = (float4)(w0, w1, taps > 2 ? wy[a + 2] : 0.0f,
                                        taps > 3 ? wy[a + 3] : 0.0f);
 #define COMPOSITE_SPAN(x0, x1) \
-            (bilinear ? composite_span_bilinear((x0), (x1), ni, width, d0, d1, w0, w1, inverse_scale, \
-                                                t_i, eye_x, dy2, inverse_d2, row, links, \
-                                                path_table, max_ray_opacity) \
+            (bilinear ? composite_span_bilinear((x0), (x1), ni, width, d0, d1, w0, w1, \
+                                                inverse_scale, t_i, eye_x, dy2, inverse_d2, \
+                                                row, links, path_table, max_ray_opacity) \
              : four ? composite_span_tent4((x0), (x1), ni, d0, d1, d2, d3, w4, inverse_scale, \
                                            t_i, reach, inverse_reach, eye_x, dy2, inverse_d2, \
                                            row, links, path_table, max_ray_opacity) \
@@ -100,13 +110,47 @@ static void composite_band_perspective(
                                                    t_i, reach, inverse_reach, eye_x, dy2, \
                                                    inverse_d2, row, links, path_table, \
                                                    max_ray_opacity))
+/* The pixels a union of runs [u.x, u.y) feeds -- those within reach of its voxels -- from
+ * the first not yet reached on. */
+#define COMPOSITE_UNION(u)                                                                    \
+            do {                                                                              \
+                int x0 = ifloor(scale * ((float)(u).x - reach) + t_i);                        \
+                int x1 = iceil(scale * ((float)((u).y - 1) + reach) + t_i);                   \
+                x0 = x0 > reached ? x0 : reached;                                             \
+                x0 = x0 > 0 ? x0 : 0;                                                         \
+                x1 = x1 < width - 1 ? x1 : width - 1;                                         \
+                if (x1 >= x0)                                                                 \
+                    reached = COMPOSITE_SPAN(x0, x1);                                         \
+            } while (0)
 #if SKIP_RUNS
-            /* Walk the union of the tap rows' decoded runs, in order of their starts; the
-             * pixels a run [u.x, u.y) feeds are those within reach of its voxels. */
+            int reached = 0;
+            if (taps <= 2) {
+                /* One or two tap rows: the parallel kernel's two-way merge. */
+                __global const int2 *s0 = spans + t0 * span_stride, *s1 = s0 + span_stride;
+                const int n0 = span_count[t0], n1 = taps > 1 ? span_count[t0 + 1] : 0;
+                int p0 = 0, p1 = 0;
+                while (p0 < n0 || p1 < n1) {
+                    int2 u;
+                    if (p1 >= n1 || (p0 < n0 && s0[p0].x <= s1[p1].x))
+                        u = s0[p0++];
+                    else
+                        u = s1[p1++];
+                    for (;;) {
+                        if (p0 < n0 && s0[p0].x <= u.y)
+                            u.y = s0[p0].y > u.y ? s0[p0].y : u.y, ++p0;
+                        else if (p1 < n1 && s1[p1].x <= u.y)
+                            u.y = s1[p1].y > u.y ? s1[p1].y : u.y, ++p1;
+                        else
+                            break;
+                    }
+                    COMPOSITE_UNION(u);
+                }
+                continue;
+            }
+            /* More tap rows: walk the union of their decoded runs in order of their starts. */
             int cursor[MAX_TAPS];
             for (int r = 0; r < taps; ++r)
                 cursor[r] = 0;
-            int reached = 0;
             for (;;) {
                 int best = -1, start = 0;
                 for (int r = 0; r < taps; ++r) {
@@ -132,13 +176,7 @@ static void composite_band_perspective(
                         }
                     }
                 }
-                int x0 = ifloor(scale * ((float)u.x - reach) + t_i);
-                int x1 = iceil(scale * ((float)(u.y - 1) + reach) + t_i);
-                x0 = x0 > reached ? x0 : reached;
-                x0 = x0 > 0 ? x0 : 0;
-                x1 = x1 < width - 1 ? x1 : width - 1;
-                if (x1 >= x0)
-                    reached = COMPOSITE_SPAN(x0, x1);
+                COMPOSITE_UNION(u);
             }
 #else
             /* Every pixel the slice reaches: the dense reference. */
@@ -149,6 +187,7 @@ static void composite_band_perspective(
             COMPOSITE_SPAN(x0, x1);
 #endif
 #undef COMPOSITE_SPAN
+#undef COMPOSITE_UNION
         }
 
         /* Back to zeros where this slice decoded, for the next slice. */

@@ -32,7 +32,9 @@ static int iceil(float v)
     return -ifloor(-v);
 }
 
-/* alpha'/alpha for opacity a on a ray with squared path length q: bilinear in the table. */
+/* alpha'/alpha for opacity a on a ray with squared path length q: bilinear in the table.
+ * Its entry (row, e) pairs rows row and row + 1 at alpha e, so one float4 load brings the
+ * four corners: (T[row][e], T[row + 1][e], T[row][e + 1], T[row + 1][e + 1]). */
 static float path_correction_ratio(__global const float *table, float a, float q)
 {
     const float t = a * (float)PATH_ALPHA_SIZE;
@@ -44,11 +46,32 @@ static float path_correction_ratio(__global const float *table, float a, float q
     int row = (int)r;
     row = row < PATH_Q_ROWS - 2 ? row : PATH_Q_ROWS - 2;
     const float fq = r - (float)row;
-    __global const float *r0 = table + row * (PATH_ALPHA_SIZE + 1) + entry;
-    __global const float *r1 = r0 + (PATH_ALPHA_SIZE + 1);
-    const float c0 = r0[0] + fa * (r0[1] - r0[0]);
-    const float c1 = r1[0] + fa * (r1[1] - r1[0]);
+    const float4 c = vload4(0, table + 2 * (row * (PATH_ALPHA_SIZE + 1) + entry));
+    const float c0 = c.x + fa * (c.z - c.x);
+    const float c1 = c.y + fa * (c.w - c.y);
     return c0 + fq * (c1 - c0);
+}
+
+/* The same for four samples at once, operation for operation. */
+static float4 path_correction_ratio4(__global const float *table, float4 a, float4 q)
+{
+    const float4 t = a * (float)PATH_ALPHA_SIZE;
+    int4 entry = convert_int4(t);
+    entry = entry < PATH_ALPHA_SIZE - 1 ? entry : (int4)(PATH_ALPHA_SIZE - 1);
+    const float4 fa = t - convert_float4(entry);
+    float4 r = (q - 1.0f) * (1.0f / PATH_Q_STEP);
+    r = r > 0.0f ? r : (float4)(0.0f);
+    int4 row = convert_int4(r);
+    row = row < PATH_Q_ROWS - 2 ? row : (int4)(PATH_Q_ROWS - 2);
+    const float4 fq = r - convert_float4(row);
+    const int4 at = 2 * (row * (PATH_ALPHA_SIZE + 1) + entry);
+    const float4 c0 = vload4(0, table + at.x), c1 = vload4(0, table + at.y);
+    const float4 c2 = vload4(0, table + at.z), c3 = vload4(0, table + at.w);
+    const float4 lo = (float4)(c0.x, c1.x, c2.x, c3.x), hi = (float4)(c0.y, c1.y, c2.y, c3.y);
+    const float4 lo1 = (float4)(c0.z, c1.z, c2.z, c3.z), hi1 = (float4)(c0.w, c1.w, c2.w, c3.w);
+    const float4 r0 = lo + fa * (lo1 - lo);
+    const float4 r1 = hi + fa * (hi1 - hi);
+    return r0 + fq * (r1 - r0);
 }
 
 /* One pixel's gain and compositing, the same in every resampler: "over" with the opacity
@@ -185,10 +208,7 @@ static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
     const float4 acc_a = GROUP_ALPHA(acc);
     const float4 dx = xs - eye_x;
     const float4 q = 1.0f + (dx * dx + dy2) * inverse_d2;
-    const float4 ratio = (float4)(path_correction_ratio(path_table, a.x, q.x),
-                                  path_correction_ratio(path_table, a.y, q.y),
-                                  path_correction_ratio(path_table, a.z, q.z),
-                                  path_correction_ratio(path_table, a.w, q.w));
+    const float4 ratio = path_correction_ratio4(path_table, a, q);
     const float4 gain = a > 0.0f && acc_a < max_ray_opacity ? (1.0f - acc_a) * ratio : 0.0f;
     acc += SPREAD(gain) * v;
     VSTORE_GROUP(acc, row + x);

@@ -20,7 +20,7 @@ from .factor import MIN_SLICE_SCALE, ViewFactorization
 from .rle import RunLengthVolume
 from .frame import FrameRecords, dense_rows
 from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables,
-                     path_correction_table)
+                     paired_path_table, path_correction_table)
 
 __all__ = ["Compositor", "CompositeResult"]
 
@@ -131,8 +131,10 @@ class Compositor:
             kernel.set_arg(index, buffer)
         kernel.set_arg(_ARG_SHADE, self.tables.shade)
         if perspective:
-            self._path_table = self.runtime.upload(np.ascontiguousarray(table),
-                                                   "the perspective correction table")
+            # plus a pad: the last entry's four-float load reads two floats past it
+            self._path_table = self.runtime.upload(
+                np.concatenate([paired_path_table(table).ravel(), np.zeros(4, np.float32)]),
+                "the perspective correction table")
             kernel.set_arg(_ARG_PATH_TABLE, self._path_table)
         self._kernels[perspective] = kernel
         return kernel

@@ -19,7 +19,7 @@ import numpy as np
 from .shading import VIEW_DIRECTION, Shading, normal_table
 
 __all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table", "path_correction_table",
-           "PATH_ALPHA_SIZE", "PATH_Q_STEP", "PATH_Q_MAX"]
+           "paired_path_table", "PATH_ALPHA_SIZE", "PATH_Q_STEP", "PATH_Q_MAX"]
 
 #: Intervals of the opacity-correction table, which the kernel interpolates linearly: ``alpha'``
 #: errs by about 3e-6 at most for the steepest shear (path sqrt(3)).
@@ -71,6 +71,13 @@ def path_correction_table(alpha_size: int = PATH_ALPHA_SIZE, q_step: float = PAT
     table = np.stack([correction_table(float(np.sqrt(v)), alpha_size) for v in q])
     table.flags.writeable = False
     return table
+
+
+def paired_path_table(table: np.ndarray) -> np.ndarray:
+    """:func:`path_correction_table` as the kernel reads it: entry ``(r, e)`` holds rows ``r``
+    and ``r + 1`` at alpha ``e`` side by side, so one four-float load brings a sample's four
+    corners; float32 ``[rows - 1, alpha_size + 1, 2]``."""
+    return np.ascontiguousarray(np.stack([table[:-1], table[1:]], axis=-1))
 
 
 def _light_records(shading: Shading) -> np.ndarray:
