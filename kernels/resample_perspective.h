@@ -194,11 +194,12 @@ static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
                                      float max_ray_opacity)
 {
     const float4 xs = (float4)((float)x, (float)(x + 1), (float)(x + 2), (float)(x + 3));
-    const float4 xc = (xs - t_i) * inverse_scale;
+    float4 xc = (xs - t_i) * inverse_scale;
+    xc = xc < -1.0f ? (float4)(-1.0f) : (xc > (float)ni ? (float4)((float)ni) : xc);
     int4 i0 = convert_int4(xc);
     i0 = convert_float4(i0) > xc ? i0 - 1 : i0;                /* floor */
+    i0 = i0 > ni - 1 ? (int4)(ni - 1) : i0;
     const float4 f = xc - convert_float4(i0);
-    i0 = i0 < -1 ? (int4)(-1) : (i0 > ni - 1 ? (int4)(ni - 1) : i0);
     const int4 left = i0 + 1, right = i0 + 2;
     const group_t f8 = SPREAD(f), g8 = SPREAD(1.0f - f);
     const group_t v = w0 * (g8 * GATHER_GROUP(d0, left) + f8 * GATHER_GROUP(d0, right))
@@ -254,11 +255,14 @@ static int composite_span_bilinear(int x_first, int x_last, int ni, int width,
             }
         }
 #endif
-        const float xc = ((float)x - t_i) * inverse_scale;
+        /* Beyond voxels -1 and ni -- the dense rows' zero ends -- the sample is zero: clamp
+         * the position there (a pixel within reach of the slice may lie up to a pixel past
+         * them), so that the taps stay in the row and weigh only zeros. */
+        float xc = ((float)x - t_i) * inverse_scale;
+        xc = xc < -1.0f ? -1.0f : (xc > (float)ni ? (float)ni : xc);
         int i0 = ifloor(xc);
+        i0 = i0 > ni - 1 ? ni - 1 : i0;
         const float f = xc - (float)i0;
-        /* Voxels -1 and ni are the dense rows' zero ends: clamp there (rounding only). */
-        i0 = i0 < -1 ? -1 : (i0 > ni - 1 ? ni - 1 : i0);
         /* d[i + 1] is voxel i. */
         const sample_t v = w0 * ((1.0f - f) * d0[i0 + 1] + f * d0[i0 + 2])
                          + w1 * ((1.0f - f) * d1[i0 + 1] + f * d1[i0 + 2]);

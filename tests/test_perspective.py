@@ -103,6 +103,17 @@ def test_every_resampler_matches_golden(small, which):
     assert_matches_golden(small, RGB, camera, (64, 64))
 
 
+@pytest.mark.parametrize("which", ["bilinear", "tent4", "tent"])
+def test_a_volume_opaque_up_to_its_faces_matches_golden(which):
+    """Stored voxels on every face of the box: the pixels within reach of a slice's edge
+    (beyond its outermost voxels) must weigh only the zeros past them."""
+    rng = np.random.default_rng(12)
+    data = rng.uniform(200, 1200, (18, 22, 26)).astype(np.float32)
+    volume = Volume(data, spacing=(1.2, 1.0, 0.9))
+    camera = views_of_every_reach(volume)[which]
+    assert_matches_golden(volume, RGB, camera, (64, 64), shading=None, rmax=1.0)
+
+
 @pytest.mark.parametrize("precision", ["float32", "unorm8"])
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
 @pytest.mark.parametrize("which", ["bilinear", "tent4", "tent"])
