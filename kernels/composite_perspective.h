@@ -51,9 +51,8 @@ static void composite_band_perspective(
                                        scale, t_i, reach, width);
         }
 
-        /* Three resamplers: bilinear (reach 1), four straight-line taps (reach < 2) and the
-         * general tent (farther minification). */
-        const int bilinear = reach == 1.0f, four = reach < 2.0f;
+        /* Two resamplers: bilinear (reach 1) and the general tent (minification). */
+        const int bilinear = reach == 1.0f;
         for (int b = 0; b < rows; ++b) {
             const int y = y_first + b;
             const float yc = ((float)y - t_j) * inverse_scale;
@@ -64,10 +63,6 @@ static void composite_band_perspective(
                 const float g = yc - (float)j_first;
                 wy[0] = 1.0f - g, wy[1] = g;
                 n = 2;
-            } else if (four) {
-                const float4 w = tent4_weights(yc, reach, inverse_reach, nj, &j_first);
-                wy[0] = w.x, wy[1] = w.y, wy[2] = w.z, wy[3] = w.w;
-                n = 4;
             } else {
                 n = tent_taps(yc, reach, inverse_reach, wy, &j_first);
             }
@@ -89,22 +84,15 @@ static void composite_band_perspective(
             __global const sample_t *dense_first = dense + t0 * row_stride;
             const float dy = (float)y - eye_y;
             const float dy2 = dy * dy;
-            /* Bilinear and four taps: the tap rows (a missing one -- outside the volume -- at
-             * weight 0, read from a row that is there). */
+            /* Bilinear: the two tap rows (a missing one -- outside the volume -- at weight 0,
+             * read from a row that is there). */
             __global const sample_t *d0 = dense_first;
             __global const sample_t *d1 = taps > 1 ? dense_first + row_stride : dense_first;
-            __global const sample_t *d2 = taps > 2 ? dense_first + 2 * row_stride : dense_first;
-            __global const sample_t *d3 = taps > 3 ? dense_first + 3 * row_stride : dense_first;
             const float w0 = wy[a], w1 = taps > 1 ? wy[a + 1] : 0.0f;
-            const float4 w4 = (float4)(w0, w1, taps > 2 ? wy[a + 2] : 0.0f,
-                                       taps > 3 ? wy[a + 3] : 0.0f);
 #define COMPOSITE_SPAN(x0, x1) \
             (bilinear ? composite_span_bilinear((x0), (x1), ni, width, d0, d1, w0, w1, \
                                                 inverse_scale, t_i, eye_x, dy2, inverse_d2, \
                                                 row, links, path_table, max_ray_opacity) \
-             : four ? composite_span_tent4((x0), (x1), ni, d0, d1, d2, d3, w4, inverse_scale, \
-                                           t_i, reach, inverse_reach, eye_x, dy2, inverse_d2, \
-                                           row, links, path_table, max_ray_opacity) \
                       : composite_span_perspective((x0), (x1), y, ni, dense_first, row_stride, \
                                                    j_first + a, taps, wy + a, inverse_scale, \
                                                    t_i, reach, inverse_reach, eye_x, dy2, \

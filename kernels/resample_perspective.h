@@ -5,10 +5,11 @@
  * translated, x = s i + t_i: intermediate pixel (x, y) is centred on the slice's voxel
  * coordinates xc = (x - t_i) / s, yc = (y - t_j) / s. It takes a separable tent of half-width
  * `reach` voxels around them, divided by the tent's sum over all integers (voxels beyond the
- * slice are zeros that keep their weight): reach 1 -- bilinear -- for slices at scales of
- * factor.MINIFY_BELOW and above, 1 / s -- the footprint of one intermediate pixel -- below.
- * The weights vary from pixel to pixel (the phase of xc does), so each pixel computes its own;
- * the taps of one intermediate row are the same for every pixel of it.
+ * slice are zeros that keep their weight): reach 1 -- bilinear, two taps, four pixels at a
+ * time -- for slices at scales of factor.MINIFY_BELOW and above, 1 / s -- the footprint of one
+ * intermediate pixel -- below. The weights vary from pixel to pixel (the phase of xc does), so
+ * each pixel computes its own; the taps of one intermediate row are the same for every pixel
+ * of it.
  *
  * A band of ROWS intermediate rows needs about (ROWS - 1) / s + 2 reach + 1 voxel rows per
  * slice: they are decoded once each into the work-item's dense scratch rows (the host sizes
@@ -266,64 +267,6 @@ static int composite_span_bilinear(int x_first, int x_last, int ni, int width,
         /* d[i + 1] is voxel i. */
         const sample_t v = w0 * ((1.0f - f) * d0[i0 + 1] + f * d0[i0 + 2])
                          + w1 * ((1.0f - f) * d1[i0 + 1] + f * d1[i0 + 2]);
-        const float dx = (float)x - eye_x;
-        const float q = 1.0f + (dx * dx + dy2) * inverse_d2;
-        COMPOSITE_PIXEL(v, x, q);
-        ++x;
-    }
-    return x;
-}
-
-/* The four tent weights of a sample at voxel coordinate c for reach < 2 (at most four integers
- * lie strictly within reach): voxels first .. first + 3, normalised over all four, then zero
- * for voxels outside [0, n) (zeros that keep their weight in the normalisation). No arrays,
- * no loops: the minifying slices of a moderate perspective all take this path. */
-static float4 tent4_weights(float c, float reach, float inverse_reach, int n, int *first)
-{
-    const int lo = ifloor(c - reach) + 1;
-    const float4 d = (float4)((float)lo - c, (float)lo + 1.0f - c, (float)lo + 2.0f - c,
-                              (float)lo + 3.0f - c);
-    const float4 ad = d < 0.0f ? -d : d;
-    float4 w = 1.0f - ad * inverse_reach;
-    w = w > 0.0f ? w : (float4)(0.0f);
-    const float sum = w.x + w.y + w.z + w.w;
-    w *= sum > 0.0f ? 1.0f / sum : 0.0f;
-    const int4 i = (int4)(lo, lo + 1, lo + 2, lo + 3);
-    w = i >= 0 && i < n ? w : (float4)(0.0f);
-    *first = lo;
-    return w;
-}
-
-/* composite_span_perspective for slices of reach below 2: up to four taps along each axis in
- * straight-line code. d[r] are the four tap rows' dense rows (any row where its weight
- * wy[r] is 0). */
-static int composite_span_tent4(int x_first, int x_last, int ni,
-                                __global const sample_t *d0, __global const sample_t *d1,
-                                __global const sample_t *d2, __global const sample_t *d3,
-                                float4 wy, float inverse_scale, float t_i, float reach,
-                                float inverse_reach, float eye_x, float dy2, float inverse_d2,
-                                __global sample_t *row, __global int *links,
-                                __global const float *path_table, float max_ray_opacity)
-{
-    int x = x_first;
-    while (x <= x_last) {
-#if SKIP_OPAQUE
-        if (links[x] != 0) {
-            x = next_open(links, x);
-            continue;
-        }
-#endif
-        int lo;
-        const float4 wx = tent4_weights(((float)x - t_i) * inverse_scale, reach, inverse_reach,
-                                        ni, &lo);
-        /* d[i + 1] is voxel i; taps outside [0, ni) have weight 0 and read in range. */
-        const int4 i = (int4)(lo, lo + 1, lo + 2, lo + 3) + 1;
-        const int4 at = i < 0 ? (int4)(0) : (i > ni + 1 ? (int4)(ni + 1) : i);
-        const sample_t h0 = wx.x * d0[at.x] + wx.y * d0[at.y] + wx.z * d0[at.z] + wx.w * d0[at.w];
-        const sample_t h1 = wx.x * d1[at.x] + wx.y * d1[at.y] + wx.z * d1[at.z] + wx.w * d1[at.w];
-        const sample_t h2 = wx.x * d2[at.x] + wx.y * d2[at.y] + wx.z * d2[at.z] + wx.w * d2[at.w];
-        const sample_t h3 = wx.x * d3[at.x] + wx.y * d3[at.y] + wx.z * d3[at.z] + wx.w * d3[at.w];
-        const sample_t v = wy.x * h0 + wy.y * h1 + wy.z * h2 + wy.w * h3;
         const float dx = (float)x - eye_x;
         const float q = 1.0f + (dx * dx + dy2) * inverse_d2;
         COMPOSITE_PIXEL(v, x, q);

@@ -54,8 +54,14 @@ MIN_SLICE_SCALE = 1.0 / 8.0
 
 #: Perspective: slices scaled below this average their voxel footprint (a tent of half-width
 #: 1/scale voxels, normalised); slices at or above it keep bilinear weights (a tent of
-#: half-width 1 voxel), whose aliasing there is below the footprint filter's blur.
-MINIFY_BELOW = 0.8
+#: half-width 1 voxel). At 0.5 and above every voxel still feeds some pixel (pixels at most two
+#: voxels apart, bilinear support two voxels); below, bilinear weights would drop voxels
+#: outright. Measured (PSNR against the perspective ray cast, step 1/8, thresholds off; CT and
+#: MRI heads, 256^2, fov 20/40/60 at views (30, 20), (45, 0), (0, 45), (45, 45); README
+#: "Perspective"): down to 0.5 bilinear is never worse than the footprint tent (by up to 1 dB
+#: better: the tent blurs what the ray cast resolves) and costs half as much; below 0.5 the
+#: tent trades up to 0.5 dB of that PSNR for not dropping voxels.
+MINIFY_BELOW = 0.5
 
 #: How a perspective view's principal axis is chosen (see :func:`principal_axis`).
 PRINCIPAL_AXIS_RULES = ("central", "vote")

@@ -20,15 +20,17 @@ def test_tent_at_reach_one_is_zero_padded_bilinear(rng):
     positions = rng.uniform(-1.5, 9.5, size=50)
     got = tent_weights(positions, 9, 1.0) @ values
     np.testing.assert_allclose(got, resample_linear(values, positions, 0), atol=1e-12)
-    # scales at or above the threshold keep the bilinear weights
+    # scales at or above the threshold keep the bilinear weights, below they do not
     np.testing.assert_array_equal(tent_weights(positions, 9, MINIFY_BELOW),
                                   tent_weights(positions, 9, 1.0))
+    assert not np.array_equal(tent_weights(positions, 9, 0.99 * MINIFY_BELOW),
+                              tent_weights(positions, 9, 1.0))
 
 
 @pytest.mark.parametrize("scale", [0.7, 0.5, 0.31, 0.125])
 def test_minifying_tent_averages_the_footprint(scale, rng):
     positions = rng.uniform(12, 20, size=40)  # far from the ends: every weight is in the slice
-    w = tent_weights(positions, 40, scale)
+    w = tent_weights(positions, 40, scale, minify_below=1.0)
     np.testing.assert_allclose(w.sum(axis=1), 1.0, atol=1e-12)
     # half-width 1 / scale: voxels farther than that get nothing, nearer ones something
     distance = np.abs(np.arange(40)[None, :] - positions[:, None])

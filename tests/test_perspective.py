@@ -83,27 +83,25 @@ def test_look_at_and_roll_match_golden(small):
 
 
 def views_of_every_reach(volume):
-    """Cameras whose farthest slices take each resampler: bilinear only (reach 1), the
-    four-tap tent (reach below 2) and the general tent (reach 2 and more)."""
-    cameras = {"bilinear": Camera.orbit(30, 20, fov=10),
-               "tent4": Camera.orbit(30, 20, fov=40),
-               "tent": Camera.orbit(10, 5, fov=100)}
+    """Cameras whose slices take each resampler: bilinear only (every slice scale at or above
+    MINIFY_BELOW) and both (the farthest slices minified by the footprint tent, reach >= 2)."""
+    cameras = {"bilinear": Camera.orbit(30, 20, fov=40), "tent": Camera.orbit(10, 5, fov=100)}
     for name, camera in cameras.items():
         view = factorize_view(camera.matrix(volume.shape, volume.spacing, (64, 64)),
                               volume.shape, volume.spacing)
-        reach = view.max_reach
-        assert {"bilinear": reach == 1.0, "tent4": 1.0 < reach < 2.0, "tent": reach >= 2.0}[name], \
-            (name, reach)
+        assert view.slice_scale(view.k_near) == 1.0
+        assert (view.min_slice_scale >= MINIFY_BELOW) == (name == "bilinear"), (name, view.min_slice_scale)
+        assert view.max_reach == 1.0 or view.max_reach >= 2.0
     return cameras
 
 
-@pytest.mark.parametrize("which", ["bilinear", "tent4", "tent"])
+@pytest.mark.parametrize("which", ["bilinear", "tent"])
 def test_every_resampler_matches_golden(small, which):
     camera = views_of_every_reach(small)[which]
     assert_matches_golden(small, RGB, camera, (64, 64))
 
 
-@pytest.mark.parametrize("which", ["bilinear", "tent4", "tent"])
+@pytest.mark.parametrize("which", ["bilinear", "tent"])
 def test_a_volume_opaque_up_to_its_faces_matches_golden(which):
     """Stored voxels on every face of the box: the pixels within reach of a slice's edge
     (beyond its outermost voxels) must weigh only the zeros past them."""
@@ -116,7 +114,7 @@ def test_a_volume_opaque_up_to_its_faces_matches_golden(which):
 
 @pytest.mark.parametrize("precision", ["float32", "unorm8"])
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
-@pytest.mark.parametrize("which", ["bilinear", "tent4", "tent"])
+@pytest.mark.parametrize("which", ["bilinear", "tent"])
 def test_skips_change_speed_not_the_image(small, tf, precision, which):
     """Bit for bit: skip runs (the union of the tap rows' runs), skip links and lazy decoding,
     and the four-pixel path they route pixels through, round exactly as the dense walk does."""
