@@ -22,7 +22,7 @@ What is measured
   minification threshold (``factor.MINIFY_BELOW``: slices scaled below it average their voxel
   footprint, above it keep bilinear weights) is swept too, with the frame time each costs.
 
-``--quick``: the CT head, 256^2, fov 40, one view, 3 frames, 1 repeat, thresholds 0.8 and 0
+``--quick``: the CT head, 256^2, fov 40, one view, 3 frames, 1 repeat, thresholds 1 and MINIFY_BELOW
 (a smoke run, about a minute on two shared cores). Results go to bench/results/perspective.json
 and .md (with the commit, date and command); ``--json`` picks another JSON path.
 """
@@ -225,7 +225,7 @@ def main(argv=None) -> int:
     args = parse_args(argv)
     size = (args.size, args.size)
     views = VIEWS[:1] if args.quick else VIEWS
-    thresholds = [0.8, 0.0] if args.quick else THRESHOLDS
+    thresholds = [1.0, MINIFY_BELOW] if args.quick else THRESHOLDS
     results = {"run": benchlib.run_record(), "size": list(size), "cases": {},
                "conditions": {"frames": args.frames, "repeats": args.repeats, "fovs": args.fovs,
                               "views": views, "thresholds": thresholds,
