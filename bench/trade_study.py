@@ -58,6 +58,12 @@ mean PSNR, one column per volume -- top: every configuration, bottom: zoomed on 
 knobs --, one marker per knob, each volume's Pareto front as a line).
 ``--quick``: one volume (the smallest present), views (45, 45) and (30, 20), 3 frames, written
 to a temporary folder unless ``--out`` is given (a smoke test, under a minute).
+
+Perspective rows (issue 7; ``bench/perspective_study.py`` says what they measure): per case,
+shear-warp at fov 20, 40 and 60 against the perspective ray cast of the same camera, beside
+parallel against the parallel ray cast, over the same views; at fov 40 also thresholds off and
+the ray caster's steps (speed-up at matched PSNR). ``--perspective-only`` runs just these rows
+(no parallel knob rows), ``--no-perspective`` leaves them out; the plot gains a row of panels.
 """
 
 from __future__ import annotations
@@ -80,6 +86,7 @@ DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 RESULTS = HERE / "results"
 
 import frame_time  # noqa: E402  (bench/ is on the path when run as a script)
+import perspective_study  # noqa: E402
 from frame_time import _version  # noqa: E402
 from benchlib import run_line, run_record  # noqa: E402
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, load_volume, preset  # noqa: E402
@@ -425,7 +432,13 @@ def matched_quality(shear_warp, raycasts) -> dict:
     return out
 
 
-def run_case(name, path, volume, tf, views, frames, size, min_time) -> dict:
+def run_case(name, path, volume, tf, views, frames, size, min_time, perspective=True,
+             parallel=True) -> dict:
+    if not parallel:
+        return {"name": name, "file": str(path.name), "volume": _volume_record(volume),
+                "transfer_function": _tf_record(name, tf), "configs": [],
+                "perspective": perspective_study.run(volume, tf, views, size, frames, min_time,
+                                                     sys.modules[__name__])}
     cameras = [Camera.orbit(azimuth=a, elevation=e) for a, e in views]
     size_wh = (size, size)
     out = np.empty((size, size, 4), np.float32)
@@ -491,12 +504,15 @@ def run_case(name, path, volume, tf, views, frames, size, min_time) -> dict:
     mq0 = matched_quality(next(r for r in results if r["knob"] == NO_THR),
                           [r for r in results if r["knob"] == RC_NO_THR])
     print(f"  matched quality, thresholds off in both: {mq0['text']}", flush=True)
+    extra = {}
+    if perspective:
+        extra["perspective"] = perspective_study.run(volume, tf, views, size, frames, min_time,
+                                                     sys.modules[__name__])
     return {
         "name": name, "file": str(path.name),
-        "volume": {"shape": list(volume.shape), "dtype": str(volume.data.dtype),
-                   "spacing": list(volume.spacing), "value_range": list(map(float, volume.value_range))},
-        "transfer_function": {"opacity": [list(map(float, p)) for p in tf.opacity_points],
-                              "description": next(c[3] for c in CASES if c[0] == name)},
+        "volume": _volume_record(volume),
+        "transfer_function": _tf_record(name, tf),
+        **extra,
         "reference": ref_info,
         "configs": results,
         "baseline_stability": stability,
@@ -504,6 +520,16 @@ def run_case(name, path, volume, tf, views, frames, size, min_time) -> dict:
         "matched_quality_thresholds_off": mq0,
         "seconds": time.perf_counter() - t0,
     }
+
+
+def _volume_record(volume) -> dict:
+    return {"shape": list(volume.shape), "dtype": str(volume.data.dtype),
+            "spacing": list(volume.spacing), "value_range": list(map(float, volume.value_range))}
+
+
+def _tf_record(name, tf) -> dict:
+    return {"opacity": [list(map(float, p)) for p in tf.opacity_points],
+            "description": next(c[3] for c in CASES if c[0] == name)}
 
 
 # --------------------------------------------------------------------------------------------
@@ -540,7 +566,8 @@ def markdown(results) -> str:
         "max_ray_opacity 0.95, normal_bits 14, float32, slice_interpolation 1, intermediate_scale 1).",
         "",
     ]
-    for case in results["cases"]:
+    parallel_cases = [case for case in results["cases"] if case["configs"]]
+    for case in parallel_cases:
         ref = case["reference"]["convergence_vs_step_1_16"]
         lines += [f"## {case['name']} ({case['file']}, {'×'.join(map(str, case['volume']['shape'][::-1]))}, "
                   f"{case['transfer_function']['description']})", "",
@@ -562,6 +589,8 @@ def markdown(results) -> str:
                 f"{_db(e['worst_view']['psnr'])} ({_fmt_view(e['worst_view']['view'])}) | "
                 f"{e['ssim']:.4f} | {e['max_abs']:.3f} |")
         lines.append("")
+    if not parallel_cases:
+        return "\n".join(lines + perspective_study.markdown(results["cases"], sys.modules[__name__]))
     lines += ["## Speed-up over ray casting at matched quality", "",
               "Fastest pre-classified ray-cast step (baseline thresholds, early termination) whose "
               "mean PSNR is ≥ the shear-warp baseline's; speed-up = its frame time / the baseline's "
@@ -576,7 +605,7 @@ def markdown(results) -> str:
               f"{', '.join(_step(x) for x in RAYCAST_STEPS)} | verdict | fastest qualifying step | speed-up | interpolated step | "
               "interpolated speed-up |",
               "|---|---|---|---|---|---|---|---|---|---|"]
-    for case in results["cases"]:
+    for case in parallel_cases:
         for label, mq in (("0.05 / 0.95", case["matched_quality"]),
                           ("off", case["matched_quality_thresholds_off"])):
             rc = ", ".join(_db(r["psnr"]) for r in mq["raycast"])
@@ -589,6 +618,7 @@ def markdown(results) -> str:
                          f"{mq['shear_warp_frame_ms']:.2f} | {rc} | {mq['verdict']} | {step} | {sp} | "
                          f"{ist} | {isp} |")
     lines.append("")
+    lines += perspective_study.markdown(results["cases"], sys.modules[__name__])
     return "\n".join(lines)
 
 
@@ -654,8 +684,13 @@ def plot(results, path: Path) -> None:
 
     cases = results["cases"]
     ncol = len(cases)
-    fig, axes = plt.subplots(2, ncol, figsize=(max(6.0 * ncol, 9.0), 10.0), squeeze=False)
-    for col, case in enumerate(cases):
+    parallel_rows = 2 if any(case["configs"] for case in cases) else 0
+    perspective_rows = 1 if any(case.get("perspective") for case in cases) else 0
+    nrow = parallel_rows + perspective_rows
+    fig, axes = plt.subplots(nrow, ncol, figsize=(max(6.0 * ncol, 9.0), 5.0 * nrow), squeeze=False)
+    if perspective_rows:
+        perspective_study.plot_row(axes[parallel_rows], cases, sys.modules[__name__])
+    for col, case in enumerate(cases if parallel_rows else []):
         rows = [r for r in case["configs"] if not (r["same_as_baseline"] and r["knob"] != "baseline")]
         rows = [r for r in rows if math.isfinite(r["error"]["psnr"])]  # the reference itself: not drawn
         front = pareto_front([(r["frame_ms"]["median"], r["error"]["psnr"]) for r in rows])
@@ -673,13 +708,16 @@ def plot(results, path: Path) -> None:
         for ax in (top, bottom):
             ax.set_ylabel("PSNR vs reference, dB (mean over views)")
     handles, labels = axes[0][0].get_legend_handles_labels()
-    fig.legend(handles, labels, loc="lower center", ncol=min(6 if ncol > 1 else 3, len(labels)), fontsize=9,
-               frameon=False)
+    if parallel_rows:
+        fig.legend(handles, labels, loc="lower center", ncol=min(6 if ncol > 1 else 3, len(labels)),
+                   fontsize=9, frameon=False)
     env = results["environment"]
-    fig.suptitle(f"Shear-warp knobs one at a time from the baseline (black star) and the ray caster; "
+    title = ("Shear-warp knobs one at a time from the baseline (black star) and the ray caster"
+             if parallel_rows else "Perspective shear-warp against the perspective ray cast")
+    fig.suptitle(f"{title}; "
                  f"{results['conditions']['size']}² images\n{env['device']}, {env['compute_units']} "
                  f"compute units", fontsize=11)
-    fig.tight_layout(rect=(0, 0.07, 1, 0.95))
+    fig.tight_layout(rect=(0, 0.07 * parallel_rows / nrow, 1, 0.95))
     save_figure_atomic(fig, path, dpi=80)
     plt.close(fig)
 
@@ -698,6 +736,10 @@ def main(argv=None) -> int:
                     help="keep timing a view until this many seconds have passed (default 0.1; quick "
                          f"0.02), at most {MAX_FRAMES} frames")
     ap.add_argument("--volumes", nargs="+", choices=[c[0] for c in CASES], help="subset of the cases")
+    which = ap.add_mutually_exclusive_group()
+    which.add_argument("--perspective-only", action="store_true",
+                       help="only the perspective rows (fov 20/40/60 against the perspective ray cast)")
+    which.add_argument("--no-perspective", action="store_true", help="leave the perspective rows out")
     ap.add_argument("--out", type=Path, default=None,
                     help="output folder (default bench/results; --quick: a temporary folder)")
     args = ap.parse_args(argv)
@@ -736,7 +778,9 @@ def main(argv=None) -> int:
                   f"view (more until {min_time:g} s, at most {MAX_FRAMES}); load average {' '.join(f'{x:.2f}' for x in env_holder['env']['loadavg_start'])}",
                   flush=True)
         print(f"\n{name}: {fname}, {desc}", flush=True)
-        done.append(run_case(name, path, volume, tf, views, frames, args.size, min_time))
+        done.append(run_case(name, path, volume, tf, views, frames, args.size, min_time,
+                             perspective=not args.no_perspective,
+                             parallel=not args.perspective_only))
         del volume
         gc.collect()
     if not done:
@@ -763,6 +807,14 @@ def main(argv=None) -> int:
                       "median / median of the interleaved baseline frames; one reused out array",
             "error": "image_error (premultiplied RGBA, data range 1) of the last frame; mean over "
                      "views; worst view = lowest PSNR",
+            "perspective": (None if args.no_perspective else
+                            {"fovs": perspective_study.FOVS, "detail_fov": perspective_study.DETAIL_FOV,
+                             "bar_db": perspective_study.BAR_DB,
+                             "camera": "Camera.orbit(azimuth, elevation, fov=fov): the eye where "
+                                       "the bounding sphere fits the image at zoom 1",
+                             "reference": "perspective ray caster of the same camera, as the "
+                                          "parallel reference"}),
+            "parallel_rows": not args.perspective_only,
         },
         "skipped": skipped,
         "cases": done,
@@ -772,11 +824,12 @@ def main(argv=None) -> int:
     md = run_line(results["run"], "bench/trade_study.py") + markdown(results)
     print("\n" + md)
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_atomic(out_dir / "trade_study.json", results, mode="json")
-    write_atomic(out_dir / "trade_study.md", md)
-    plot(results, out_dir / "trade_study.png")
-    print(f"wrote {out_dir / 'trade_study.json'}, {out_dir / 'trade_study.md'}, "
-          f"{out_dir / 'trade_study.png'}")
+    # --perspective-only writes beside the full study's files, not over them
+    stem = "trade_study_perspective" if args.perspective_only else "trade_study"
+    write_atomic(out_dir / f"{stem}.json", results, mode="json")
+    write_atomic(out_dir / f"{stem}.md", md)
+    plot(results, out_dir / f"{stem}.png")
+    print(f"wrote {out_dir / f'{stem}.json'}, {out_dir / f'{stem}.md'}, {out_dir / f'{stem}.png'}")
     print(f"load average at end {' '.join(f'{x:.2f}' for x in env['loadavg_end'])}; wall "
           f"{results['wall_s']:.0f} s")
     return 0
