@@ -25,8 +25,7 @@ import numpy as np
 from .errors import InputError
 
 __all__ = ["Camera", "MAX_IMAGE_SIDE", "ZOOM_RANGE", "MATRIX_SCALE_RANGE", "FOV_RANGE",
-           "MAX_EYE_DISTANCE",
-           "validate_size", "is_perspective", "eye_position"]
+           "MAX_EYE_DISTANCE", "validate_size", "is_perspective", "eye_position"]
 
 #: Largest image side accepted; larger sizes are almost always a unit mistake and would
 #: allocate gigabytes before anything fails.
@@ -79,13 +78,10 @@ def _finite(name, value) -> float:
     return value
 
 
-def _fov(fov, allow_zero=True) -> float:
+def _fov(fov) -> float:
     fov = _finite("fov", fov)
-    if fov == 0.0 and allow_zero:
-        return 0.0
-    if not FOV_RANGE[0] <= fov < FOV_RANGE[1]:
-        zero = "0 (parallel) or " if allow_zero else ""
-        raise InputError(f"fov={fov:g} must be {zero}a vertical field of view from "
+    if fov != 0.0 and not FOV_RANGE[0] <= fov < FOV_RANGE[1]:
+        raise InputError(f"fov={fov:g} must be 0 (parallel) or a vertical field of view from "
                          f"{FOV_RANGE[0]:g} up to (not including) {FOV_RANGE[1]:g} degrees")
     return fov
 
