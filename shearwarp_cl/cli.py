@@ -53,6 +53,10 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--elevation", type=float, help="degrees (default 20)")
     render.add_argument("--roll", type=float, help="degrees (default 0)")
     render.add_argument("--zoom", type=float, help="1 fits the volume (default)")
+    render.add_argument("--fov", type=float, help="vertical field of view in degrees: a "
+                        "perspective view (default 0: parallel)")
+    render.add_argument("--distance", type=float, help="with --fov: eye distance from the volume "
+                        "centre in mm (default: where the volume just fits at zoom 1)")
     render.add_argument("--matrix", help="16 comma-separated numbers, row by row: an explicit 4x4 "
                         "voxel-index-to-pixel matrix instead of the orbit angles")
     render.add_argument("--size", type=int, nargs=2, metavar=("W", "H"), default=(512, 512))
@@ -205,9 +209,10 @@ def _camera(args):
     from .camera import Camera
 
     orbit = {"--azimuth": args.azimuth, "--elevation": args.elevation, "--roll": args.roll,
-             "--zoom": args.zoom}
+             "--zoom": args.zoom, "--fov": args.fov, "--distance": args.distance}
     if args.matrix is None:
-        defaults = {"--azimuth": 30.0, "--elevation": 20.0, "--roll": 0.0, "--zoom": 1.0}
+        defaults = {"--azimuth": 30.0, "--elevation": 20.0, "--roll": 0.0, "--zoom": 1.0,
+                    "--fov": 0.0, "--distance": None}
         return Camera.orbit(*[defaults[k] if v is None else v for k, v in orbit.items()])
     given = [name for name, value in orbit.items() if value is not None]
     if given:
@@ -265,6 +270,7 @@ def _render(args) -> int:
         # render of the same view gives the steady frame time.
         renderer.render(camera, size=tuple(args.size), dtype=dtype)
         steady = renderer.timings
+        view = renderer.last_view
         report = {
             "device": renderer.device_name,
             "volume": {"name": volume.name, "shape_zyx": list(volume.shape),
@@ -272,9 +278,10 @@ def _render(args) -> int:
             "transfer_function": tf_name,
             "shading": not args.no_shading,
             "method": renderer.method,
+            # A perspective ray cast has no factorization: null.
             "view": {"camera": repr(camera),
-                     "principal_axis": AXIS_NAMES[renderer.last_view.axis],
-                     "intermediate_size": list(renderer.last_view.intermediate_size)},
+                     "principal_axis": view and AXIS_NAMES[view.axis],
+                     "intermediate_size": view and list(view.intermediate_size)},
             "size": list(args.size),
             "min_voxel_opacity": renderer.min_voxel_opacity,
             "max_ray_opacity": renderer.max_ray_opacity,

@@ -11,7 +11,7 @@ import time
 
 import numpy as np
 
-from .camera import Camera, validate_size
+from .camera import Camera, is_perspective, validate_size
 from .classify import (ClassifiedVolume, check_scene, classify_volume, validate_precision,
                        validate_thresholds)
 from .composite import Compositor
@@ -29,7 +29,7 @@ from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
 from .frame import FrameRecords
-from .warp import Warper, check_out_array, inverse_affine, validate_background, validate_dtype
+from .warp import Warper, check_out_array, inverse_warp, validate_background, validate_dtype
 
 __all__ = ["Renderer", "METHODS", "CLASSIFICATIONS"]
 
@@ -256,14 +256,26 @@ class Renderer:
         self.preprocessing.update(self._source.timings)
         return compositor
 
-    def factorize(self, camera: Camera, size):
-        """The view factorization this renderer would use for ``camera`` at ``size``."""
+    def _view_matrix(self, camera: Camera, size):
+        """``(matrix, size)``: the voxel-index-to-image matrix of ``camera`` at ``size``."""
         if not isinstance(camera, Camera):
             raise InputError(f"camera must be a shearwarp_cl.Camera, not {type(camera).__name__}; "
                              "use Camera.orbit(...) or Camera.from_matrix(M)")
         size = validate_size(size)
-        matrix = camera.matrix(self.volume.shape, self.volume.spacing, size)
-        return factorize_view(matrix, self.volume.shape, self.volume.spacing), size
+        return camera.matrix(self.volume.shape, self.volume.spacing, size), size
+
+    def factorize(self, camera: Camera, size):
+        """The view factorization this renderer would use for ``camera`` at ``size``."""
+        matrix, size = self._view_matrix(camera, size)
+        view = factorize_view(matrix, self.volume.shape, self.volume.spacing)
+        if view.perspective and (self.slice_interpolation, self.intermediate_scale) != (1, 1) \
+                and self.method == "shear-warp":
+            raise InputError("slice_interpolation and intermediate_scale are for parallel views; "
+                             "leave them at 1 for a perspective camera")
+        if view.perspective and self.classification == "octree" and self.method == "shear-warp":
+            raise InputError("classification='octree' renders parallel views only; use "
+                             "classification='rle' (the default) for a perspective camera, or fov=0")
+        return view, size
 
     def render(self, camera: Camera, size=(512, 512), out=None, dtype="float32") -> np.ndarray:
         """Render one frame: ``[H, W, 4]`` premultiplied RGBA.
@@ -284,7 +296,16 @@ class Renderer:
         """
         start = time.perf_counter()
         dtype = validate_dtype(dtype)
-        view, size = self.factorize(camera, size)
+        if self.method == "raycast":
+            # The ray caster takes the matrix itself: it needs no principal axis, so it renders
+            # any perspective view. last_view keeps a parallel view's factorization (None in
+            # perspective).
+            matrix, size = self._view_matrix(camera, size)
+            view = (None if is_perspective(matrix)
+                    else factorize_view(matrix, self.volume.shape, self.volume.spacing))
+        else:
+            view, size = self.factorize(camera, size)
+            matrix = view.matrix
         if out is not None:
             check_out_array(out, size, dtype)
         if self.method == "raycast":
@@ -297,7 +318,7 @@ class Renderer:
                     self.min_voxel_opacity, self.max_ray_opacity, step=self.raycast_step,
                     classification=self.raycast_classification,
                     classified=self.classified if self.raycast_classification == "pre" else None)
-            image = self._raycaster.render(view.matrix, size, self.background,
+            image = self._raycaster.render(matrix, size, self.background,
                                            background_premultiplied=True, out=out)
             self.timings = {"raycast_ms": self._raycaster.timings["raycast_ms"],
                             "frame_ms": (time.perf_counter() - start) * 1e3}
@@ -309,15 +330,17 @@ class Renderer:
         factors = self._factors(view.axis)
         if factors != (1, 1, 1):
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
+        warp = view.homography if view.perspective else view.warp
         # One record holds every number the frame's kernels need: no per-kernel arguments.
         frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
-                                    inverse_warp=inverse_affine(view.warp), out_size=size)
+                                    inverse_warp=inverse_warp(warp), out_size=size)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
-        warper = self._warpers.get((dtype.name, compositor.channels))
+        key = (dtype.name, compositor.channels, view.perspective)
+        warper = self._warpers.get(key)
         if warper is None:
-            warper = self._warpers[(dtype.name, compositor.channels)] = Warper(
-                self.runtime, compositor.channels, dtype)
-        image, warp_event = warper.warp(result, view.warp, size, self.background, out=out,
+            warper = self._warpers[key] = Warper(self.runtime, compositor.channels, dtype,
+                                                 perspective=view.perspective)
+        image, warp_event = warper.warp(result, warp, size, self.background, out=out,
                                         frame=frame)
         self._records.used(warp_event)
         done = time.perf_counter()
