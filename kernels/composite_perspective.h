@@ -93,8 +93,8 @@ static void composite_band_perspective(
             (bilinear ? composite_span_bilinear((x0), (x1), ni, width, d0, d1, w0, w1, \
                                                 inverse_scale, t_i, eye_x, dy2, inverse_d2, \
                                                 row, links, path_table, max_ray_opacity) \
-                      : composite_span_perspective((x0), (x1), y, ni, dense_first, row_stride, \
-                                                   j_first + a, taps, wy + a, inverse_scale, \
+                      : composite_span_perspective((x0), (x1), ni, dense_first, row_stride, \
+                                                   taps, wy + a, inverse_scale, \
                                                    t_i, reach, inverse_reach, eye_x, dy2, \
                                                    inverse_d2, row, links, path_table, \
                                                    max_ray_opacity))

@@ -135,11 +135,12 @@ static int rows_opaque(__global int *skip, int y_first, int link_stride, int row
     return 1;
 }
 
-/* Composite pixels [x_first, x_last] of band row y with the tent taps of the voxel rows
- * [j_first, j_first + rows) (scratch rows dense_first + 0 ...); returns x_last + 1. */
-static int composite_span_perspective(int x_first, int x_last, int y, int ni,
+/* Composite pixels [x_first, x_last] of one band row with the tent taps (weights wy) of `rows`
+ * consecutive voxel rows, dense_first the first one's scratch row; returns one past the last
+ * pixel reached. */
+static int composite_span_perspective(int x_first, int x_last, int ni,
                                       __global const sample_t *dense_first, int row_stride,
-                                      int j_first, int rows, const float *wy,
+                                      int rows, const float *wy,
                                       float inverse_scale, float t_i, float reach,
                                       float inverse_reach, float eye_x, float dy2,
                                       float inverse_d2, __global sample_t *row,
