@@ -259,6 +259,14 @@ def test_bad_knobs_are_refused(demo, knobs, words):
         assert word in str(info.value)
 
 
+def test_perspective_camera_is_refused_and_parallel_still_renders(demo):
+    renderer = Renderer(demo, GRAY, classification="octree")
+    with pytest.raises(InputError) as info:
+        renderer.render(Camera.orbit(30, 20, fov=40), size=SIZE)
+    assert "classification='rle'" in str(info.value) and "fov" in str(info.value)
+    assert renderer.render(Camera.orbit(30, 20), size=SIZE)[..., 3].max() > 0
+
+
 @pytest.mark.parametrize("mode", ["rle", "octree"])
 def test_bad_transfer_function_is_refused(demo, mode):
     renderer = Renderer(demo, GRAY, classification=mode)
