@@ -56,13 +56,11 @@ def test_every_error_is_listed_with_its_render_and_key(tmp_path):
         parse_job({"render": [orbit_render(pattern="out/x.png")]}, base=tmp_path)
 
 
-def test_fov_is_refused_until_perspective_exists(tmp_path):
+def test_fov_takes_a_perspective_camera(tmp_path):
     tiny_volume(tmp_path)
-    render = orbit_render(orbit={"frames": 2, "fov": 30})
-    with pytest.raises(JobError, match="perspective projection is not supported yet"):
-        parse_job({"render": [render]}, base=tmp_path)
-    render = orbit_render(orbit={"frames": 2, "fov": 0})
-    parse_job({"render": [render]}, base=tmp_path)
+    parse_job({"render": [orbit_render(orbit={"frames": 2, "fov": 30})]}, base=tmp_path)
+    with pytest.raises(JobError, match=r"fov: 180 must be a field of view in degrees"):
+        parse_job({"render": [orbit_render(orbit={"frames": 2, "fov": 180})]}, base=tmp_path)
 
 
 def test_frames_of_two_renders_may_not_collide(tmp_path):

@@ -88,3 +88,24 @@ def test_transfer_at_holds_outside_the_keyframes():
     middle = transfer_at(None, keys, 4)
     assert middle == blend_transfer(a, b, 0.5) and middle not in (a, b)
     assert transfer_at(a, [], 5) is a
+
+
+def test_fov_ramps_in_an_orbit_and_between_keyframes():
+    cams = cameras("orbit", _path("orbit", {"frames": 3, "azimuth": [0, 20], "fov": [0, 40]}))
+    assert [c._lens[0] for c in cams] == pytest.approx([0, 20, 40])
+    shape, size = (8, 9, 10), (16, 16)
+    assert not cams[0].is_perspective and cams[2].is_perspective
+    assert np.array_equal(cams[2].matrix(shape, (1, 1, 1), size),
+                          Camera.orbit(20, fov=40).matrix(shape, (1, 1, 1), size))
+    keyed = cameras("keyframes", _path("keyframes", [{"frame": 0, "fov": 20}, {"frame": 2, "fov": 60}]))
+    assert [c._lens[0] for c in keyed] == pytest.approx([20, 40, 60])
+
+
+@pytest.mark.parametrize("kind,value", [
+    ("view", {"fov": 180}), ("view", {"fov": -5}), ("orbit", {"frames": 2, "fov": [0, 200]}),
+    ("keyframes", [{"frame": 0, "fov": 190}]),
+])
+def test_fov_out_of_range_is_refused(kind, value):
+    errors = []
+    assert validate_path(kind, value, None, errors.append) is None
+    assert any("fov" in e and "0 <= fov < 180" in e for e in errors), errors

@@ -14,7 +14,9 @@ A path is validated once (:func:`validate_path`, collecting errors) and then exp
 - ``matrices = "views.npy"``: an ``[N, 4, 4]`` array of voxel-index-to-pixel matrices
   (:meth:`Camera.from_matrix`), one frame each.
 
-``fov`` is accepted only as 0 (parallel projection; perspective is not built yet).
+``fov`` (vertical field of view in degrees, 0 <= fov < 180; default 0, parallel) takes a
+perspective camera (:meth:`Camera.orbit`); like the angles it may be ``[from, to]`` in an orbit
+and is interpolated between keyframes.
 
 Transfer-function keyframes blend the two neighbouring functions exactly: both are piecewise
 linear, so on the union of their control values the blend ``(1 - t) f0 + t f1`` is piecewise
@@ -36,19 +38,19 @@ from ..transfer import TransferFunction
 
 __all__ = ["validate_path", "cameras", "transfer_at", "blend_transfer"]
 
-_ANGLES = ("azimuth", "elevation", "roll", "zoom")
-_DEFAULT = {"azimuth": 0.0, "elevation": 0.0, "roll": 0.0, "zoom": 1.0}
+#: A frame's camera parameters, in :meth:`Camera.orbit`'s argument order.
+_ANGLES = ("azimuth", "elevation", "roll", "zoom", "fov")
+_DEFAULT = {"azimuth": 0.0, "elevation": 0.0, "roll": 0.0, "zoom": 1.0, "fov": 0.0}
 
 
 def _real(v):
     return isinstance(v, numbers.Real) and not isinstance(v, bool) and math.isfinite(v)
 
 
-def _check_fov(table, err):
-    fov = table.get("fov", 0)
-    if not _real(fov) or fov != 0:
-        err(f"fov: {fov!r}: perspective projection is not supported yet; remove fov or set it "
-            "to 0 (parallel)")
+def _check_fov(value, err):
+    values = value if isinstance(value, list) else [value]
+    if any(_real(v) and not 0.0 <= v < 180.0 for v in values):
+        err(f"fov: {value!r} must be a field of view in degrees, 0 <= fov < 180 (0: parallel)")
 
 
 def _check_zoom(value, err, key="zoom"):
@@ -97,11 +99,10 @@ def validate_path(kind: str, value, base: Path, err) -> dict | None:
         rows, frames = [], []
         current = dict(_DEFAULT)
         for j, k in enumerate(value):
-            unknown = [x for x in k if x not in ("frame", "fov") + _ANGLES]
+            unknown = [x for x in k if x not in ("frame",) + _ANGLES]
             if unknown:
                 e(f"[{j}].{unknown[0]}: unknown key; a keyframe has frame, azimuth, elevation, "
-                  "roll, zoom")
-            _check_fov(k, lambda m, j=j: e(f"[{j}].{m}"))
+                  "roll, zoom, fov")
             frame = k.get("frame")
             if not (isinstance(frame, int) and not isinstance(frame, bool) and frame >= 0):
                 e(f"[{j}].frame: must be a whole number >= 0, got {frame!r}")
@@ -113,6 +114,7 @@ def validate_path(kind: str, value, base: Path, err) -> dict | None:
                     else:
                         current[key] = float(k[key])
             _check_zoom(current["zoom"], lambda m, j=j: e(f"[{j}].{m}"))
+            _check_fov(current["fov"], lambda m, j=j: e(f"[{j}].{m}"))
             frames.append(frame)
             rows.append([current[key] for key in _ANGLES])
         if any(b <= a for a, b in zip(frames, frames[1:])):
@@ -124,11 +126,10 @@ def validate_path(kind: str, value, base: Path, err) -> dict | None:
     if not isinstance(value, dict):
         e("must be a table, e.g. {azimuth = 30, elevation = 20}")
         return None
-    allowed = _ANGLES + ("fov",) + (("frames", "endpoint") if kind == "orbit" else ())
+    allowed = _ANGLES + (("frames", "endpoint") if kind == "orbit" else ())
     for key in value:
         if key not in allowed:
             e(f"{key}: unknown key; {kind} has {', '.join(allowed)}")
-    _check_fov(value, e)
     params = {}
     for key in _ANGLES:
         v = value.get(key, _DEFAULT[key])
@@ -145,6 +146,8 @@ def validate_path(kind: str, value, base: Path, err) -> dict | None:
             params[key] = (float(v), float(v))
         if key == "zoom":
             _check_zoom(v, e)
+        if key == "fov":
+            _check_fov(v, e)
     frames = 1
     if kind == "orbit":
         frames = value.get("frames")
@@ -156,7 +159,8 @@ def validate_path(kind: str, value, base: Path, err) -> dict | None:
         if before[0]:
             return None
         if endpoint is None:
-            turns = [(b - a) / 360.0 for key, (a, b) in params.items() if key != "zoom"]
+            turns = [(b - a) / 360.0 for key, (a, b) in params.items()
+                     if key not in ("zoom", "fov")]
             endpoint = not any(t != 0 and t == int(t) for t in turns)
         params["endpoint"] = endpoint
     if before[0]:
