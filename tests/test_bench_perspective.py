@@ -4,6 +4,7 @@ bar, the markdown and the --perspective-only run."""
 from __future__ import annotations
 
 import copy
+import importlib.util
 import json
 import sys
 from pathlib import Path
@@ -70,14 +71,17 @@ def test_markdown_marks_rows_below_the_bar(case):
     assert all(line.endswith("| ok |") for i, line in enumerate(lines) if i != 2)
 
 
-def test_perspective_only_run_writes_its_own_files(tmp_path, capsys):
+def test_perspective_only_run_writes_its_own_files(tmp_path, capsys, monkeypatch):
     data = trade_study.DATA
     if not any((data / c[1]).exists() for c in trade_study.CASES):
         pytest.skip(f"no trade-study volume in {data}")
+    plotted = []
+    if importlib.util.find_spec("matplotlib") is None:  # the plot needs the bench extra
+        monkeypatch.setattr(trade_study, "plot", lambda results, path: plotted.append(path.name))
     code = trade_study.main(["--quick", "--perspective-only", "--size", "16", "--frames", "1",
                              "--min-time", "0", "--out", str(tmp_path)])
     assert code == 0
-    names = sorted(p.name for p in tmp_path.iterdir())
+    names = sorted([p.name for p in tmp_path.iterdir()] + plotted)
     assert names == ["trade_study_perspective.json", "trade_study_perspective.md",
                      "trade_study_perspective.png"]
     results = json.loads((tmp_path / "trade_study_perspective.json").read_text())
