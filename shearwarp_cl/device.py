@@ -26,7 +26,12 @@ INSTALL_HINT = (
 
 _RUNTIMES: dict = {}
 
-ROWS_PER_ITEM_CPU = 4
+#: Intermediate scanlines a compositing work-item on a CPU: each voxel row a band needs is
+#: decoded once for the band, so taller bands decode fewer rows twice. 8 against 4 (same
+#: images, bit for bit), CT and MRI heads at 512^2, shaded, gray and RGB, 6 interleaved sweeps
+#: of 15 frames on this 2-vCPU machine: compositing 2-8 % faster (MRI gray 4.28 -> 3.97 ms);
+#: the octree source measured the same way by instructions (9.41 / 8.70 M a frame, 4 / 8).
+ROWS_PER_ITEM_CPU = 8
 
 
 def _pin_pocl_threads() -> None:

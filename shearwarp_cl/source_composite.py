@@ -13,15 +13,7 @@ from .source import OctreeSource
 from .tables import DeviceTables
 from .volume import PERMUTATIONS
 
-__all__ = ["SourceCompositor", "ROWS_PER_ITEM_CPU"]
-
-#: Intermediate scanlines a work-item on a CPU. Each voxel row a band needs is classified once
-#: for the band, so more rows a band classify fewer rows twice; that weighs more here than in
-#: the run-length path, where decoding is cheaper. Measured (callgrind, 128^3 phantom, 256^2):
-#: 9.41 / 8.70 / 8.29 M compositing instructions a frame with 4 / 8 / 16 rows; CT and MRI
-#: heads at 512^2, loaded machine, fastest of 20 frames: 4.9-5.0 / 4.6-4.7 / 4.6-4.8 ms (CT),
-#: 6.3-6.4 / 5.6-6.0 / 5.6-5.9 ms (MRI). Eight keeps more work-items for the two cores.
-ROWS_PER_ITEM_CPU = 8
+__all__ = ["SourceCompositor"]
 
 
 class SourceCompositor(Compositor):
@@ -39,8 +31,8 @@ class SourceCompositor(Compositor):
     tables : DeviceTables, optional
         The renderer's shade table; required when the source is shaded.
     rows_per_item : int, optional
-        Intermediate scanlines a work-item (default :data:`ROWS_PER_ITEM_CPU` on a CPU, else
-        the runtime's).
+        Intermediate scanlines a work-item (default: the runtime's,
+        :meth:`~shearwarp_cl.device.Runtime.rows_per_item`).
     """
 
     def __init__(self, runtime, source: OctreeSource, axis: int, *, skip_runs=True,
@@ -50,8 +42,6 @@ class SourceCompositor(Compositor):
         self._version = source.version
         nz, ny, nx = source.shape
         ni = (nx, ny, nz)[PERMUTATIONS[axis][0]]
-        if rows_per_item is None and runtime.is_cpu:
-            rows_per_item = ROWS_PER_ITEM_CPU
         self._setup(runtime, axis, ni, source.channels, source.shaded, source.buffers(axis),
                     tables, skip_runs=skip_runs, skip_opaque=skip_opaque, rows=rows_per_item,
                     **self.defines)
