@@ -240,6 +240,26 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
 }
 #endif
 
+/* The next union of overlapping decoded runs of two voxel rows (s0[0..n0), s1[0..n1), each
+ * sorted), advancing the cursors p0 and p1 past it; call while either has runs left. */
+static int2 next_union(__global const int2 *s0, int n0, int *p0,
+                       __global const int2 *s1, int n1, int *p1)
+{
+    int2 u;
+    if (*p1 >= n1 || (*p0 < n0 && s0[*p0].x <= s1[*p1].x))
+        u = s0[(*p0)++];
+    else
+        u = s1[(*p1)++];
+    for (;;) {
+        if (*p0 < n0 && s0[*p0].x <= u.y)
+            u.y = s0[*p0].y > u.y ? s0[*p0].y : u.y, ++*p0;
+        else if (*p1 < n1 && s1[*p1].x <= u.y)
+            u.y = s1[*p1].y > u.y ? s1[*p1].y : u.y, ++*p1;
+        else
+            return u;
+    }
+}
+
 /* Zero the dense samples of voxels [first, end), four at a time where it can. */
 static void clear_span(__global sample_t *dense, int first, int end)
 {
@@ -435,19 +455,7 @@ __kernel void composite(
             const int n0 = span_count[t], n1 = span_count[t + 1];
             int p0 = 0, p1 = 0, reached = 0;
             while (p0 < n0 || p1 < n1) {
-                int2 u;
-                if (p1 >= n1 || (p0 < n0 && s0[p0].x <= s1[p1].x))
-                    u = s0[p0++];
-                else
-                    u = s1[p1++];
-                for (;;) {
-                    if (p0 < n0 && s0[p0].x <= u.y)
-                        u.y = s0[p0].y > u.y ? s0[p0].y : u.y, ++p0;
-                    else if (p1 < n1 && s1[p1].x <= u.y)
-                        u.y = s1[p1].y > u.y ? s1[p1].y : u.y, ++p1;
-                    else
-                        break;
-                }
+                const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
                 const int first = u.x > reached ? u.x : reached;
                 reached = composite_span(first, u.y < ni ? u.y : ni, ni, d0, d1, w, row, links,
                                          shift_i, correction, max_ray_opacity);

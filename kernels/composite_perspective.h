@@ -118,19 +118,7 @@ static void composite_band_perspective(
                 const int n0 = span_count[t0], n1 = taps > 1 ? span_count[t0 + 1] : 0;
                 int p0 = 0, p1 = 0;
                 while (p0 < n0 || p1 < n1) {
-                    int2 u;
-                    if (p1 >= n1 || (p0 < n0 && s0[p0].x <= s1[p1].x))
-                        u = s0[p0++];
-                    else
-                        u = s1[p1++];
-                    for (;;) {
-                        if (p0 < n0 && s0[p0].x <= u.y)
-                            u.y = s0[p0].y > u.y ? s0[p0].y : u.y, ++p0;
-                        else if (p1 < n1 && s1[p1].x <= u.y)
-                            u.y = s1[p1].y > u.y ? s1[p1].y : u.y, ++p1;
-                        else
-                            break;
-                    }
+                    const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
                     COMPOSITE_UNION(u);
                 }
                 continue;

@@ -68,23 +68,8 @@ static float3 gradient(__global const DTYPE *data, long index, int x, int y, int
                     difference(data, index, z, 2, g));
 }
 
-/* numpy.interp(x, xp, fp) for n >= 1 points, with slopes[j] of segment j precomputed. */
-static real_t interp(real_t x, __global const real_t *xp, __global const real_t *fp,
-                     __global const real_t *slopes, int n)
-{
-    if (n == 1)
-        return fp[0];
-    if (x < xp[0])
-        return fp[0];
-    if (x >= xp[n - 1])
-        return fp[n - 1];
-    int j = 0;
-    while (xp[j + 1] <= x)
-        j++;
-    if (xp[j] == x)
-        return fp[j];
-    return slopes[j] * (x - xp[j]) + fp[j];
-}
+#define INTERP_REAL real_t
+#include "interp_points.h"
 
 /* The transfer function: tables (LUT) or control points, optional gradient opacity. */
 typedef struct {
@@ -103,15 +88,13 @@ static float voxel_alpha(__global const DTYPE *data, long index, const transfer_
     alpha = tf->alpha_table[(int)data[index] + LUT_BIAS];
 #else
     const int n = tf->opacity_count;
-    alpha = (float)interp((real_t)data[index], tf->points, tf->points + n, tf->points + 2 * n, n);
+    alpha = (float)interp_points((real_t)data[index], tf->points, n);
 #endif
     if (tf->gradient_count > 0) {
         const int base = 3 * (tf->opacity_count + CHANNELS * tf->color_count);
         const int n = tf->gradient_count;
         const float m = sqrt((grad.x * grad.x + grad.y * grad.y) + grad.z * grad.z);
-        alpha = (float)((real_t)alpha * interp((real_t)m, tf->points + base,
-                                               tf->points + base + n,
-                                               tf->points + base + 2 * n, n));
+        alpha = (float)((real_t)alpha * interp_points((real_t)m, tf->points + base, n));
     }
     return alpha;
 }
@@ -141,7 +124,7 @@ static voxel_t voxel_value(__global const DTYPE *data, long index, const transfe
     float col[CHANNELS];
     for (int ch = 0; ch < CHANNELS; ch++) {
         __global const real_t *p = c + 3 * nc * ch;
-        col[ch] = (float)interp(x, p, p + nc, p + 2 * nc, nc);
+        col[ch] = (float)interp_points(x, p, nc);
     }
 #if CHANNELS == 1
     return (float2)(col[0] * alpha, alpha);

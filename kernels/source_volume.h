@@ -54,20 +54,7 @@ typedef VALUE_TYPE source_voxel_t;
 #define VOXEL_VALUE(voxels, index) ((voxels)[index])
 #endif
 
-/* numpy.interp(x, xp, fp) for n >= 1 points, with slopes[j] of segment j precomputed (the
- * arithmetic of preprocess.cl's, in float). */
-static float interp_points(float x, __global const float *xp, int n)
-{
-    __global const float *fp = xp + n, *slopes = xp + 2 * n;
-    if (n == 1 || x < xp[0])
-        return fp[0];
-    if (x >= xp[n - 1])
-        return fp[n - 1];
-    int j = 0;
-    while (xp[j + 1] <= x)
-        j++;
-    return xp[j] == x ? fp[j] : slopes[j] * (x - xp[j]) + fp[j];
-}
+#include "interp_points.h"  /* in float */
 
 /* What classify_voxel reads of the transfer-function buffer, read once a row (the compiler
  * cannot keep them in registers itself: the dense rows written in between might alias them). */
