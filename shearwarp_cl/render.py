@@ -232,24 +232,25 @@ class Renderer:
         if axis not in self._compositors:
             encoding = self.encoding(axis)
             start = time.perf_counter()
-            if self._tables is None:
-                self._tables = DeviceTables(self.runtime, self.shading)
             self._compositors[axis] = Compositor(
                 self.runtime, encoding, skip_runs=self.skip_runs,
-                skip_opaque=self.skip_opaque, tables=self._tables)  # stored as encoded
+                skip_opaque=self.skip_opaque, tables=self._device_tables())  # stored as encoded
             self.preprocessing[f"upload_{'xyz'[axis]}"] = time.perf_counter() - start
         return self._compositors[axis]
+
+    def _device_tables(self) -> DeviceTables:
+        """The shade table every axis's compositor shares, made on first use."""
+        if self._tables is None:
+            self._tables = DeviceTables(self.runtime, self.shading)
+        return self._tables
 
     def _source_compositor(self, axis: int) -> SourceCompositor:
         if axis not in self._compositors:
             source = self.source
             start = time.perf_counter()
-            if self._tables is None:
-                self._tables = DeviceTables(self.runtime, self.shading)
             self._compositors[axis] = SourceCompositor(
                 self.runtime, source, axis, skip_runs=self.skip_runs,
-                skip_opaque=self.skip_opaque, tables=self._tables)
-            self.preprocessing.update(source.timings)
+                skip_opaque=self.skip_opaque, tables=self._device_tables())
             self.preprocessing[f"kernel_{'xyz'[axis]}"] = time.perf_counter() - start
         compositor = self._compositors[axis]
         compositor.refresh()  # a new transfer function's stretches: preprocessing, not frame
