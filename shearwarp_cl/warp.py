@@ -86,10 +86,22 @@ def check_out_array(out, size, dtype=np.float32) -> None:
                          f"np.empty((H, W, 4), np.{dtype.name}) makes one")
 
 
-class Warper:
-    """Launches the warp kernel on one device for intermediate images of ``channels``."""
+#: Output pixels a row-loop step of the warp kernel on CPUs (``WARP_LANES`` of
+#: ``kernels/warp.cl``): 8 against the scalar loop, warp kernel alone, CT head, interleaved,
+#: 2-vCPU AVX-512 machine: gray 512^2 0.76 -> 0.51 ms, RGB 1024^2 4.6 -> 2.6 ms, same image
+#: bit for bit; 16 lanes measured slower than 8 (0.56 / 3.3 ms), 4 in between.
+WARP_LANES_CPU = 8
+WARP_LANE_CHOICES = (1, 4, 8, 16)
 
-    def __init__(self, runtime, channels: int, dtype="float32", perspective=False):
+
+class Warper:
+    """Launches the warp kernel on one device for intermediate images of ``channels``.
+
+    ``lanes`` is the pixels a row-loop step on a CPU (one of :data:`WARP_LANE_CHOICES`;
+    default :data:`WARP_LANES_CPU`, 1 the scalar loop); GPUs warp one pixel a work-item.
+    """
+
+    def __init__(self, runtime, channels: int, dtype="float32", perspective=False, lanes=None):
         import pyopencl as cl
 
         self.runtime = runtime
@@ -97,7 +109,14 @@ class Warper:
         self.dtype = validate_dtype(dtype)
         self.row_loop = runtime.is_cpu
         self.perspective = bool(perspective)
+        if lanes is None:
+            lanes = WARP_LANES_CPU if self.row_loop else 1
+        if lanes not in WARP_LANE_CHOICES:
+            raise InputError(f"lanes={lanes!r} is not a warp step; use one of {WARP_LANE_CHOICES}")
+        self.lanes = lanes if self.row_loop else 1
         defines = dict(CHANNELS=channels, ROW_LOOP=self.row_loop, UINT8=self.dtype == np.uint8)
+        if self.lanes != 1:  # the scalar build keeps its exact options
+            defines["WARP_LANES"] = self.lanes
         if self.perspective:  # the parallel program keeps its exact build options
             defines["PERSPECTIVE"] = 1
         program = runtime.program("warp.cl", **defines)

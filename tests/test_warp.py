@@ -11,7 +11,8 @@ from shearwarp_cl.golden import warp_image
 from shearwarp_cl.warp import Warper, inverse_affine, validate_background
 
 
-def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0)):
+def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0), lanes=None,
+                dtype="float32"):
     height, width, channels = intermediate.shape
     # The intermediate image as the compositing stage leaves it: inside a zero border.
     padded = np.zeros((height + 2, width + 2, channels), np.float32)
@@ -19,7 +20,8 @@ def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0)):
     buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                        hostbuf=padded)
     result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1, event=None)
-    image, event = Warper(runtime, channels - 1).warp(result, matrix, size, validate_background(background))
+    warper = Warper(runtime, channels - 1, dtype, lanes=lanes)
+    image, event = warper.warp(result, matrix, size, validate_background(background))
     return image
 
 
@@ -72,3 +74,24 @@ def test_warp_composites_over_background(runtime, rng):
 def test_bad_background(background):
     with pytest.raises(InputError, match="background"):
         validate_background(background)
+
+
+@pytest.mark.parametrize("channels", [2, 4])
+@pytest.mark.parametrize("dtype, lanes", [("uint8", 1), ("uint8", 16), ("float32", 1)])
+def test_warp_lanes_change_nothing(runtime, rng, channels, dtype, lanes):
+    """The vector row step (default 8 pixels on CPUs) against the scalar one and another
+    width: the same image bit for bit, on rows whose covered stretch is no multiple of 8."""
+    intermediate = rng.random((37, 53, channels)).astype(np.float32)
+    intermediate[..., :-1] *= intermediate[..., -1:]
+    for matrix in MATRICES[1:]:
+        default = device_warp(runtime, intermediate, matrix, (101, 87), (0.1, 0.2, 0.3, 1.0),
+                              dtype=dtype)
+        other = device_warp(runtime, intermediate, matrix, (101, 87), (0.1, 0.2, 0.3, 1.0),
+                            lanes=lanes, dtype=dtype)
+        np.testing.assert_array_equal(other, default)
+
+
+@pytest.mark.parametrize("lanes", [0, 3, 32, "8"])
+def test_bad_lanes(runtime, lanes):
+    with pytest.raises(InputError, match="lanes"):
+        Warper(runtime, 1, lanes=lanes)
