@@ -226,6 +226,7 @@ class Runtime:
     def __post_init__(self):
         self._programs = {}
         self._kernels = {}
+        self._is_cpu = None
 
     @property
     def description(self) -> str:
@@ -254,8 +255,9 @@ class Runtime:
 
     @property
     def is_cpu(self) -> bool:
-        cl = _cl()
-        return bool(self.device.type & cl.device_type.CPU)
+        if self._is_cpu is None:  # asked several times a frame
+            self._is_cpu = bool(self.device.type & _cl().device_type.CPU)
+        return self._is_cpu
 
     def local_size(self, stage: str):
         """Work-group size for a stage's kernel, or None to let the driver choose.

@@ -8,6 +8,7 @@ the factorization and the small tables, then launches one compositing and one wa
 from __future__ import annotations
 
 import time
+from collections.abc import Mapping
 
 import numpy as np
 
@@ -147,7 +148,7 @@ class Renderer:
         self._source = None  # classification="octree": the raw volume and its answers
         self._records = FrameRecords(self.runtime)
         self.preprocessing: dict[str, float] = {}
-        self.timings: dict[str, float] = {}
+        self.timings: Mapping[str, float] = {}
 
     @property
     def device_name(self) -> str:
@@ -287,7 +288,8 @@ class Renderer:
         that dtype, receives the frame instead of a new array (saves allocating and faulting
         in fresh pages every frame of a sweep).
 
-        ``self.timings`` then holds this frame's ``composite_ms``, ``tables_ms`` and
+        ``self.timings`` then holds (a read-only mapping, read off the profiling events when
+        first looked at) this frame's ``composite_ms``, ``tables_ms`` and
         ``warp_ms`` (OpenCL profiling events), ``frame_ms`` (wall clock, including any
         preprocessing the frame triggered), ``host_ms`` (the part of the frame the device spent
         on none of its kernels: factorization, enqueueing, launch latency, the final wait) and
@@ -344,20 +346,12 @@ class Renderer:
         image, warp_event = warper.warp(result, warp, size, self.background, out=out,
                                         frame=frame)
         self._records.used(warp_event)
-        done = time.perf_counter()
-        frame_ms = (done - start) * 1e3
+        frame_ms = (time.perf_counter() - start) * 1e3
         # The frame's own cost, without any preprocessing it triggered.
         own_ms = frame_ms - (host_start - prepare_start) * 1e3
-        self.timings = {
-            "composite_ms": _event_ms(result.event),
-            "tables_ms": _event_ms(result.tables_event) if result.tables_event else 0.0,
-            "warp_ms": _event_ms(warp_event),
-            "host_ms": own_ms - _event_span_ms(result.tables_event or result.event, warp_event),
-            "overhead_ms": own_ms - _event_ms(result.event) - _event_ms(warp_event),
-            "frame_ms": frame_ms,
-            "axis": "xyz"[view.axis],
-            "intermediate_size": view.intermediate_size,
-        }
+        self.timings = FrameTimings(result.event, result.tables_event, warp_event, frame_ms,
+                                    own_ms, axis="xyz"[view.axis],
+                                    intermediate_size=view.intermediate_size)
         self.last_view = view
         return image
 
@@ -386,10 +380,55 @@ def validate_classification(classification, method, voxel_precision, slice_inter
     return classification
 
 
+class FrameTimings(Mapping):
+    """One shear-warp frame's timings (see :meth:`Renderer.render`), read off its OpenCL
+    profiling events when first looked at: a render loop that never looks pays nothing for
+    them (five event queries through PyOpenCL cost a frame tens of microseconds)."""
+
+    def __init__(self, composite_event, tables_event, warp_event, frame_ms, own_ms, **fields):
+        self._events = (composite_event, tables_event, warp_event)
+        self._frame_ms, self._own_ms, self._fields = frame_ms, own_ms, fields
+        self._values = None
+
+    def _computed(self) -> dict:
+        if self._values is None:
+            composite, tables, warp = self._events
+            composite_ms, warp_ms = _event_ms(composite), _event_ms(warp)
+            self._values = {
+                "composite_ms": composite_ms,
+                "tables_ms": _event_ms(tables) if tables else 0.0,
+                "warp_ms": warp_ms,
+                "host_ms": self._own_ms - _event_span_ms(tables or composite, warp),
+                "overhead_ms": self._own_ms - composite_ms - warp_ms,
+                "frame_ms": self._frame_ms,
+                **self._fields,
+            }
+            self._events = None
+        return self._values
+
+    def __getitem__(self, key):
+        return self._computed()[key]
+
+    def __iter__(self):
+        return iter(self._computed())
+
+    def __len__(self) -> int:
+        return len(self._computed())
+
+    def __repr__(self) -> str:
+        return repr(self._computed())
+
+
 def _event_ms(event) -> float:
-    return (event.profile.end - event.profile.start) * 1e-6
+    import pyopencl as cl
+
+    info = event.get_profiling_info  # the .profile attribute goes through a slow wrapper
+    return (info(cl.profiling_info.END) - info(cl.profiling_info.START)) * 1e-6
 
 
 def _event_span_ms(first, last) -> float:
     """Device time from the start of ``first`` to the end of ``last``."""
-    return (last.profile.end - first.profile.start) * 1e-6
+    import pyopencl as cl
+
+    return (last.get_profiling_info(cl.profiling_info.END)
+            - first.get_profiling_info(cl.profiling_info.START)) * 1e-6

@@ -19,8 +19,13 @@ __all__ = ["Warper", "OUTPUT_DTYPES", "check_out_array", "inverse_affine", "inve
 OUTPUT_DTYPES = ("float32", "uint8")
 
 
+_OUTPUT_DTYPES = {name: np.dtype(name) for name in OUTPUT_DTYPES}
+
+
 def validate_dtype(dtype) -> np.dtype:
     """The output dtype asked for, as a NumPy dtype: float32 or uint8."""
+    if isinstance(dtype, str) and dtype in _OUTPUT_DTYPES:  # every frame: the quick way
+        return _OUTPUT_DTYPES[dtype]
     try:
         chosen = np.dtype(dtype)
     except TypeError:
