@@ -102,8 +102,10 @@ typedef float16 group_t;
 #elif VOXEL_FORMAT == 1
 #define DECODE_GROUP(voxels, index) vload_half8(0, (voxels) + 2 * (index))
 #else
+/* Read as four ushorts (one 8-byte load; a vload8 of uchar became four 2-byte loads). */
 #define DECODE_GROUP(voxels, index) \
-    (convert_float8(vload8(0, (__global const uchar *)((voxels) + (index)))) * (1.0f / 255.0f))
+    (convert_float8(as_uchar8(vload4(0, (__global const ushort *)((voxels) + (index))))) \
+     * (1.0f / 255.0f))
 #endif
 #endif
 #endif
@@ -207,14 +209,29 @@ static int decode_row(__global const ushort *run_lengths, int run, int run_end, 
 
 /* alpha'/alpha for opacity a, through the table. Interpolated: the nearest entry of even
  * 4096 errs in one direction slice after slice where the data is uniform (5e-3 on the CT
- * head), linear interpolation by 3e-6. */
+ * head), linear interpolation by 3e-6. The table repeats its last entry once, so a = 1 (entry
+ * CORRECTION_SIZE) needs no clamp. */
 static float correction_ratio(__global const float *correction, float a)
 {
     const float t = a * (float)CORRECTION_SIZE;
-    int entry = (int)t;
-    entry = entry < CORRECTION_SIZE - 1 ? entry : CORRECTION_SIZE - 1;
+    const int entry = (int)t;
     return correction[entry] + (t - (float)entry) * (correction[entry + 1] - correction[entry]);
 }
+
+#if PIXEL_GROUP == 4
+/* The same for four opacities, operation for operation: entries and fractions as vectors
+ * (measured: four scalar calls cost twice the instructions, shuffling lanes in and out). */
+static float4 correction_ratio4(__global const float *correction, float4 a)
+{
+    const float4 t = a * (float)CORRECTION_SIZE;
+    const int4 entry = convert_int4(t);
+    const float4 lo = (float4)(correction[entry.x], correction[entry.y], correction[entry.z],
+                               correction[entry.w]);
+    const float4 hi = (float4)(correction[entry.x + 1], correction[entry.y + 1],
+                               correction[entry.z + 1], correction[entry.w + 1]);
+    return lo + (t - convert_float4(entry)) * (hi - lo);
+}
+#endif
 
 #if PIXEL_GROUP == 4
 static void composite_group(int i, __global const sample_t *d0, __global const sample_t *d1,
@@ -226,8 +243,7 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
     const float4 a = GROUP_ALPHA(v);
     group_t acc = VLOAD_GROUP(pixels);
     const float4 acc_a = GROUP_ALPHA(acc);
-    const float4 ratio = (float4)(correction_ratio(correction, a.x), correction_ratio(correction, a.y),
-                                  correction_ratio(correction, a.z), correction_ratio(correction, a.w));
+    const float4 ratio = correction_ratio4(correction, a);
     const float4 gain = a > 0.0f && acc_a < max_ray_opacity ? (1.0f - acc_a) * ratio : 0.0f;
     acc += SPREAD(gain) * v;
     VSTORE_GROUP(acc, pixels);

@@ -28,6 +28,7 @@ typedef struct {
  * perspective two float4s, (s, 1/s, t_i, t_j) and (reach, 1/reach, 0, 0). */
 #define FRAME_SLICE_QUADS (PERSPECTIVE ? 2 : 1)
 #define FRAME_SLICES(frame) ((__global const float4 *)((frame) + 1))
-/* Then the opacity-correction table: CORRECTION_SIZE + 1 ratios alpha'/alpha. */
+/* Then the opacity-correction table: CORRECTION_SIZE + 1 ratios alpha'/alpha, and the last
+ * once more (a pad: the kernel's interpolation reads one entry past alpha = 1). */
 #define FRAME_CORRECTION(frame) \
     ((__global const float *)(FRAME_SLICES(frame) + FRAME_SLICE_QUADS * (frame)->nk))

@@ -45,7 +45,8 @@ class _Record:
     def __init__(self, runtime, slices: int, shared: bool, quads: int = 1):
         import pyopencl as cl
 
-        nbytes = FRAME_DTYPE.itemsize + 16 * quads * slices + 4 * (CORRECTION_SIZE + 1)
+        # the correction table and one pad entry (kernels/frame.h)
+        nbytes = FRAME_DTYPE.itemsize + 16 * quads * slices + 4 * (CORRECTION_SIZE + 2)
         self.slices = slices
         self.quads = quads
         if shared:
@@ -58,7 +59,7 @@ class _Record:
         self.header = self.host[:FRAME_DTYPE.itemsize].view(FRAME_DTYPE)
         tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
         self.table = tail[:4 * quads * slices].reshape(slices, 4 * quads)
-        self.correction = tail[4 * quads * slices:]
+        self.correction = tail[4 * quads * slices:]  # the table, then its pad entry
         self.path_length = None  # that the correction table holds
         self.last_use = None
 
@@ -130,7 +131,8 @@ class FrameRecords:
         if path_length is not None:
             h["path_length"] = path_length
             if record.path_length != path_length:  # a view that keeps its shear keeps the table
-                correction_table(path_length, out=record.correction)
+                correction_table(path_length, out=record.correction[:-1])
+                record.correction[-1] = record.correction[-2]
                 record.path_length = path_length
         if not self.shared:
             cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)

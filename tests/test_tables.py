@@ -53,8 +53,11 @@ def test_device_shade_table_matches_the_definition(runtime, name, matrix):
 def test_frame_record_correction_table_is_the_closed_form(runtime, path):
     records = FrameRecords(runtime)
     records.write(normal_to_eye=np.eye(3), path_length=path)
-    correction = records._current.correction
-    assert correction.shape == (CORRECTION_SIZE + 1,)
+    padded = records._current.correction
+    assert padded.shape == (CORRECTION_SIZE + 2,)
+    # the kernel's interpolation reads one entry past alpha = 1: the last entry repeated
+    assert padded[-1] == padded[-2]
+    correction = padded[:-1]
     alpha = np.linspace(0.0, 1.0, CORRECTION_SIZE + 1)[1:]
     exact = (1.0 - (1.0 - alpha) ** path) / alpha  # the plain formula: fine away from alpha = 0
     np.testing.assert_allclose(correction[1:], exact, rtol=2e-7 if path == 1.0 else 1e-6)
@@ -108,4 +111,5 @@ def test_frame_records_keep_each_frames_correction_table(runtime):
     records = FrameRecords(runtime)
     for path in (1.0, 1.5, 1.5, 1.3, 1.3, 1.0, math.sqrt(3.0)):
         records.write(normal_to_eye=np.eye(3), path_length=path)
-        np.testing.assert_array_equal(records._current.correction, correction_table(path))
+        np.testing.assert_array_equal(records._current.correction[:-1], correction_table(path))
+        assert records._current.correction[-1] == 1.0
