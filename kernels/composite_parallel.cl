@@ -225,10 +225,10 @@ static float4 correction_ratio4(__global const float *correction, float4 a)
 {
     const float4 t = a * (float)CORRECTION_SIZE;
     const int4 entry = convert_int4(t);
-    const float4 lo = (float4)(correction[entry.x], correction[entry.y], correction[entry.z],
-                               correction[entry.w]);
-    const float4 hi = (float4)(correction[entry.x + 1], correction[entry.y + 1],
-                               correction[entry.z + 1], correction[entry.w + 1]);
+    /* each lane's two neighbouring entries in one load */
+    const float8 pairs = (float8)(vload2(0, correction + entry.x), vload2(0, correction + entry.y),
+                                  vload2(0, correction + entry.z), vload2(0, correction + entry.w));
+    const float4 lo = pairs.even, hi = pairs.odd;
     return lo + (t - convert_float4(entry)) * (hi - lo);
 }
 #endif
@@ -413,8 +413,17 @@ __kernel void composite(
         for (int x = 0; x <= width; ++x)
             links[x] = 0;
     }
-    for (int p = 0; p < band_rows * row_stride; ++p)
-        dense[p] = ZERO_SAMPLE;
+    {
+        int p = 0;
+#if PIXEL_GROUP == 4
+        /* a group at a time, into the padding after the rows (the scalar loop was 2 % of
+         * the kernel's instructions on the CT head) */
+        for (; p < band_rows * row_stride; p += 4)
+            VSTORE_GROUP((group_t)(0.0f), dense + p);
+#endif
+        for (; p < band_rows * row_stride; ++p)
+            dense[p] = ZERO_SAMPLE;
+    }
 
 #if PERSPECTIVE
     composite_band_perspective(run_lengths, run_offsets, voxel_offsets, voxels, normals, shade,
