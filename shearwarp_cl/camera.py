@@ -98,13 +98,22 @@ def _point(name, value) -> np.ndarray:
     return point
 
 
+def _rotation_rows(azimuth: float, elevation: float, roll: float) -> list:
+    """World-to-eye rotation as three row lists: azimuth about the vertical (y), then
+    elevation about x, then roll (``Rz @ Rx @ Ry``, multiplied out). Plain floats: this runs
+    every frame, and a handful of NumPy calls on 3x3 arrays cost more than the arithmetic."""
+    a, e, r = math.radians(azimuth), math.radians(elevation), math.radians(roll)
+    ca, sa, ce, se, cr, sr = math.cos(a), math.sin(a), math.cos(e), math.sin(e), math.cos(r), math.sin(r)
+    # Rx @ Ry
+    m = ((ca, 0.0, sa), (se * sa, ce, -se * ca), (-ce * sa, se, ce * ca))
+    return [[cr * m[0][c] - sr * m[1][c] for c in range(3)],
+            [sr * m[0][c] + cr * m[1][c] for c in range(3)],
+            list(m[2])]
+
+
 def _rotation(azimuth: float, elevation: float, roll: float) -> np.ndarray:
     """World-to-eye rotation: azimuth about the vertical (y), then elevation about x, then roll."""
-    a, e, r = np.radians([azimuth, elevation, roll])
-    ry = np.array([[np.cos(a), 0.0, np.sin(a)], [0.0, 1.0, 0.0], [-np.sin(a), 0.0, np.cos(a)]])
-    rx = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(e), -np.sin(e)], [0.0, np.sin(e), np.cos(e)]])
-    rz = np.array([[np.cos(r), -np.sin(r), 0.0], [np.sin(r), np.cos(r), 0.0], [0.0, 0.0, 1.0]])
-    return rz @ rx @ ry
+    return np.array(_rotation_rows(azimuth, elevation, roll))
 
 
 def is_perspective(matrix) -> bool:
@@ -351,18 +360,21 @@ class Camera:
         fov, distance = self._lens
         if fov > 0.0:
             return self._orbit_perspective(shape, spacing, (width, height))
-        spacing_xyz = np.array(spacing[::-1], dtype=np.float64)
-        counts_xyz = np.array(shape[::-1], dtype=np.float64)
-        diagonal = float(np.linalg.norm(counts_xyz * spacing_xyz))
+        # Plain floats (every frame; see _rotation_rows).
+        spacing_xyz = [float(v) for v in spacing[::-1]]
+        counts_xyz = [float(v) for v in shape[::-1]]
+        diagonal = math.sqrt(sum((n * d) ** 2 for n, d in zip(counts_xyz, spacing_xyz)))
         # Depth is scaled like u and v so that eye space is isotropic: lights and normals then
         # keep their angles through the matrix.
         scale = zoom * min(width, height) / diagonal
-        centre = (counts_xyz - 1.0) / 2.0
-        linear = scale * _rotation(azimuth, elevation, roll) @ np.diag(spacing_xyz)
-        m = np.eye(4)
-        m[:3, :3] = linear
-        m[:3, 3] = np.array([(width - 1) / 2.0, (height - 1) / 2.0, 0.0]) - linear @ centre
-        return m
+        centre = [(n - 1.0) / 2.0 for n in counts_xyz]
+        rows = []
+        for row, target in zip(_rotation_rows(azimuth, elevation, roll),
+                               ((width - 1) / 2.0, (height - 1) / 2.0, 0.0)):
+            linear = [scale * row[c] * spacing_xyz[c] for c in range(3)]
+            rows.append(linear + [target - sum(linear[c] * centre[c] for c in range(3))])
+        rows.append([0.0, 0.0, 0.0, 1.0])
+        return np.array(rows)
 
     def _orbit_perspective(self, shape, spacing, size) -> np.ndarray:
         width, height = size

@@ -272,29 +272,35 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         Perspective only: how the principal axis is chosen (:func:`principal_axis`).
     """
     m = np.asarray(matrix, dtype=np.float64)
-    if m.shape != (4, 4) or not np.all(np.isfinite(m)):
+    if m.shape != (4, 4) or not np.isfinite(m).all():
         raise InputError("view matrix must be a finite 4x4 array")
-    if np.all(m[3, :3] == 0.0) and m[3, 3] != 0.0:
-        m = m / m[3, 3]  # an affine matrix in other homogeneous units: still parallel
-    if is_perspective(m):
+    last = m[3].tolist()
+    if last[0] == last[1] == last[2] == 0.0 and last[3] not in (0.0, 1.0):
+        m = m / last[3]  # an affine matrix in other homogeneous units: still parallel
+    if last[0] != 0.0 or last[1] != 0.0 or last[2] != 0.0:
         return factorize_perspective(m, shape, spacing, axis=axis, principal_rule=principal_rule)
-    linear, translation = m[:3, :3], m[:3, 3]
-    try:
-        inverse = np.linalg.inv(linear)
-    except np.linalg.LinAlgError:
-        raise InputError("view matrix is singular; its 3x3 block must be invertible") from None
+    # The parallel factorization runs every frame: plain floats on the 3x3 block (a dozen NumPy
+    # calls on tiny arrays cost more than the arithmetic, several times so on the cold caches
+    # a frame's host work starts with).
+    rows = m.tolist()
+    linear = [row[:3] for row in rows[:3]]
+    translation = [row[3] for row in rows[:3]]
+    inverse = _inverse3(linear)
+    if inverse is None:
+        raise InputError("view matrix is singular; its 3x3 block must be invertible")
 
     counts_xyz = tuple(int(n) for n in shape[::-1])
     # Direction, in voxel-index space, along which depth grows and u, v stay fixed: the ray.
-    direction = inverse[:, 2]
+    direction = [inverse[0][2], inverse[1][2], inverse[2][2]]
     if axis is None:
-        axis = int(np.argmax(np.abs(direction)))
+        magnitudes = [abs(c) for c in direction]
+        axis = magnitudes.index(max(magnitudes))  # the first of equals, as numpy.argmax
     elif axis not in PERMUTATIONS:
         raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
     if direction[axis] == 0.0:
         raise InputError(f"the view runs parallel to the slices of axis {AXIS_NAMES[axis]}")
     perm = PERMUTATIONS[axis]
-    d = direction[list(perm)]
+    d = [direction[a] for a in perm]
     ni, nj, nk = (counts_xyz[a] for a in perm)
 
     shear_i, shear_j = -d[0] / d[2], -d[1] / d[2]
@@ -307,15 +313,17 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         raise InputError(f"intermediate image {width}x{height} is too large for this view")
 
     # Intermediate (x, y) is the ray through voxel (x - offset_i, y - offset_j) of slice k = 0.
-    columns = linear[:, list(perm)]
-    warp = np.empty((2, 3))
-    warp[:, 0] = columns[:2, 0]
-    warp[:, 1] = columns[:2, 1]
-    warp[:, 2] = translation[:2] - columns[:2, 0] * offset_i - columns[:2, 1] * offset_j
+    column_i, column_j = perm[0], perm[1]
+    warp = np.array([[linear[r][column_i], linear[r][column_j],
+                      translation[r] - linear[r][column_i] * offset_i
+                      - linear[r][column_j] * offset_j] for r in range(2)])
 
     # Index-space gradients are world gradients times the spacing; they map to eye space
     # through the inverse transpose of the linear part.
-    normal_to_eye = inverse.T @ np.diag(np.asarray(spacing, dtype=np.float64)[::-1])
+    spacing_xyz = [float(v) for v in spacing[::-1]]
+    normal_to_eye = np.array([[inverse[c][r] * spacing_xyz[c] for c in range(3)]
+                              for r in range(3)])
+    length = math.sqrt(sum(c * c for c in direction))
     return ViewFactorization(
         axis=axis,
         permutation=perm,
@@ -326,10 +334,26 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         intermediate_size=(int(width), int(height)),
         warp=warp,
         path_length=float(math.sqrt(1.0 + shear_i**2 + shear_j**2)),
-        view_direction=direction / np.linalg.norm(direction),
+        view_direction=np.array([c / length for c in direction]),
         normal_to_eye=normal_to_eye,
         matrix=m,
     )
+
+
+def _inverse3(a) -> list | None:
+    """The inverse of a 3x3 matrix given as row lists (adjugate over determinant), or None
+    when it is singular or its inverse is not finite."""
+    (a00, a01, a02), (a10, a11, a12), (a20, a21, a22) = a
+    c00, c01, c02 = a11 * a22 - a12 * a21, a12 * a20 - a10 * a22, a10 * a21 - a11 * a20
+    det = a00 * c00 + a01 * c01 + a02 * c02
+    if det == 0.0 or not math.isfinite(det):
+        return None
+    inverse = [[c00 / det, (a02 * a21 - a01 * a22) / det, (a01 * a12 - a02 * a11) / det],
+               [c01 / det, (a00 * a22 - a02 * a20) / det, (a02 * a10 - a00 * a12) / det],
+               [c02 / det, (a01 * a20 - a00 * a21) / det, (a00 * a11 - a01 * a10) / det]]
+    if not all(math.isfinite(v) for row in inverse for v in row):
+        return None
+    return inverse
 
 
 def _box_corners(counts_xyz) -> np.ndarray:
