@@ -44,6 +44,9 @@
 #ifndef SOURCE
 #define SOURCE 0
 #endif
+#ifndef INTERLEAVE_BANDS
+#define INTERLEAVE_BANDS 0
+#endif
 
 #include "sample.h"
 
@@ -380,7 +383,18 @@ __kernel void composite(
     __global const float4 *slices = FRAME_SLICES(frame);
     __global const float *correction = FRAME_CORRECTION(frame);  /* alpha'/alpha, alpha in [0, 1] */
     const int item = get_global_id(0);
-    const int y_first = item * ROWS;
+#if INTERLEAVE_BANDS
+    /* The first half of the work-items take the even bands, the second half the odd ones.
+     * PoCL's CPU scheduler hands a few dozen work-groups out as two static halves (one per
+     * thread: half the remaining groups, at most 32, a grab); by band order the halves are
+     * the top and bottom of the image, whose work can differ several-fold, while two
+     * neighbouring bands cost nearly alike. */
+    const int bands = (height + ROWS - 1) / ROWS, evens = (bands + 1) / 2;
+    const int band = item < evens ? 2 * item : 2 * (item - evens) + 1;
+#else
+    const int band = item;
+#endif
+    const int y_first = band * ROWS;
     if (y_first >= height)
         return;
     const int rows = y_first + ROWS < height ? ROWS : height - y_first;

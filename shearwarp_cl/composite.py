@@ -48,6 +48,13 @@ class CompositeResult:
     tables_event: object = None   # the shade table's kernel (None when unshaded)
 
 
+#: On CPUs, the first half of the compositing work-items take the even bands of scanlines
+#: and the second half the odd ones (``INTERLEAVE_BANDS`` of kernels/composite_parallel.cl):
+#: PoCL hands a frame's few dozen work-groups to its two threads as two static halves, so in
+#: band order one thread got the image's top and the other its bottom.
+INTERLEAVE_BANDS_CPU = True
+
+
 class Compositor:
     """Composites frames from one :class:`~shearwarp_cl.rle.RunLengthVolume` on one device.
 
@@ -111,6 +118,8 @@ class Compositor:
             CHANNELS=self.channels, SHADED=self.shaded, SKIP_RUNS=skip_runs,
             SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE, ROWS=self.rows,
             PIXEL_GROUP=self.pixel_group, **defines)
+        if runtime.is_cpu and INTERLEAVE_BANDS_CPU:
+            self._defines["INTERLEAVE_BANDS"] = 1
         self._source_buffers = tuple(source_buffers)
         self._kernels: dict = {}  # perspective (bool) -> its kernel, built on first use
         self._kernel = self._kernel_for(False)
