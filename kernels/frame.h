@@ -15,8 +15,8 @@ typedef struct {
                                      perspective: divided by inverse_q * (u, v, 1) */
     float inverse_q[3];           /* perspective: the inverse homography's last row */
     float eye_x, eye_y;           /* perspective: the eye's foot, intermediate pixels */
-    float inverse_d2;             /* perspective: 1 / d^2, d the eye's distance to the nearest
-                                     slice plane (voxel-index units) */
+    float inverse_d2;             /* perspective: 1 / d^2, d the eye's distance to the slice
+                                     plane of scale 1 (voxel-index units) */
     int dense_rows;               /* perspective: scratch voxel rows per compositing work-item */
     int unused[3];
 } frame_t;                        /* 144 bytes, so the float4 slice table after it is aligned */

@@ -1,9 +1,10 @@
 /* Perspective shear-warp: the per-slice resampling and compositing of composite_parallel.cl's
  * -D PERSPECTIVE=1 specialisation (included there after its helpers).
  *
- * Slice k lands in the intermediate image scaled by s = (k_near - e_k) / (k - e_k) <= 1 and
- * translated, x = s i + t_i: intermediate pixel (x, y) is centred on the slice's voxel
- * coordinates xc = (x - t_i) / s, yc = (y - t_j) / s. It takes a separable tent of half-width
+ * Slice k lands in the intermediate image scaled by s = (k_unit - e_k) / (k - e_k) (above 1
+ * in front of the plane k_unit, factor.UNIT_SLICE_DEPTH) and translated, x = s i + t_i:
+ * intermediate pixel (x, y) is centred on the slice's voxel coordinates xc = (x - t_i) / s,
+ * yc = (y - t_j) / s. It takes a separable tent of half-width
  * `reach` voxels around them, divided by the tent's sum over all integers (voxels beyond the
  * slice are zeros that keep their weight): reach 1 -- bilinear, two taps, four pixels at a
  * time -- for slices at scales of factor.MINIFY_BELOW and above, 1 / s -- the footprint of one

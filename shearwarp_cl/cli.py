@@ -15,7 +15,7 @@ import sys
 import warnings
 
 from .errors import DeviceError, InputError, ShearWarpError, ShearWarpWarning
-from .factor import AXIS_NAMES
+from .factor import AXIS_NAMES, UNIT_SLICE_DEPTH
 
 __all__ = ["main"]
 
@@ -80,6 +80,12 @@ def _build_parser() -> argparse.ArgumentParser:
                         help="samples per slice along the ray: 1 (default), 2 or 4")
     render.add_argument("--intermediate-scale", type=int, default=1,
                         help="intermediate-image pixels per voxel: 1 (default) or 2")
+    render.add_argument("--perspective-filter", default="auto",
+                        help="with --fov: slice resampling, auto (default: bilinear down to "
+                             "scale 0.5, the voxel-footprint tent below), bilinear or tent")
+    render.add_argument("--perspective-unit-depth", type=float, default=UNIT_SLICE_DEPTH,
+                        help="with --fov: where the slice of scale 1 lies, 0 (nearest the eye: "
+                             "fastest) to 1 (farthest: finest); default %(default)g")
     render.add_argument("--classification", default="rle",
                         help="rle (default: classify and run-length encode once) or octree "
                              "(classify the raw volume on the fly; fast transfer-function "
@@ -257,7 +263,9 @@ def _render(args) -> int:
                         voxel_precision=args.voxel_precision,
                         slice_interpolation=args.slice_interpolation,
                         intermediate_scale=args.intermediate_scale,
-                        classification=args.classification)
+                        classification=args.classification,
+                        perspective_filter=args.perspective_filter,
+                        perspective_unit_depth=args.perspective_unit_depth)
     # 8-bit files get 8-bit frames rounded by the warp kernel itself (a quarter of the bytes);
     # the ray caster renders float32 only.
     eight_bit = output_bit_depth(args.output, args.bit_depth) == 8 and args.method == "shear-warp"

@@ -7,13 +7,14 @@ viewing direction -- becomes the slice axis ``k``; ``S`` translates slice ``k`` 
 dozen floating-point operations per frame on the host; the kernels consume the per-slice tables.
 
 Perspective views (last row of ``M`` not ``(0, 0, 0, 1)``) factor the same way with the eye
-``e`` moved into permuted coordinates: slice ``k`` is scaled by ``s_k = (k_near - e_k) / (k - e_k)``
+``e`` moved into permuted coordinates: slice ``k`` is scaled by ``s_k = (k_unit - e_k) / (k - e_k)``
 toward the eye's foot and translated, ``x = s_k * i + t_i(k)`` with
-``t_i(k) = (1 - s_k) * e_i + offset_i``, so the slice nearest the eye maps 1:1 and no slice is
-enlarged; ``M_warp2d`` is then a 3x3 homography, intermediate ``(x, y, 1)`` to
+``t_i(k) = (1 - s_k) * e_i + offset_i``, so the plane ``k_unit`` maps 1:1 (by default the
+volume's middle slice, :data:`UNIT_SLICE_DEPTH`), the slices in front of it enlarged and those
+behind it shrunk; ``M_warp2d`` is then a 3x3 homography, intermediate ``(x, y, 1)`` to
 ``(u q, v q, q)``, and each ray crosses its own path length between slices,
 ``sqrt(1 + ((x - x_e)^2 + (y - y_e)^2) / d^2)`` (``(x_e, y_e)``: the eye's foot in the
-intermediate image; ``d``: its distance to the nearest slice plane). See
+intermediate image; ``d``: its distance to the plane ``k_unit``). See
 :func:`factorize_perspective`.
 
 Permuted coordinates follow VolPack's cyclic choice: for principal axis z the slice scanlines
@@ -35,7 +36,8 @@ from .volume import AXIS_NAMES, PERMUTATIONS, permuted_order
 
 __all__ = ["ViewFactorization", "factorize_view", "permuted_order", "PERMUTATIONS", "AXIS_NAMES",
            "is_perspective", "eye_position", "MAX_SHEAR", "MIN_SLICE_SCALE", "MINIFY_BELOW",
-           "PRINCIPAL_AXIS_RULES"]
+           "PRINCIPAL_AXIS_RULES", "UNIT_SLICE_DEPTH", "PERSPECTIVE_FILTERS", "minify_threshold",
+           "validate_unit_depth"]
 
 #: Largest intermediate image accepted, in pixels; only absurd zooms get there.
 MAX_INTERMEDIATE_PIXELS = 1 << 26
@@ -48,8 +50,9 @@ MAX_INTERMEDIATE_PIXELS = 1 << 26
 #: sqrt(1 + 2 * 4^2) = 5.7: an eye closer than that is refused with the distance that works.
 MAX_SHEAR = 4.0
 
-#: Perspective: the smallest scale a slice may take (the farthest slice against the nearest):
-#: the minifying filter's footprint, and so a band's scratch rows, grow as its inverse.
+#: Perspective: the smallest ratio of the farthest slice's scale to the nearest's. The nearest
+#: slice's scale is at least 1 (:data:`UNIT_SLICE_DEPTH`), so no slice is scaled below this: the
+#: minifying filter's footprint, and so a band's scratch rows, grow as its inverse.
 MIN_SLICE_SCALE = 1.0 / 8.0
 
 #: Perspective: slices scaled below this average their voxel footprint (a tent of half-width
@@ -60,8 +63,32 @@ MIN_SLICE_SCALE = 1.0 / 8.0
 #: MRI heads, 256^2, fov 20/40/60 at views (30, 20), (45, 0), (0, 45), (45, 45); README
 #: "Perspective"): down to 0.5 bilinear is never worse than the footprint tent (by up to 1 dB
 #: better: the tent blurs what the ray cast resolves) and costs half as much; below 0.5 the
-#: tent trades up to 0.5 dB of that PSNR for not dropping voxels.
+#: tent trades up to 0.5 dB of that PSNR for not dropping voxels (measured with the nearest
+#: slice 1:1, before UNIT_SLICE_DEPTH; PERSPECTIVE_FILTERS has the other choices).
 MINIFY_BELOW = 0.5
+
+#: Perspective resampling filters (the Renderer's ``perspective_filter``) and the scale below
+#: which each averages a slice's voxel footprint instead of taking bilinear weights: "auto"
+#: (:data:`MINIFY_BELOW`), "bilinear" (never: bilinear at every scale) and "tent" (every
+#: shrunk slice, scale < 1, takes the footprint tent of half-width 1/s voxels).
+PERSPECTIVE_FILTERS = {"auto": MINIFY_BELOW, "bilinear": 0.0, "tent": 1.0}
+
+#: Perspective: where the slice that keeps scale 1 lies, as a fraction of the way from the
+#: slice nearest the eye (0) to the farthest (1); slices in front of it are enlarged, those
+#: behind it shrunk. The intermediate image's pixels are that slice's voxels, so this sets its
+#: resolution. With the nearest slice 1:1 (0), the rays through the middle of the volume lie
+#: 1/s_mid voxels apart (1.45 at fov 40, 1.8 at fov 60 on the CT head at view 45/0) where a
+#: parallel view's lie one voxel apart, and the bilinear warp between those sparser rays cost
+#: 1.2-3.2 dB of mean PSNR against the perspective ray cast at fov 40-60 (the resampling
+#: filter, the per-ray opacity correction, the warp's interpolation order, the principal axis
+#: and the reference measured as no cause: bench/perspective_isolation.py, README
+#: "Perspective"). Measured (CT and MRI heads, the trade study's six views, 256^2, thresholds
+#: 0.05 / 0.95), mean PSNR minus parallel's at fov 20 / 40 / 60: depth 0: CT -0.23 / -1.66 /
+#: -3.24, MRI +0.41 / -1.19 / -2.31; depth 0.25: CT +0.42 / -0.14 / -0.70, MRI +0.26 / -0.33 /
+#: -0.64, for 1.1-1.25x / 1.2-1.7x / 1.3-2.7x the intermediate pixels; depth 0.5: CT +0.99 /
+#: +0.99 / +0.69, MRI +0.69 / +0.57 / +0.28, for 1.2-1.5x / 1.4-2.6x / 1.6-5.1x. 0.25 is the
+#: cheapest of those within the issue's 1 dB of parallel at every field of view.
+UNIT_SLICE_DEPTH = 0.25
 
 #: How a perspective view's principal axis is chosen (see :func:`principal_axis`).
 PRINCIPAL_AXIS_RULES = ("central", "vote")
@@ -108,14 +135,18 @@ class ViewFactorization:
     eye : ndarray, shape (3,)
         The eye in permuted voxel-index coordinates ``(e_i, e_j, e_k)``.
     eye_foot : tuple of float
-        ``(x_e, y_e)``: the eye's foot on the nearest slice plane, in intermediate pixels.
-    near_distance : float
-        ``d``: the eye's distance to the nearest slice plane, voxel-index units.
+        ``(x_e, y_e)``: the eye's foot on the slice planes, in intermediate pixels.
+    unit_distance : float
+        ``d``: the eye's distance to the plane ``k_unit``, voxel-index units.
     projective_warp : ndarray, shape (3, 3)
         Intermediate ``(x, y, 1)`` to ``(u q, v q, q)``.
     minify_below : float
         Slices scaled below this average their voxel footprint; at or above it they keep
-        bilinear weights (:data:`MINIFY_BELOW`; a field so that a study can vary it).
+        bilinear weights (:data:`MINIFY_BELOW`, or the value of a :data:`PERSPECTIVE_FILTERS`
+        choice).
+    k_unit : float
+        The slice plane (k, possibly between two slices) that maps 1:1 into the intermediate
+        image (:data:`UNIT_SLICE_DEPTH`).
     """
 
     axis: int
@@ -133,9 +164,10 @@ class ViewFactorization:
     perspective: bool = False
     eye: np.ndarray | None = None
     eye_foot: tuple = (0.0, 0.0)
-    near_distance: float = 0.0
+    unit_distance: float = 0.0
     projective_warp: np.ndarray | None = None
     minify_below: float = MINIFY_BELOW
+    k_unit: float = 0.0
 
     @property
     def homography(self) -> np.ndarray:
@@ -171,12 +203,12 @@ class ViewFactorization:
 
     def slice_scale(self, k) -> np.ndarray:
         """Scale ``s_k`` of slice(s) ``k`` in the intermediate image: 1 for a parallel view;
-        ``(k_near - e_k) / (k - e_k)`` in (0, 1] for a perspective one."""
+        ``(k_unit - e_k) / (k - e_k)`` for a perspective one (above 1 in front of ``k_unit``)."""
         k = np.asarray(k, dtype=np.float64)
         if not self.perspective:
             return np.ones_like(k)
         e_k = self.eye[2]
-        return (self.k_near - e_k) / (k - e_k)
+        return (self.k_unit - e_k) / (k - e_k)
 
     @property
     def min_slice_scale(self) -> float:
@@ -215,7 +247,7 @@ class ViewFactorization:
         if not self.perspective:
             return np.full(np.broadcast(x, y).shape, self.path_length)
         xe, ye = self.eye_foot
-        return np.sqrt(1.0 + ((x - xe) ** 2 + (y - ye) ** 2) / self.near_distance ** 2)
+        return np.sqrt(1.0 + ((x - xe) ** 2 + (y - ye) ** 2) / self.unit_distance ** 2)
 
     def slice_tables(self) -> tuple[np.ndarray, np.ndarray]:
         """Per-slice integer shifts and bilinear weights, in compositing (front-to-back) order.
@@ -251,7 +283,8 @@ class ViewFactorization:
 
 
 def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
-                   principal_rule="central") -> ViewFactorization:
+                   principal_rule="central", perspective_filter="auto",
+                   unit_depth=UNIT_SLICE_DEPTH) -> ViewFactorization:
     """Factor a view matrix for a volume of ``shape`` ``(nz, ny, nx)``.
 
     Parameters
@@ -270,6 +303,11 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         per axis, whose own principal axis must not change under the resampling).
     principal_rule : {"central", "vote"}
         Perspective only: how the principal axis is chosen (:func:`principal_axis`).
+    perspective_filter : {"auto", "bilinear", "tent"}
+        Perspective only: the slices' resampling filter (:data:`PERSPECTIVE_FILTERS`).
+    unit_depth : float
+        Perspective only: where the slice of scale 1 lies, 0 (nearest the eye) to 1 (farthest)
+        (:data:`UNIT_SLICE_DEPTH`).
     """
     m = np.asarray(matrix, dtype=np.float64)
     if m.shape != (4, 4) or not np.all(np.isfinite(m)):
@@ -277,7 +315,8 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
     if np.all(m[3, :3] == 0.0) and m[3, 3] != 0.0:
         m = m / m[3, 3]  # an affine matrix in other homogeneous units: still parallel
     if is_perspective(m):
-        return factorize_perspective(m, shape, spacing, axis=axis, principal_rule=principal_rule)
+        return factorize_perspective(m, shape, spacing, axis=axis, principal_rule=principal_rule,
+                                     perspective_filter=perspective_filter, unit_depth=unit_depth)
     linear, translation = m[:3, :3], m[:3, 3]
     try:
         inverse = np.linalg.inv(linear)
@@ -429,21 +468,46 @@ def smallest_distance(eye_xyz, counts_xyz, spacing_xyz, forward=None) -> float:
     return hi
 
 
+def minify_threshold(perspective_filter) -> float:
+    """The :attr:`ViewFactorization.minify_below` of a :data:`PERSPECTIVE_FILTERS` choice."""
+    if not isinstance(perspective_filter, str) or perspective_filter not in PERSPECTIVE_FILTERS:
+        raise InputError(f"perspective_filter={perspective_filter!r} must be one of "
+                         f"{', '.join(repr(f) for f in PERSPECTIVE_FILTERS)}")
+    return PERSPECTIVE_FILTERS[perspective_filter]
+
+
+def validate_unit_depth(unit_depth, name="unit_depth") -> float:
+    """``unit_depth`` (:data:`UNIT_SLICE_DEPTH`) as a float in [0, 1], or InputError naming
+    the input ``name``."""
+    if isinstance(unit_depth, bool) or not isinstance(unit_depth, (int, float, np.integer,
+                                                                   np.floating)) \
+            or not 0.0 <= unit_depth <= 1.0:
+        raise InputError(f"{name}={unit_depth!r} must be a number in [0, 1] (0: the slice "
+                         f"nearest the eye keeps scale 1, 1: the farthest; default "
+                         f"{UNIT_SLICE_DEPTH:g})")
+    return float(unit_depth)
+
+
 def factorize_perspective(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
-                          principal_rule="central") -> ViewFactorization:
+                          principal_rule="central", perspective_filter="auto",
+                          unit_depth=UNIT_SLICE_DEPTH) -> ViewFactorization:
     """Factor a perspective view matrix (last row not ``(0, 0, 0, 1)``); see the module notes.
 
     The eye ``E`` (rows u, v, q of ``M (E, 1)`` vanish) moves into permuted coordinates
-    ``e = (e_i, e_j, e_k)``. The slice nearest the eye, ``k_near``, maps 1:1 into the
-    intermediate image; slice ``k`` shrinks toward the eye's foot by
-    ``s_k = (k_near - e_k) / (k - e_k)``: the point ``(i, j, k)`` lands where the ray from the eye
-    through it crosses the plane ``k = k_near``, shifted by ``offset`` so that nothing is negative.
-    The warp is ``M``'s rows u, v, q on that plane: a homography.
+    ``e = (e_i, e_j, e_k)``. The plane ``k_unit``, ``unit_depth`` of the way from the slice
+    nearest the eye (``k_near``) to the farthest, maps 1:1 into the intermediate image; slice
+    ``k`` is scaled toward the eye's foot by ``s_k = (k_unit - e_k) / (k - e_k)``: the point
+    ``(i, j, k)`` lands where the ray from the eye through it crosses the plane ``k = k_unit``,
+    shifted by ``offset`` so that nothing is negative. The warp is ``M``'s rows u, v, q on that
+    plane: a homography. ``perspective_filter`` picks the slices' resampling filter
+    (:data:`PERSPECTIVE_FILTERS`).
 
     Raises InputError when the eye is inside the volume or so close that no slice axis keeps
     every ray within :data:`MAX_SHEAR` and every slice scale at or above
     :data:`MIN_SLICE_SCALE`; the message gives the smallest distance that works.
     """
+    minify_below = minify_threshold(perspective_filter)
+    unit_depth = validate_unit_depth(unit_depth)
     m = np.asarray(matrix, dtype=np.float64)
     counts_xyz = tuple(int(n) for n in shape[::-1])
     spacing_xyz = np.asarray(spacing, dtype=np.float64)[::-1]
@@ -484,27 +548,33 @@ def factorize_perspective(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
     ni, nj, nk = (counts_xyz[a] for a in perm)
     k_near = 0 if e[2] < 0 else nk - 1
     k_far = nk - 1 - k_near
-    s_far = (k_near - e[2]) / (k_far - e[2])
+    k_unit = k_near + float(unit_depth) * (k_far - k_near)
+    s_near = (k_unit - e[2]) / (k_near - e[2])
+    s_far = (k_unit - e[2]) / (k_far - e[2])
     # x = e_i + s (i - e_i) is bilinear in (s, i): its extremes lie at the corners.
     lo, hi = [], []
     for c, n in ((0, ni), (1, nj)):
-        xs = [e[c] + s * (i - e[c]) for s in (1.0, s_far) for i in (0.0, n - 1.0)]
+        xs = [e[c] + s * (i - e[c]) for s in (s_near, s_far) for i in (0.0, n - 1.0)]
         lo.append(min(xs))
         hi.append(max(xs))
-    offset_i, offset_j = -lo[0], -lo[1]
-    # The resampling footprint reaches one intermediate pixel past the outermost centres.
-    width = math.ceil(hi[0] - lo[0]) + 2
-    height = math.ceil(hi[1] - lo[1]) + 2
+    # The zero-padded field of a slice reaches one voxel, s pixels, past its outermost centres:
+    # a pixel beyond them, and `margin` more on each side where a slice is enlarged (by more
+    # than 1e-3: below, the one pixel left out would weigh the outermost voxels < 1e-3, and a
+    # near-parallel view keeps the parallel view's image size).
+    margin = max(0, math.ceil(s_near - 1.001))
+    offset_i, offset_j = margin - lo[0], margin - lo[1]
+    width = math.ceil(hi[0] - lo[0]) + 2 + 2 * margin
+    height = math.ceil(hi[1] - lo[1]) + 2 + 2 * margin
     if width * height > MAX_INTERMEDIATE_PIXELS:
         raise InputError(f"intermediate image {width}x{height} is too large for this view")
 
-    # Intermediate (x, y) is the point (x - offset_i, y - offset_j) of the plane k = k_near.
+    # Intermediate (x, y) is the point (x - offset_i, y - offset_j) of the plane k = k_unit.
     rows = m[[0, 1, 3]]
     columns = rows[:, list(perm)]
     h = np.empty((3, 3))
     h[:, 0] = columns[:, 0]
     h[:, 1] = columns[:, 1]
-    h[:, 2] = rows[:, 3] + columns[:, 2] * k_near - columns[:, 0] * offset_i - columns[:, 1] * offset_j
+    h[:, 2] = rows[:, 3] + columns[:, 2] * k_unit - columns[:, 0] * offset_i - columns[:, 1] * offset_j
     h /= np.abs(h).max()  # only ratios matter; keep the numbers near 1 for float32
 
     # The central ray: its shear and path length (informative), and the shading frame, which
@@ -541,6 +611,8 @@ def factorize_perspective(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         perspective=True,
         eye=e,
         eye_foot=(float(e[0] + offset_i), float(e[1] + offset_j)),
-        near_distance=float(abs(k_near - e[2])),
+        unit_distance=float(abs(k_unit - e[2])),
         projective_warp=h,
+        minify_below=minify_below,
+        k_unit=float(k_unit),
     )

@@ -109,7 +109,7 @@ class FrameRecords:
             if view.perspective:
                 record.table[:] = view.perspective_slice_table()
                 h["eye_x"], h["eye_y"] = view.eye_foot
-                h["inverse_d2"] = 1.0 / view.near_distance ** 2
+                h["inverse_d2"] = 1.0 / view.unit_distance ** 2
                 h["dense_rows"] = dense_rows(view, self.runtime.rows_per_item())
             else:
                 shift, frac = view.slice_tables()

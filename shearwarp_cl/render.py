@@ -17,7 +17,7 @@ from .classify import (ClassifiedVolume, check_scene, classify_volume, validate_
 from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
-from .factor import factorize_view
+from .factor import UNIT_SLICE_DEPTH, factorize_view, minify_threshold, validate_unit_depth
 from .memory import check_render
 from .raycast import RayCaster, validate_raycast_options
 from .resample import resampled_view, upsample_classified, upsampling_factors
@@ -42,7 +42,8 @@ CLASSIFICATIONS = ("rle", "octree")
 
 #: Knobs of the shear-warp path and their defaults; the ray caster has none of them.
 SHEAR_WARP_KNOBS = {"voxel_precision": "auto", "slice_interpolation": 1,
-                    "intermediate_scale": 1, "skip_runs": True, "skip_opaque": True}
+                    "intermediate_scale": 1, "skip_runs": True, "skip_opaque": True,
+                    "perspective_filter": "auto", "perspective_unit_depth": UNIT_SLICE_DEPTH}
 
 
 def refuse_ignored_knobs(method: str, **knobs) -> None:
@@ -100,6 +101,15 @@ class Renderer:
         :meth:`set_transfer_function` costs no re-classification. Float32 voxels; no
         ``slice_interpolation`` or ``intermediate_scale`` (their resampling needs classified
         voxels).
+    perspective_filter : {"auto", "bilinear", "tent"}
+        Perspective views: how a slice is resampled (:data:`shearwarp_cl.factor.PERSPECTIVE_FILTERS`).
+        "auto" (the default): bilinear down to scale 0.5, the voxel-footprint tent below;
+        "bilinear": bilinear at every scale; "tent": the footprint tent at every shrunk slice.
+    perspective_unit_depth : float
+        Perspective views: where the slice that keeps scale 1 lies, from 0 (the one nearest the
+        eye: the smallest intermediate image, the sparsest rays) to 1 (the farthest: the
+        largest image); the default, 0.25 (:data:`shearwarp_cl.factor.UNIT_SLICE_DEPTH`), is
+        the cheapest measured depth that keeps perspective within 1 dB of parallel's PSNR.
     """
 
     def __init__(self, volume: Volume, transfer_function: TransferFunction, shading=Shading(),
@@ -107,7 +117,8 @@ class Renderer:
                  background=(0.0, 0.0, 0.0, 0.0), skip_runs=True, skip_opaque=True,
                  method="shear-warp", raycast_step=0.5, raycast_classification="pre",
                  voxel_precision="auto", slice_interpolation=1, intermediate_scale=1,
-                 classification="rle"):
+                 classification="rle", perspective_filter="auto",
+                 perspective_unit_depth=UNIT_SLICE_DEPTH):
         check_scene(volume, transfer_function, shading)
         self.classification = validate_classification(
             classification, method, voxel_precision, slice_interpolation, intermediate_scale)
@@ -118,7 +129,12 @@ class Renderer:
         refuse_ignored_knobs(method, voxel_precision=voxel_precision,
                              slice_interpolation=slice_interpolation,
                              intermediate_scale=intermediate_scale, skip_runs=skip_runs,
-                             skip_opaque=skip_opaque)
+                             skip_opaque=skip_opaque, perspective_filter=perspective_filter,
+                             perspective_unit_depth=perspective_unit_depth)
+        minify_threshold(perspective_filter)  # validates it
+        self.perspective_filter = perspective_filter
+        self.perspective_unit_depth = validate_unit_depth(perspective_unit_depth,
+                                                          "perspective_unit_depth")
         self.raycast_step, self.raycast_classification = validate_raycast_options(
             raycast_step, raycast_classification)
         self._raycaster = None
@@ -268,7 +284,9 @@ class Renderer:
     def factorize(self, camera: Camera, size):
         """The view factorization this renderer would use for ``camera`` at ``size``."""
         matrix, size = self._view_matrix(camera, size)
-        view = factorize_view(matrix, self.volume.shape, self.volume.spacing)
+        view = factorize_view(matrix, self.volume.shape, self.volume.spacing,
+                              perspective_filter=self.perspective_filter,
+                              unit_depth=self.perspective_unit_depth)
         if view.perspective and (self.slice_interpolation, self.intermediate_scale) != (1, 1) \
                 and self.method == "shear-warp":
             raise InputError("slice_interpolation and intermediate_scale are for parallel views; "

@@ -21,6 +21,24 @@ def run(capsys, *argv):
     return code, captured.out, captured.err
 
 
+def test_perspective_knobs_reach_the_renderer(tmp_path, capsys):
+    """--perspective-filter and --perspective-unit-depth change a perspective frame (the demo
+    at fov 120: its far slices shrink, where the tent and bilinear weights differ)."""
+    images = {}
+    for knobs in ([], ["--perspective-filter", "tent"], ["--perspective-unit-depth", "0"]):
+        out = tmp_path / f"p{len(images)}.tif"
+        code, _, stderr = run(capsys, "render", "-o", str(out), "--size", "64", "64", "--fov",
+                              "120", "--azimuth", "0", "--elevation", "10", "--bit-depth", "32",
+                              *knobs)
+        assert code == 0, stderr
+        images[tuple(knobs)] = read_image(out)
+    default = images[()]
+    assert default[..., 3].max() > 0.5
+    for knobs, image in images.items():
+        if knobs:
+            assert np.abs(image - default).max() > 1e-3, knobs
+
+
 def test_demo_render_writes_a_png(tmp_path, capsys):
     out = tmp_path / "demo.png"
     code, stdout, stderr = run(capsys, "render", "-o", str(out), "--size", "96", "64")
@@ -158,6 +176,11 @@ def hostile_inputs(tmp_path, npy, out):
         ("fov 180", ["render", "-o", out, "--fov", "180"], ["fov=180", "180 degrees"]),
         ("distance without fov", ["render", "-o", out, "--distance", "500"],
          ["distance=500", "fov"]),
+        ("perspective filter box", ["render", "-o", out, "--fov", "40", "--perspective-filter", "box"],
+         ["perspective_filter='box'", "'auto', 'bilinear', 'tent'"]),
+        ("perspective unit depth 2", ["render", "-o", out, "--fov", "40",
+                                      "--perspective-unit-depth", "2"],
+         ["perspective_unit_depth=2", "[0, 1]"]),
         ("empty device", ["render", "-o", out, "--device", ""], ["device ''", "names no device"]),
         ("colon device", ["render", "-o", out, "--device", ":"], ["device ':'"]),
         ("zero matrix", ["render", "-o", out, "--matrix", ",".join(["0"] * 16)], ["all zeros"]),
@@ -170,10 +193,10 @@ def hostile_inputs(tmp_path, npy, out):
     ]
 
 
-@pytest.mark.parametrize("index", range(40))
+@pytest.mark.parametrize("index", range(42))
 def test_bad_input_gives_one_clear_line(tmp_path, capsys, index):
     cases = bad_inputs(tmp_path)
-    assert len(cases) == 40
+    assert len(cases) == 42
     name, argv, words = cases[index]
     existing = tmp_path / "out.png"
     existing.write_bytes(b"previous result")

@@ -11,8 +11,9 @@ import pytest
 from perspective_util import perspective_matrix
 from shearwarp_cl import Camera
 from shearwarp_cl.errors import InputError
-from shearwarp_cl.factor import (MAX_SHEAR, MIN_SLICE_SCALE, eye_position, factorize_view,
-                                 principal_axis, worst_shear)
+from shearwarp_cl.factor import (MAX_SHEAR, MIN_SLICE_SCALE, PERSPECTIVE_FILTERS,
+                                 UNIT_SLICE_DEPTH, eye_position, factorize_view, principal_axis,
+                                 worst_shear)
 
 SHAPE = (17, 23, 29)  # (nz, ny, nx): all different, so a wrong permutation shows
 SPACING = (1.3, 0.9, 1.1)
@@ -65,9 +66,10 @@ def voxel_centres(rng, n=200):
     return np.concatenate([corners, rng.integers(0, hi + 1, size=(n, 3))]).astype(np.float64)
 
 
+@pytest.mark.parametrize("unit_depth", [0.0, UNIT_SLICE_DEPTH, 1.0])
 @pytest.mark.parametrize("m", MATRICES, ids=lambda m: f"{m[0, 0]:.3f}")
-def test_scale_translate_homography_equals_view_matrix(m, rng):
-    view = factorize_view(m, SHAPE, SPACING)
+def test_scale_translate_homography_equals_view_matrix(m, unit_depth, rng):
+    view = factorize_view(m, SHAPE, SPACING, unit_depth=unit_depth)
     assert view.perspective
     points = voxel_centres(rng)
     expected, _ = project(m, points)
@@ -76,22 +78,31 @@ def test_scale_translate_homography_equals_view_matrix(m, rng):
     scale = np.abs(expected).max() + 1.0
     np.testing.assert_allclose(got, expected, atol=1e-9 * scale)
 
-    # every voxel's resampling footprint (one pixel beyond its centre) fits the image
+    # every voxel's resampling footprint (one voxel, s pixels, beyond its centre: the field
+    # of slice k is zero from voxel -1 and n on) fits the image
     width, height = view.intermediate_size
-    assert inter[:, 0].min() >= -1e-9 and inter[:, 1].min() >= -1e-9
-    assert inter[:, 0].max() + 1 < width and inter[:, 1].max() + 1 < height
+    s = view.slice_scale(inter[:, 2])
+    assert (inter[:, 0] - s).min() >= -1 - 1e-3 and (inter[:, 1] - s).min() >= -1 - 1e-3
+    assert (inter[:, 0] + s).max() < width and (inter[:, 1] + s).max() < height
 
-    # slice scales: 1 at the nearest slice, in (0, 1] and falling in compositing order
+    # slice scales: 1 at the plane k_unit, unit_depth of the way from the nearest slice to the
+    # farthest; positive and falling in compositing order, the nearest at least 1
     scales = view.slice_scale(view.slice_order)
-    assert scales[0] == 1.0
-    assert np.all(scales > 0) and np.all(scales <= 1.0) and np.all(np.diff(scales) <= 0)
+    k_far = view.slice_order[-1]
+    assert view.k_unit == pytest.approx(view.k_near + unit_depth * (k_far - view.k_near))
+    assert view.slice_scale(view.k_unit) == pytest.approx(1.0, abs=1e-12)
+    assert np.all(scales > 0) and np.all(np.diff(scales) <= 0)
+    assert scales[0] >= 1.0 and scales[-1] <= 1.0
+    if unit_depth == 0.0:
+        assert scales[0] == 1.0  # the nearest slice 1:1, none enlarged
     assert view.min_slice_scale == pytest.approx(scales[-1])
-    assert view.min_slice_scale >= MIN_SLICE_SCALE
+    assert view.min_slice_scale / scales[0] >= MIN_SLICE_SCALE - 1e-12
 
 
+@pytest.mark.parametrize("unit_depth", [0.0, UNIT_SLICE_DEPTH])
 @pytest.mark.parametrize("m", MATRICES[::3], ids=lambda m: f"{m[0, 0]:.3f}")
-def test_a_ray_is_one_pixel_with_its_path_length_and_depth_order(m, rng):
-    view = factorize_view(m, SHAPE, SPACING)
+def test_a_ray_is_one_pixel_with_its_path_length_and_depth_order(m, unit_depth, rng):
+    view = factorize_view(m, SHAPE, SPACING, unit_depth=unit_depth)
     eye = eye_position(m)
     np.testing.assert_allclose(view.eye, eye[list(view.permutation)])
     for target in voxel_centres(rng, 5)[-5:]:
@@ -111,16 +122,57 @@ def test_a_ray_is_one_pixel_with_its_path_length_and_depth_order(m, rng):
         assert np.all(np.diff(depth) > 0)
 
 
-def test_eye_foot_and_near_distance():
+@pytest.mark.parametrize("unit_depth", [0.0, UNIT_SLICE_DEPTH, 1.0])
+def test_eye_foot_and_unit_distance(unit_depth):
     m = perspective_matrix(SHAPE, SPACING, SIZE, 0, 0, 40)
-    view = factorize_view(m, SHAPE, SPACING)
+    view = factorize_view(m, SHAPE, SPACING, unit_depth=unit_depth)
     assert view.axis == 2 and view.k_step == 1  # looking along +z from in front of z = 0
     eye = eye_position(m)
-    assert view.near_distance == pytest.approx(-eye[2])
-    # the eye's foot: where the ray along k meets the near slice
-    foot = view.object_to_intermediate(np.array([[eye[0], eye[1], 0.0]]))[0, :2]
-    np.testing.assert_allclose(view.eye_foot, foot, atol=1e-12)
+    assert view.k_unit == pytest.approx(unit_depth * (SHAPE[0] - 1))
+    assert view.unit_distance == pytest.approx(view.k_unit - eye[2])
+    # the eye's foot: where the ray along k meets the slices
+    for k in (0.0, view.k_unit, SHAPE[0] - 1.0):
+        foot = view.object_to_intermediate(np.array([[eye[0], eye[1], k]]))[0, :2]
+        np.testing.assert_allclose(view.eye_foot, foot, atol=1e-12)
     assert view.path_lengths(*view.eye_foot) == 1.0
+
+
+def test_unit_depth_sets_the_intermediate_resolution():
+    """The intermediate image holds the plane k_unit at one pixel a voxel: the deeper the unit
+    slice, the larger the image (as the nearest slice's scale squared, give or take the
+    margins), the same view."""
+    m = perspective_matrix(SHAPE, SPACING, SIZE, 45, 0, 60)
+    views = [factorize_view(m, SHAPE, SPACING, unit_depth=d) for d in (0.0, 0.5, 1.0)]
+    near_scales = [float(v.slice_scale(v.k_near)) for v in views]
+    assert near_scales[0] == 1.0 and 1.0 < near_scales[1] < near_scales[2]
+    assert views[2].min_slice_scale == pytest.approx(1.0)
+    pixels = [v.intermediate_size[0] * v.intermediate_size[1] for v in views]
+    for v, s, p in zip(views[1:], near_scales[1:], pixels[1:]):
+        assert p == pytest.approx(pixels[0] * s * s, rel=0.15)
+
+
+@pytest.mark.parametrize("bad", [-0.1, 1.5, float("nan"), "0.5", None, True])
+def test_unit_depth_is_validated(bad):
+    m = perspective_matrix(SHAPE, SPACING, SIZE, 0, 0, 40)
+    with pytest.raises(InputError, match=r"unit_depth=.* must be a number in \[0, 1\]"):
+        factorize_view(m, SHAPE, SPACING, unit_depth=bad)
+
+
+def test_perspective_filter_sets_the_minification_threshold():
+    m = perspective_matrix(SHAPE, SPACING, SIZE, 45, 0, 60)
+    for name, threshold in PERSPECTIVE_FILTERS.items():
+        view = factorize_view(m, SHAPE, SPACING, perspective_filter=name)
+        assert view.minify_below == threshold
+        scales = view.slice_scale(view.slice_order)
+        reach = view.slice_reach(view.slice_order)
+        np.testing.assert_array_equal(reach, np.where(scales < threshold, 1.0 / scales, 1.0))
+    tent = factorize_view(m, SHAPE, SPACING, perspective_filter="tent")
+    assert tent.max_reach > 1.0  # the far slices shrink: every one of them takes the tent
+    bilinear = factorize_view(m, SHAPE, SPACING, perspective_filter="bilinear")
+    assert bilinear.max_reach == 1.0
+    with pytest.raises(InputError, match="perspective_filter='box' must be one of 'auto', "
+                                         "'bilinear', 'tent'"):
+        factorize_view(m, SHAPE, SPACING, perspective_filter="box")
 
 
 def test_tiny_fov_converges_to_the_parallel_factorization():
@@ -130,6 +182,7 @@ def test_tiny_fov_converges_to_the_parallel_factorization():
     parallel = factorize_view(Camera.orbit(30, 20).matrix(SHAPE, SPACING, size), SHAPE, SPACING)
     assert view.axis == parallel.axis and view.k_step == parallel.k_step
     assert view.min_slice_scale > 1 - 1e-4
+    assert view.slice_scale(view.k_near) < 1 + 1e-4
     np.testing.assert_allclose(view.shear, parallel.shear, atol=1e-5)
     assert abs(np.subtract(view.intermediate_size, parallel.intermediate_size)).max() <= 1
     np.testing.assert_allclose(view.normal_to_eye / np.abs(view.normal_to_eye).max(),
@@ -202,4 +255,4 @@ def test_huge_distance_is_finite_and_parallel_like():
     m = perspective_matrix(SHAPE, SPACING, SIZE, 30, 20, 40, distance=1e9, zoom=1e7)
     view = factorize_view(m, SHAPE, SPACING)
     assert view.perspective and view.min_slice_scale > 1 - 1e-6
-    assert np.all(np.isfinite(view.homography)) and math.isfinite(view.near_distance)
+    assert np.all(np.isfinite(view.homography)) and math.isfinite(view.unit_distance)

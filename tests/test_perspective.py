@@ -23,6 +23,7 @@ TOLERANCE = 1e-3  # max abs difference per premultiplied channel, as the issue a
 RGB = TransferFunction([(-200, 0.0), (300, 0.3), (1000, 0.95)],
                        color=[(-200, (0.9, 0.6, 0.5)), (400, (1.0, 1.0, 0.9)), (1300, (0.5, 0.7, 1.0))])
 GRAY = preset("ct-bone")
+BRIGHTEST = Shading().ambient + Shading().diffuse + Shading().specular  # one light, intensity 1
 
 
 @pytest.fixture(scope="module")
@@ -37,10 +38,12 @@ def assert_matches_golden(volume, tf, camera, size, shading=Shading(), vmin=0.05
     renderer = Renderer(volume, tf, shading=shading, min_voxel_opacity=vmin, max_ray_opacity=rmax,
                         **renderer_args)
     image = renderer.render(camera, size)
+    factorization = {k: renderer_args[k] for k in ("perspective_filter", "perspective_unit_depth")
+                     if k in renderer_args}
     reference, ambiguous = golden.render(volume, tf, camera, size, shading=shading,
                                          min_voxel_opacity=vmin, max_ray_opacity=rmax,
                                          background=renderer_args.get("background", (0, 0, 0, 0)),
-                                         return_ambiguous=True)
+                                         return_ambiguous=True, **factorization)
     assert renderer.last_view.perspective
     assert image.shape == reference.shape == (size[1], size[0], 4)
     assert np.isfinite(image).all()
@@ -84,12 +87,13 @@ def test_look_at_and_roll_match_golden(small):
 
 def views_of_every_reach(volume):
     """Cameras whose slices take each resampler: bilinear only (every slice scale at or above
-    MINIFY_BELOW) and both (the farthest slices minified by the footprint tent, reach >= 2)."""
-    cameras = {"bilinear": Camera.orbit(30, 20, fov=40), "tent": Camera.orbit(10, 5, fov=100)}
+    MINIFY_BELOW) and both (the farthest slices minified by the footprint tent, reach >= 2;
+    with the nearest slices enlarged, UNIT_SLICE_DEPTH, that takes a wide field of view)."""
+    cameras = {"bilinear": Camera.orbit(30, 20, fov=40), "tent": Camera.orbit(10, 5, fov=150)}
     for name, camera in cameras.items():
         view = factorize_view(camera.matrix(volume.shape, volume.spacing, (64, 64)),
                               volume.shape, volume.spacing)
-        assert view.slice_scale(view.k_near) == 1.0
+        assert view.slice_scale(view.k_near) >= 1.0  # the nearest slices enlarged (UNIT_SLICE_DEPTH)
         assert (view.min_slice_scale >= MINIFY_BELOW) == (name == "bilinear"), (name, view.min_slice_scale)
         assert view.max_reach == 1.0 or view.max_reach >= 2.0
     return cameras
@@ -237,7 +241,12 @@ def test_huge_distance_with_a_long_lens_is_the_parallel_image(demo):
 
 def test_fov_120_matches_golden(small):
     image, renderer = assert_matches_golden(small, RGB, Camera.orbit(0, 10, fov=120), (64, 64))
-    assert renderer.last_view.min_slice_scale < 0.5
+    view = renderer.last_view
+    assert view.min_slice_scale / view.slice_scale(view.k_near) < 0.5  # the far slices shrink
+    # at half the near slices' scale; with the nearest 1:1 the farthest take the tent
+    image, renderer = assert_matches_golden(small, RGB, Camera.orbit(0, 10, fov=120), (64, 64),
+                                            perspective_unit_depth=0.0)
+    assert renderer.last_view.min_slice_scale < 0.5 and renderer.last_view.max_reach >= 2.0
 
 
 def test_fov_120_diagonal_is_refused_with_the_distance_that_works(small):
@@ -260,7 +269,7 @@ def test_eye_just_outside_the_box(small):
         need = float(str(exc).split("at least ")[1].split(" mm")[0])
     camera = Camera.orbit(0, 0, fov=60, distance=need * 1.0001)
     view = factorize_view(camera.matrix(small.shape, small.spacing, (64, 64)), small.shape, small.spacing)
-    assert view.near_distance < small.shape[2]  # close: the nearest slice is within a box width
+    assert abs(view.k_near - view.eye[2]) < small.shape[2]  # close: the nearest slice is within a box width
     assert_matches_golden(small, GRAY, camera, (64, 64))
 
 
@@ -300,7 +309,10 @@ def test_no_nan_or_inf_over_random_perspective_views(small):
         except InputError:
             continue
         rendered += 1
-        assert np.isfinite(image).all() and image.min() >= 0 and image.max() <= 1.0 + 1e-6
+        assert np.isfinite(image).all() and image.min() >= 0 and image[..., 3].max() <= 1.0 + 1e-6
+        # premultiplied colour: at most the opacity times the brightest shading (ambient +
+        # diffuse + specular, unclamped: a highlight may pass 1) of the brightest colour
+        assert (image[..., :3] <= BRIGHTEST * image[..., 3:] + 1e-5).all()
     assert rendered >= 15
 
 
@@ -323,3 +335,62 @@ def test_ct_head_at_fov_40_matches_golden():
     volume = load_volume(data_file("ct_head.nrrd"))
     sub = Volume(volume.data[::2, ::2, ::2], spacing=tuple(2 * s for s in volume.spacing))
     assert_matches_golden(sub, GRAY, Camera.orbit(30, 20, fov=40), (96, 96))
+
+
+# --- the perspective knobs: resampling filter and the depth of the unit-scale slice ---------
+
+@pytest.mark.parametrize("perspective_filter, unit_depth",
+                         [("bilinear", 0.0), ("tent", 0.0), ("tent", 0.25), ("auto", 1.0)])
+def test_perspective_knobs_match_golden(small, perspective_filter, unit_depth):
+    """Each filter and unit-slice depth, in the kernel as in the oracle; and each changes the
+    frame (fov 120 with the nearest slice 1:1: the far slices shrink below 0.5, where auto
+    switches to the tent; with the far slice 1:1 every slice is enlarged)."""
+    camera = Camera.orbit(0, 10, fov=120)
+    image, renderer = assert_matches_golden(small, RGB, camera, (64, 64),
+                                            perspective_filter=perspective_filter,
+                                            perspective_unit_depth=unit_depth)
+    view = renderer.last_view
+    assert view.minify_below == {"auto": MINIFY_BELOW, "bilinear": 0.0, "tent": 1.0}[perspective_filter]
+    assert view.k_unit == pytest.approx(view.k_near + unit_depth * (view.slice_order[-1] - view.k_near))
+    default = Renderer(small, RGB).render(camera, (64, 64))
+    assert np.abs(image - default).max() > 1e-3
+
+
+def test_auto_filter_is_bilinear_where_no_slice_shrinks_below_half(small):
+    """Bit for bit: a view whose slices all keep scale >= MINIFY_BELOW renders the same with
+    "auto" and "bilinear"; "tent" averages the shrunk slices' footprints and differs. With the
+    nearest slice 1:1 at fov 120 the far slices shrink below 0.5: there "auto" is "bilinear" on
+    the near slices and "tent" on the far ones, neither of the two."""
+    camera = Camera.orbit(30, 20, fov=40)
+    images = {f: Renderer(small, RGB, perspective_filter=f).render(camera, (64, 64))
+              for f in ("auto", "bilinear", "tent")}
+    view = Renderer(small, RGB).factorize(camera, (64, 64))[0]
+    assert MINIFY_BELOW <= view.min_slice_scale < 1.0
+    np.testing.assert_array_equal(images["auto"], images["bilinear"])
+    assert np.abs(images["tent"] - images["auto"]).max() > 1e-3
+    wide = Camera.orbit(0, 10, fov=120)
+    images = {f: Renderer(small, RGB, perspective_filter=f, perspective_unit_depth=0.0)
+              .render(wide, (64, 64)) for f in ("auto", "bilinear", "tent")}
+    assert np.abs(images["auto"] - images["bilinear"]).max() > 1e-3
+    assert np.abs(images["auto"] - images["tent"]).max() > 1e-3
+
+
+def test_perspective_knobs_leave_parallel_frames_alone(small):
+    """A parallel view has no slice scales: the knobs change nothing, bit for bit."""
+    camera = Camera.orbit(30, 20)
+    default = Renderer(small, RGB).render(camera, (64, 64))
+    for knobs in ({"perspective_filter": "tent"}, {"perspective_unit_depth": 1.0}):
+        np.testing.assert_array_equal(Renderer(small, RGB, **knobs).render(camera, (64, 64)), default)
+
+
+def test_perspective_knobs_are_validated(small):
+    with pytest.raises(InputError, match="perspective_filter='box' must be one of 'auto', "
+                                         "'bilinear', 'tent'"):
+        Renderer(small, RGB, perspective_filter="box")
+    for bad in (-0.5, 1.01, float("nan"), "half"):
+        with pytest.raises(InputError, match=r"perspective_unit_depth=.* must be a number in \[0, 1\]"):
+            Renderer(small, RGB, perspective_unit_depth=bad)
+    with pytest.raises(InputError, match="perspective_filter='tent' only apply to method='shear-warp'"):
+        Renderer(small, RGB, method="raycast", perspective_filter="tent")
+    with pytest.raises(InputError, match="perspective_unit_depth=0.5 only apply to method='shear-warp'"):
+        Renderer(small, RGB, method="raycast", perspective_unit_depth=0.5)

@@ -19,7 +19,8 @@ shading table. Resampling, correction and compositing are written again, plainly
 Perspective views (:func:`composite_slices_perspective`): slice ``k`` is also scaled by
 ``s_k``, so intermediate pixel ``(x, y)`` samples it at ``((x - t_i) / s_k, (y - t_j) / s_k)``
 with a separable tent of half-width ``r`` voxels normalised to unit sum -- ``r = 1``
-(bilinear) for ``s_k >= MINIFY_BELOW``, ``r = 1 / s_k`` (the pixel's voxel footprint) below --
+(bilinear) for ``s_k >= minify_below`` (``MINIFY_BELOW`` or the ``perspective_filter``'s),
+``r = 1 / s_k`` (the pixel's voxel footprint) below --
 each ray's opacity is corrected for its own path length through a slice, and the warp is the
 factorization's homography.
 """
@@ -31,7 +32,7 @@ import numpy as np
 from ..camera import Camera, validate_size
 from ..classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
 from ..errors import InputError
-from ..factor import MINIFY_BELOW, factorize_view, permuted_order
+from ..factor import MINIFY_BELOW, UNIT_SLICE_DEPTH, factorize_view, permuted_order
 from ..resample import resampled_view, upsample_classified, upsampling_factors
 from ..shading import Shading
 from .background import premultiplied_background
@@ -166,12 +167,14 @@ def composite_slices(voxels, view, max_ray_opacity) -> tuple[np.ndarray, np.ndar
 def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=Shading(),
            min_voxel_opacity=0.05, max_ray_opacity=0.95, background=(0.0, 0.0, 0.0, 0.0),
            voxel_precision="auto", slice_interpolation=1, intermediate_scale=1,
-           return_ambiguous=False):
+           return_ambiguous=False, perspective_filter="auto",
+           perspective_unit_depth=UNIT_SLICE_DEPTH):
     """Render like :meth:`shearwarp_cl.Renderer.render`, in float64 NumPy.
 
     ``voxel_precision`` rounds the classified voxels as the renderer stores them;
     ``slice_interpolation`` and ``intermediate_scale`` resample them first
-    (:mod:`shearwarp_cl.resample`).
+    (:mod:`shearwarp_cl.resample`); ``perspective_filter`` and ``perspective_unit_depth`` are
+    the factorization's (:func:`shearwarp_cl.factor.factorize_view`).
     Returns float32 ``[H, W, 4]`` premultiplied RGBA. With ``return_ambiguous``, also a boolean
     ``[H, W]`` mask of final pixels fed by an intermediate pixel whose early-termination test
     came within 1e-5 of ``max_ray_opacity`` while the slice still added over 1e-4 to it: there a float32
@@ -181,7 +184,8 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
     min_voxel_opacity, max_ray_opacity = validate_thresholds(min_voxel_opacity, max_ray_opacity)
     bg = premultiplied_background(background)
     matrix = camera.matrix(volume.shape, volume.spacing, size)
-    view = factorize_view(matrix, volume.shape, volume.spacing)
+    view = factorize_view(matrix, volume.shape, volume.spacing,
+                          perspective_filter=perspective_filter, unit_depth=perspective_unit_depth)
     classified = classify_volume(volume, transfer_function, shading)
     factors = upsampling_factors(view.axis, slice_interpolation, intermediate_scale)
     if factors != (1, 1, 1) and view.perspective:
