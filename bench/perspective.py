@@ -54,8 +54,8 @@ REFERENCE_STEP = 0.125
 
 
 class ThresholdRenderer(Renderer):
-    """A Renderer whose perspective views use another minification threshold (the study's
-    knob; the renderer itself always uses factor.MINIFY_BELOW)."""
+    """A Renderer whose perspective views use another minification threshold (any number;
+    the renderer's own perspective_filter knob offers MINIFY_BELOW, 0 and 1)."""
 
     minify_below = MINIFY_BELOW
 

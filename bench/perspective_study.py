@@ -22,10 +22,14 @@ Rows:
 - at :data:`DETAIL_FOV` only: thresholds off (0 / 1) in shear-warp, and the ray caster at the
   study's steps (baseline thresholds, early termination on; and thresholds off) for the
   speed-up at matched PSNR, timed interleaved with the perspective shear-warp baseline.
-
-No filter-choice rows: the perspective resampling filter (bilinear at slice scales of
-``shearwarp_cl.factor.MINIFY_BELOW`` and above, the voxel-footprint tent below) is a module
-constant that two modules read (the slice table and the scratch sizing), not a Renderer knob.
+- ``choice`` rows, at each of :data:`CHOICE_FOVS`: the perspective knobs of :data:`CHOICES`,
+  one at a time, the rest at the baseline -- the resampling filter (``perspective_filter``:
+  "auto", bilinear down to scale 0.5 and the voxel-footprint tent below; "bilinear" at every
+  scale; "tent" at every shrunk slice) and the depth of the slice kept at scale 1
+  (``perspective_unit_depth``: 0 the nearest slice, the intermediate image at its smallest;
+  0.25 the default; 0.5 the middle slice) -- each timed interleaved with the baseline at that
+  field of view (``delta_time_ratio``) and compared with parallel (``delta_vs_parallel_db``,
+  ``passes``: the issue's bar).
 """
 
 from __future__ import annotations
@@ -46,6 +50,11 @@ FOVS = [0.0, 20.0, 40.0, 60.0]
 DETAIL_FOV = 40.0
 #: The issue's accuracy bar: perspective PSNR no worse than parallel's minus this.
 BAR_DB = 1.0
+#: Fields of view of the choice rows.
+CHOICE_FOVS = [40.0, 60.0]
+#: The perspective knobs of the choice rows and their values (the first is the default).
+CHOICES = [("perspective_filter", ["auto", "bilinear", "tent"]),
+           ("perspective_unit_depth", [0.25, 0.0, 0.5])]
 
 
 def cameras(views, fov):
@@ -98,7 +107,7 @@ def _alternating(renderer, cams, other_cams, out, frames, min_time, block, round
     return mine, theirs
 
 
-def run(volume, tf, views, size, frames, min_time, study, detail=True) -> dict:
+def run(volume, tf, views, size, frames, min_time, study, detail=True, choices=True) -> dict:
     """The perspective rows of one case (see the module notes). ``study`` is the trade_study
     module (its baseline, steps, timing, statistics and matched-quality helpers)."""
     t0 = time.perf_counter()
@@ -152,6 +161,11 @@ def run(volume, tf, views, size, frames, min_time, study, detail=True) -> dict:
     if detail:
         result.update(_detail(volume, tf, views, size_wh, frames, min_time, study, renderer,
                               all_cams[DETAIL_FOV], refs[DETAIL_FOV], out))
+    if choices:
+        result["choice_rows"] = choice_rows(
+            volume, tf, views, frames, min_time, study, renderer,
+            {fov: all_cams[fov] for fov in CHOICE_FOVS}, {fov: refs[fov] for fov in CHOICE_FOVS},
+            parallel_psnr, out)
     result["seconds"] = time.perf_counter() - t0
     del renderer
     gc.collect()
@@ -199,6 +213,37 @@ def _detail(volume, tf, views, size_wh, frames, min_time, study, baseline, cams,
     return {"detail_rows": rows, "matched_quality": mq, "matched_quality_thresholds_off": mq0}
 
 
+def choice_rows(volume, tf, views, frames, min_time, study, baseline, cams, refs, parallel_psnr,
+                out) -> list[dict]:
+    """The ``choice`` rows: at each field of view of ``cams`` (fov -> cameras, one per view;
+    ``refs``: fov -> their ray-cast references), the baseline and each non-default value of
+    each knob of :data:`CHOICES`, timed interleaved with ``baseline`` (the baseline renderer:
+    default perspective knobs)."""
+    rows = []
+    for fov, fov_cams in cams.items():
+        fov_refs = refs[fov]
+        base = study.measure(baseline, None, fov_cams, views, fov_refs, frames, out, min_time)
+        base_psnr = base["error"]["psnr"]
+        for knob, values in CHOICES:
+            for value in values:
+                if value == values[0]:
+                    m = dict(base, delta_time_ratio=1.0)
+                else:
+                    kw = dict(study.BASELINE, **{knob: value})
+                    gc.collect()
+                    m = study.measure(study._make_renderer(volume, tf, kw), baseline, fov_cams,
+                                      views, fov_refs, frames, out, min_time)
+                    m.pop("baseline_times", None)
+                m.update(kind="choice", knob=knob, value=value, fov=fov,
+                         default=value == values[0],
+                         delta_psnr_db=m["error"]["psnr"] - base_psnr,
+                         delta_vs_parallel_db=m["error"]["psnr"] - parallel_psnr)
+                m["passes"] = bool(m["delta_vs_parallel_db"] >= -BAR_DB)
+                rows.append(m)
+                _print_row(m, study)
+    return rows
+
+
 def _print_row(row, study) -> None:
     e = row["error"]
     label = (f"fov {row['fov']:g}" if row.get("kind") == "fov"
@@ -206,6 +251,9 @@ def _print_row(row, study) -> None:
     ratio = f"x{row['delta_time_ratio']:.2f}" if "delta_time_ratio" in row else ""
     ms = f"{row['frame_ms']['median']:7.2f} ms" if row.get("frame_ms") else " " * 10
     delta = f"  {row['delta_psnr_db']:+.2f} dB vs parallel" if "delta_psnr_db" in row else ""
+    if row.get("kind") == "choice":
+        delta = (f"  {row['delta_psnr_db']:+.2f} dB vs baseline, "
+                 f"{row['delta_vs_parallel_db']:+.2f} vs parallel")
     print(f"  {label:60s} {ms} {ratio:>6s}  PSNR {study._db(e['psnr']):>6s} dB{delta}  worst "
           f"{study._fmt_view(e['worst_view']['view'])} {study._db(e['worst_view']['psnr'])} dB",
           flush=True)
@@ -244,8 +292,7 @@ def markdown(cases, study) -> list[str]:
     detailed = [c for c in cases if "detail_rows" in c["perspective"]]
     if detailed:
         lines += [f"At fov {DETAIL_FOV:g}: thresholds and the ray caster; Δ against the "
-                  "perspective shear-warp baseline, timed interleaved with it. (No filter rows: "
-                  "the perspective resampling filter is not a Renderer knob.)", "",
+                  "perspective shear-warp baseline, timed interleaved with it.", "",
                   "| volume | knob | value | frame ms (p10–p90) | Δ time | PSNR dB | Δ PSNR | "
                   "worst view PSNR | SSIM |",
                   "|---|---|---|---|---|---|---|---|---|"]
@@ -265,6 +312,31 @@ def markdown(cases, study) -> list[str]:
             lines.append(f"- {case['name']}, thresholds 0.05 / 0.95: {p['matched_quality']['text']}")
             lines.append(f"- {case['name']}, thresholds off: "
                          f"{p['matched_quality_thresholds_off']['text']}")
+        lines.append("")
+    chosen = [c for c in cases if c["perspective"].get("choice_rows")]
+    if chosen:
+        lines += ["Perspective knobs, one at a time (the rest at the baseline): the resampling "
+                  "filter (`perspective_filter`: auto = bilinear down to slice scale 0.5, the "
+                  "voxel-footprint tent below; bilinear at every scale; tent at every shrunk "
+                  "slice) and the depth of the slice kept at scale 1 (`perspective_unit_depth`: "
+                  "0 = the nearest slice, the smallest intermediate image; 0.5 = the middle "
+                  "slice). Δ time and Δ PSNR against the baseline at the same fov (timed "
+                  "interleaved with it); Δ parallel: PSNR minus the parallel view's (the bar: "
+                  f"≥ −{BAR_DB:g} dB).", "",
+                  "| volume | fov | knob | value | frame ms (p10–p90) | Δ time | PSNR dB | Δ PSNR | "
+                  "Δ parallel | worst view PSNR | bar |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|"]
+        for case in chosen:
+            for r in case["perspective"]["choice_rows"]:
+                e, f = r["error"], r["frame_ms"]
+                value = f"{study._val(r['value'])}{' (default)' if r['default'] else ''}"
+                lines.append(
+                    f"| {case['name']} | {r['fov']:g} | {r['knob']} | {value} | "
+                    f"{f['median']:.2f} ({f['p10']:.2f}–{f['p90']:.2f}) | "
+                    f"×{r['delta_time_ratio']:.2f} | {study._db(e['psnr'])} | "
+                    f"{r['delta_psnr_db']:+.2f} | {r['delta_vs_parallel_db']:+.2f} | "
+                    f"{study._db(e['worst_view']['psnr'])} ({study._fmt_view(e['worst_view']['view'])}) | "
+                    f"{'ok' if r['passes'] else 'FAILS'} |")
         lines.append("")
     return lines
 

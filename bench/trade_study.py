@@ -62,7 +62,8 @@ to a temporary folder unless ``--out`` is given (a smoke test, under a minute).
 Perspective rows (issue 7; ``bench/perspective_study.py`` says what they measure): per case,
 shear-warp at fov 20, 40 and 60 against the perspective ray cast of the same camera, beside
 parallel against the parallel ray cast, over the same views; at fov 40 also thresholds off and
-the ray caster's steps (speed-up at matched PSNR). ``--perspective-only`` runs just these rows
+the ray caster's steps (speed-up at matched PSNR); at fov 40 and 60 each perspective knob's
+choices (resampling filter, depth of the unit-scale slice). ``--perspective-only`` runs just these rows
 (no parallel knob rows), ``--no-perspective`` leaves them out; the plot gains a row of panels.
 """
 

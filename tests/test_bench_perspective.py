@@ -29,7 +29,7 @@ SIZE = 24
 def case():
     volume, tf = demo_volume(24), preset("ct-bone")
     rows = perspective_study.run(volume, tf, VIEWS, SIZE, frames=1, min_time=0.0,
-                                 study=trade_study, detail=False)
+                                 study=trade_study, detail=False, choices=False)
     return volume, tf, rows
 
 
@@ -89,3 +89,41 @@ def test_perspective_only_run_writes_its_own_files(tmp_path, capsys, monkeypatch
     assert case["configs"] == [] and case["perspective"]["detail_rows"]
     assert "## Perspective (issue 7)" in (tmp_path / "trade_study_perspective.md").read_text()
     assert results["run"]["git_commit"] and results["run"]["date_utc"]
+
+
+def test_choice_rows_vary_one_perspective_knob_against_the_baseline():
+    """Each knob of CHOICES at each of CHOICE_FOVS: its default row is the baseline's, the others
+    are the renderer with that knob alone changed (recomputed here for one), each with its Δ
+    against the baseline and against parallel, and the markdown table lists them all."""
+    volume, tf = demo_volume(24), preset("ct-bone")
+    result = perspective_study.run(volume, tf, VIEWS, SIZE, frames=1, min_time=0.0,
+                                   study=trade_study, detail=False, choices=True)
+    rows = result["choice_rows"]
+    expected = [(fov, knob, value) for fov in perspective_study.CHOICE_FOVS
+                for knob, values in perspective_study.CHOICES for value in values]
+    assert [(r["fov"], r["knob"], r["value"]) for r in rows] == expected
+    parallel = result["rows"][0]["error"]["psnr"]
+    by_fov = {fov: next(r for r in result["rows"] if r["fov"] == fov) for fov in perspective_study.CHOICE_FOVS}
+    for r in rows:
+        base = by_fov[r["fov"]]["error"]["psnr"]
+        if r["default"]:
+            assert r["error"]["psnr"] == pytest.approx(base, abs=1e-9) and r["delta_time_ratio"] == 1.0
+        assert r["delta_psnr_db"] == pytest.approx(r["error"]["psnr"] - base, abs=1e-9)
+        assert r["delta_vs_parallel_db"] == pytest.approx(r["error"]["psnr"] - parallel)
+        assert r["passes"] == (r["delta_vs_parallel_db"] >= -perspective_study.BAR_DB)
+        assert r["frame_ms"]["n"] >= 1
+    # one non-default row recomputed: the nearest slice at scale 1, fov 60
+    (row,) = [r for r in rows if r["fov"] == 60.0 and r["knob"] == "perspective_unit_depth"
+              and r["value"] == 0.0]
+    renderer = trade_study._make_renderer(volume, tf, dict(trade_study.BASELINE,
+                                                           perspective_unit_depth=0.0))
+    camera = Camera.orbit(*VIEWS[0], fov=60.0)
+    caster = RayCaster(renderer.runtime, volume, tf, Shading(), 0.0, 1.0,
+                       step=trade_study.REFERENCE_STEP, early_termination=False)
+    psnr = image_error(renderer.render(camera, (SIZE, SIZE)), caster.render(camera, (SIZE, SIZE)))["psnr"]
+    assert row["error"]["psnr"] == pytest.approx(psnr, abs=1e-6)
+    assert abs(row["delta_psnr_db"]) > 1e-3  # the knob changed the frame
+    text = "\n".join(perspective_study.markdown([{"name": "demo", "perspective": result}], trade_study))
+    lines = [line for line in text.splitlines() if line.startswith("| demo | ") and "| perspective_" in line]
+    assert len(lines) == len(expected)
+    assert sum("(default)" in line for line in lines) == 2 * len(perspective_study.CHOICE_FOVS)
