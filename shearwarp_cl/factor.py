@@ -503,8 +503,9 @@ def factorize_perspective(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
     (:data:`PERSPECTIVE_FILTERS`).
 
     Raises InputError when the eye is inside the volume or so close that no slice axis keeps
-    every ray within :data:`MAX_SHEAR` and every slice scale at or above
-    :data:`MIN_SLICE_SCALE`; the message gives the smallest distance that works.
+    every ray within :data:`MAX_SHEAR` and the farthest slice's scale at or above
+    :data:`MIN_SLICE_SCALE` times the nearest's; the message gives the smallest distance that
+    works.
     """
     minify_below = minify_threshold(perspective_filter)
     unit_depth = validate_unit_depth(unit_depth)
@@ -531,8 +532,8 @@ def factorize_perspective(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
             "too close to"
         raise InputError(
             f"the eye is {where} the volume ({distance_mm:.4g} mm from its centre): no slice axis "
-            f"keeps every ray within a shear of {MAX_SHEAR:g} and every slice scale at or above "
-            f"{MIN_SLICE_SCALE:g}; move the eye to at least {need:.4g} mm from the centre "
+            f"keeps every ray within a shear of {MAX_SHEAR:g} and the farthest slice at or above "
+            f"{MIN_SLICE_SCALE:g} of the nearest's scale; move the eye to at least {need:.4g} mm from the centre "
             "(Camera.orbit(..., fov=) with a smaller zoom or a narrower fov, or a larger "
             "distance) or use a parallel view")
     if axis is None:
