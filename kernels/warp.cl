@@ -184,6 +184,22 @@ static int2 covered_span(float8 inverse, float inverse_q2, int width, int height
 }
 #endif
 
+#if ROW_LOOP
+/* row[first .. end) = fill; 8-bit pixels four at a time (one 16-byte store: the compiler
+ * kept the plain loop at a 4-byte store a pixel). */
+static void fill_pixels(__global pixel_t *row, int first, int end, pixel_t fill)
+{
+    int u = first;
+#if UINT8
+    const uint4 four = (uint4)(as_uint(fill));
+    for (; u + 4 <= end; u += 4)
+        vstore4(four, 0, (__global uint *)(row + u));
+#endif
+    for (; u < end; ++u)
+        row[u] = fill;
+}
+#endif
+
 __kernel void warp(
     __global const sample_t *image,   /* intermediate image, (width + 2) * (height + 2) */
     __global const frame_t *frame,    /* width, height, inverse, out_width, out_height */
@@ -210,13 +226,11 @@ __kernel void warp(
     __global pixel_t *row = out + (size_t)v * out_width;
     const int2 span = covered_span(inverse, inverse_q2, width, height, v, out_width);
     const pixel_t fill = to_pixel(background);
-    for (int u = 0; u < span.x; ++u)
-        row[u] = fill;
+    fill_pixels(row, 0, span.x, fill);
     for (int u = span.x; u < span.y; u += WARP_LANES)
         warp_pixels(image, width, height, inverse, inverse_q2, background, u, v,
                     span.y - u < WARP_LANES ? span.y - u : WARP_LANES, row);
-    for (int u = span.y; u < out_width; ++u)
-        row[u] = fill;
+    fill_pixels(row, span.y, out_width, fill);
 #else
     const int u = get_global_id(0);
     const int v = get_global_id(1);
