@@ -2,7 +2,7 @@
  * -D PERSPECTIVE=1 specialisation (included there after its helpers).
  *
  * Slice k lands in the intermediate image scaled by s = (k_unit - e_k) / (k - e_k) (above 1
- * in front of the plane k_unit, factor.UNIT_SLICE_DEPTH) and translated, x = s i + t_i:
+ * in front of the plane k_unit, the renderer's unit-slice depth) and translated, x = s i + t_i:
  * intermediate pixel (x, y) is centred on the slice's voxel coordinates xc = (x - t_i) / s,
  * yc = (y - t_j) / s. It takes a separable tent of half-width
  * `reach` voxels around them, divided by the tent's sum over all integers (voxels beyond the
