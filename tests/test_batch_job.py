@@ -63,6 +63,35 @@ def test_fov_takes_a_perspective_camera(tmp_path):
         parse_job({"render": [orbit_render(orbit={"frames": 2, "fov": 180})]}, base=tmp_path)
 
 
+def test_perspective_knobs_reach_the_renderer(tmp_path):
+    from shearwarp_cl.batch.worker import make_renderer
+    from shearwarp_cl.volume import demo_volume
+
+    tiny_volume(tmp_path)
+    job = parse_job({"render": [orbit_render(orbit={"frames": 2, "fov": 30},
+                                             perspective_filter="tent",
+                                             perspective_unit_depth=0.5)]}, base=tmp_path)
+    knobs = job.renders[0].knobs
+    assert knobs["perspective_filter"] == "tent" and knobs["perspective_unit_depth"] == 0.5
+    renderer = make_renderer(demo_volume(16), job.renders[0].transfer, None, knobs)
+    assert (renderer.perspective_filter, renderer.perspective_unit_depth) == ("tent", 0.5)
+
+
+@pytest.mark.parametrize("extra, message", [
+    ({"perspective_filter": "box"}, "render 'spin': perspective_filter: perspective_filter='box'"),
+    ({"perspective_unit_depth": 1.5}, "render 'spin': perspective_unit_depth: "
+                                      "perspective_unit_depth=1.5 must be a number in [0, 1]"),
+    ({"perspective_unit_depth": True}, "render 'spin': perspective_unit_depth:"),
+    ({"perspective_filter": "auto", "method": "raycast"},
+     "render 'spin': perspective_filter: shear-warp knobs"),
+])
+def test_bad_perspective_knobs_are_job_errors(tmp_path, extra, message):
+    tiny_volume(tmp_path)
+    with pytest.raises(JobError) as info:
+        parse_job({"render": [orbit_render(**extra)]}, base=tmp_path)
+    assert any(e.startswith(message) for e in info.value.errors), info.value.errors
+
+
 def test_frames_of_two_renders_may_not_collide(tmp_path):
     tiny_volume(tmp_path)
     renders = [orbit_render(name="a", pattern="out/f_{frame}.png"),

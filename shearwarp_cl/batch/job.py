@@ -19,6 +19,7 @@ from pathlib import Path
 
 from ..classify import validate_precision, validate_thresholds
 from ..errors import InputError
+from ..factor import minify_threshold, validate_unit_depth
 from ..io import IMAGE_EXTENSIONS, VOLUME_EXTENSIONS
 from ..raycast import validate_raycast_options
 from ..render import METHODS
@@ -54,6 +55,8 @@ RENDER_KEYS = {
     "classification": "pre or post (ray caster)",
     "voxel_precision": "float32, float16 or unorm8",
     "slice_interpolation": "1, 2 or 4", "intermediate_scale": "1 or 2",
+    "perspective_filter": "auto, bilinear or tent (perspective slices' resampling)",
+    "perspective_unit_depth": "0 ... 1: where the perspective slice of scale 1 lies",
     "size": "[W, H] in pixels", "dtype": "uint8, uint16, float16 or float32 (file precision)",
     "background": "gray, [r, g, b] or [r, g, b, a] in [0, 1]",
     "view": "{azimuth, elevation, roll, zoom, fov}",
@@ -275,7 +278,8 @@ def _knobs(t: dict, e) -> dict:
     """The Renderer knobs of a render table, each checked by the renderer's own validator."""
     knobs = {key: t[key] for key in ("min_voxel_opacity", "max_ray_opacity", "method",
                                      "raycast_step", "voxel_precision", "slice_interpolation",
-                                     "intermediate_scale") if key in t}
+                                     "intermediate_scale", "perspective_filter",
+                                     "perspective_unit_depth") if key in t}
     if "classification" in t:
         knobs["raycast_classification"] = t["classification"]
     checks = [
@@ -290,6 +294,9 @@ def _knobs(t: dict, e) -> dict:
         (("slice_interpolation", "intermediate_scale"),
          lambda: upsampling_factors(2, knobs.get("slice_interpolation", 1),
                                     knobs.get("intermediate_scale", 1))),
+        (("perspective_filter",), lambda: minify_threshold(knobs["perspective_filter"])),
+        (("perspective_unit_depth",),
+         lambda: validate_unit_depth(knobs["perspective_unit_depth"], "perspective_unit_depth")),
     ]
     for keys, check in checks:
         if any(k in t for k in keys):
@@ -299,6 +306,10 @@ def _knobs(t: dict, e) -> dict:
                 e(f"{'/'.join(k for k in keys if k in t)}: {exc}")
     if "method" in knobs and knobs["method"] not in METHODS:
         e(f"method: {knobs['method']!r} is not one of {', '.join(METHODS)}")
+    perspective = [key for key in ("perspective_filter", "perspective_unit_depth") if key in t]
+    if perspective and knobs.get("method") == "raycast":
+        e(f"{'/'.join(perspective)}: shear-warp knobs, which the ray caster does not take; "
+          "drop them or use method = \"shear-warp\"")
     for key in ("slice_interpolation", "intermediate_scale"):
         if isinstance(knobs.get(key), bool):
             e(f"{key}: must be a whole number, not {knobs[key]!r}")
