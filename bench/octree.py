@@ -185,7 +185,7 @@ def markdown(results) -> str:
     env = results["environment"]
     return (run_line(results["run"], "octree.py")
             + f"{env.get('device', '?')}; VolPack: {results.get('volpack_device') or 'not measured'}."
-            + f" 512^2, gray, shaded, 8-bit, azimuth 30 / elevation 20; medians (p10-p90);"
+            + " 512^2, gray, shaded, 8-bit, azimuth 30 / elevation 20; medians (p10-p90);"
             + f" {results['conditions']['repeats']} repeat(s) of {results['conditions']['frames']}"
             + f" frames, {results['conditions']['edits']} octree and"
             + f" {results['conditions']['rle_edits']} RLE edits a repeat; load average"

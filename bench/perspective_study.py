@@ -40,7 +40,7 @@ import time
 
 import numpy as np
 
-from shearwarp_cl import Camera, Renderer, Shading
+from shearwarp_cl import Camera, Shading
 from shearwarp_cl.metrics import image_error
 from shearwarp_cl.raycast import RayCaster
 
@@ -285,7 +285,7 @@ def markdown(cases, study) -> list[str]:
                 f"| {case['name']} | {r['fov']:g} | {study._db(e['psnr'])} | "
                 f"{r['delta_psnr_db']:+.2f} | {deltas[k]:+.2f} "
                 f"({study._fmt_view(r['per_view'][k]['view'])}) | "
-                f"{study._db(e['worst_view']['psnr'])} ({study._fmt_view(e['worst_view']['view'])}) | "
+                f"{study._worst_cell(e)} | "
                 f"{e['ssim']:.4f} | {ms} | ×{r['delta_time_ratio']:.2f} | "
                 f"{'ok' if r['passes'] else 'FAILS'} |")
     lines.append("")
@@ -301,10 +301,10 @@ def markdown(cases, study) -> list[str]:
                 e, f = r["error"], r["frame_ms"]
                 lines.append(
                     f"| {case['name']} | {r['knob']} | {study._val(r['value'])} | "
-                    f"{f['median']:.2f} ({f['p10']:.2f}–{f['p90']:.2f}) | "
+                    f"{study._frame_cell(f)} | "
                     f"×{r['delta_time_ratio']:.2f} | {study._db(e['psnr'])} | "
                     f"{r['delta_psnr_db']:+.2f} | "
-                    f"{study._db(e['worst_view']['psnr'])} ({study._fmt_view(e['worst_view']['view'])}) | "
+                    f"{study._worst_cell(e)} | "
                     f"{e['ssim']:.4f} |")
         lines += ["", f"Speed-up over ray casting at matched quality, perspective fov {DETAIL_FOV:g}:", ""]
         for case in detailed:
@@ -332,10 +332,10 @@ def markdown(cases, study) -> list[str]:
                 value = f"{study._val(r['value'])}{' (default)' if r['default'] else ''}"
                 lines.append(
                     f"| {case['name']} | {r['fov']:g} | {r['knob']} | {value} | "
-                    f"{f['median']:.2f} ({f['p10']:.2f}–{f['p90']:.2f}) | "
+                    f"{study._frame_cell(f)} | "
                     f"×{r['delta_time_ratio']:.2f} | {study._db(e['psnr'])} | "
                     f"{r['delta_psnr_db']:+.2f} | {r['delta_vs_parallel_db']:+.2f} | "
-                    f"{study._db(e['worst_view']['psnr'])} ({study._fmt_view(e['worst_view']['view'])}) | "
+                    f"{study._worst_cell(e)} | "
                     f"{'ok' if r['passes'] else 'FAILS'} |")
         lines.append("")
     return lines

@@ -549,6 +549,16 @@ def _val(v) -> str:
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
+def _frame_cell(f) -> str:
+    """A frame-time cell: median (p10–p90), ms."""
+    return f"{f['median']:.2f} ({f['p10']:.2f}–{f['p90']:.2f})"
+
+
+def _worst_cell(e) -> str:
+    """A worst-view cell: its PSNR (its view)."""
+    return f"{_db(e['worst_view']['psnr'])} ({_fmt_view(e['worst_view']['view'])})"
+
+
 def markdown(results) -> str:
     c = results["conditions"]
     env = results["environment"]
@@ -584,10 +594,9 @@ def markdown(results) -> str:
             f = r["frame_ms"]
             val = _val(r["value"]) + (" (baseline)" if r["same_as_baseline"] and r["knob"] != "baseline" else "")
             lines.append(
-                f"| {r['knob']} | {val} | {f['median']:.2f} ({f['p10']:.2f}–{f['p90']:.2f}) | "
+                f"| {r['knob']} | {val} | {_frame_cell(f)} | "
                 f"×{r['delta_time_ratio']:.2f} | {_db(e['psnr'])} | "
-                f"{r['delta_psnr_db']:+.2f} | "
-                f"{_db(e['worst_view']['psnr'])} ({_fmt_view(e['worst_view']['view'])}) | "
+                f"{r['delta_psnr_db']:+.2f} | {_worst_cell(e)} | "
                 f"{e['ssim']:.4f} | {e['max_abs']:.3f} |")
         lines.append("")
     if not parallel_cases:

@@ -60,6 +60,7 @@ class _Record:
         tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
         self.table = tail[:4 * quads * slices].reshape(slices, 4 * quads)
         self.correction = tail[4 * quads * slices:]  # the table, then its pad entry
+        self.correction[-1] = 1.0  # the table's last entry, alpha' / alpha at alpha = 1
         self.path_length = None  # that the correction table holds
         self.last_use = None
 
@@ -132,7 +133,6 @@ class FrameRecords:
             h["path_length"] = path_length
             if record.path_length != path_length:  # a view that keeps its shear keeps the table
                 correction_table(path_length, out=record.correction[:-1])
-                record.correction[-1] = record.correction[-2]
                 record.path_length = path_length
         if not self.shared:
             cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)

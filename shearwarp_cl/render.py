@@ -438,14 +438,12 @@ class FrameTimings(Mapping):
 
 
 def _event_ms(event) -> float:
-    import pyopencl as cl
-
-    info = event.get_profiling_info  # the .profile attribute goes through a slow wrapper
-    return (info(cl.profiling_info.END) - info(cl.profiling_info.START)) * 1e-6
+    return _event_span_ms(event, event)
 
 
 def _event_span_ms(first, last) -> float:
-    """Device time from the start of ``first`` to the end of ``last``."""
+    """Device time from the start of ``first`` to the end of ``last`` (get_profiling_info:
+    the events' .profile attribute goes through a slow wrapper)."""
     import pyopencl as cl
 
     return (last.get_profiling_info(cl.profiling_info.END)

@@ -34,3 +34,16 @@ def demo():
 @pytest.fixture
 def rng():
     return np.random.default_rng(20261213)
+
+
+def intermediate_and_oracle(runtime, renderer, view, oracle, max_ray_opacity=0.95):
+    """The compositing kernel's intermediate image for ``view`` (before the warp) and the
+    float64 ``oracle``'s compositing of the same stored voxels: ``(got, acc, ambiguous)``."""
+    from shearwarp_cl.composite import Compositor
+
+    compositor = Compositor(runtime, renderer.encoding(view.axis))
+    got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=max_ray_opacity))
+    voxels = renderer.classified.voxels.astype(np.float64)
+    voxels[~renderer.classified.stored(renderer.min_voxel_opacity)] = 0
+    acc, ambiguous = oracle(voxels, view, max_ray_opacity)
+    return got, acc, ambiguous

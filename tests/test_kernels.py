@@ -3,9 +3,8 @@
 import numpy as np
 import pytest
 
-from conftest import data_file
+from conftest import data_file, intermediate_and_oracle
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume, golden, load_volume, preset
-from shearwarp_cl.composite import Compositor
 from shearwarp_cl.tables import correction_table
 from shearwarp_cl.transfer import auto_transfer_function
 
@@ -80,12 +79,8 @@ def test_intermediate_image_matches_golden_compositing(demo, runtime):
     renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95,
                         voxel_precision="float32")
     view, _ = renderer.factorize(Camera.orbit(20, -35), (64, 64))
-    compositor = Compositor(runtime, renderer.encoding(view.axis))
-    got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=0.95))
     # the oracle's compositing of the same voxels; no termination ambiguity at this threshold
-    voxels = renderer.classified.voxels.astype(np.float64)
-    voxels[~renderer.classified.stored(0.05)] = 0
-    acc, ambiguous = golden.composite_slices(voxels, view, 0.95)
+    got, acc, ambiguous = intermediate_and_oracle(runtime, renderer, view, golden.composite_slices)
     assert not ambiguous.any()
     assert np.abs(got - acc).max() <= 1e-4
 

@@ -8,12 +8,11 @@ import math
 import numpy as np
 import pytest
 
-from conftest import data_file
+from conftest import data_file, intermediate_and_oracle
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume, golden, load_volume, preset
 from shearwarp_cl.composite import Compositor
 from shearwarp_cl.errors import InputError
-from shearwarp_cl.factor import MINIFY_BELOW, eye_position, factorize_view
-from shearwarp_cl.frame import FrameRecords
+from shearwarp_cl.factor import MINIFY_BELOW, factorize_view
 from shearwarp_cl.golden.shearwarp import warp_image
 from shearwarp_cl.tables import PATH_ALPHA_SIZE, PATH_Q_MAX, PATH_Q_STEP, path_correction_table
 from shearwarp_cl.warp import Warper, inverse_warp
@@ -153,11 +152,8 @@ def test_early_termination_fires(small, runtime):
 def test_intermediate_image_matches_golden_compositing(small, runtime):
     renderer = Renderer(small, RGB, shading=None, voxel_precision="float32")
     view, _ = renderer.factorize(Camera.orbit(20, -35, fov=55), (64, 64))
-    compositor = Compositor(runtime, renderer.encoding(view.axis))
-    got = compositor.read_intermediate(compositor.composite(view, max_ray_opacity=0.95))
-    voxels = renderer.classified.voxels.astype(np.float64)
-    voxels[~renderer.classified.stored(0.05)] = 0
-    acc, ambiguous = golden.composite_slices_perspective(voxels, view, 0.95)
+    got, acc, ambiguous = intermediate_and_oracle(runtime, renderer, view,
+                                                  golden.composite_slices_perspective)
     assert not ambiguous.any()
     assert np.abs(got - acc).max() <= 1e-4
 
