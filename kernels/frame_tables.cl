@@ -1,6 +1,12 @@
 /* The per-frame shade table of the compositing stage, built on the device so a frame needs
- * no table upload: work-item n fills entry n. (The opacity-correction table, 4097 entries of
- * expm1/log1p, is cheaper on the host into the frame record than through PoCL's calls.)
+ * no table upload: work-item w fills entries 8w .. 8w + 7, as float8 lanes. (The
+ * opacity-correction table, 4097 entries of expm1/log1p, is cheaper on the host into the frame
+ * record than through PoCL's calls.)
+ *
+ * Eight entries a work-item in explicit vectors, not one: PoCL did not vectorise the scalar
+ * work-items across a group, and the table cost 0.13 ms a frame; as float8 it costs 0.04 ms
+ * (16385 entries, CT head's renderer, 6 interleaved rounds of 30 builds), bit for bit the same
+ * table.
  *
  * Shade table (Phong over octahedrally quantised normals, as shearwarp_cl.shading.shade_table
  * defines it in float64): for code n with unit object normal N_n, the eye-space normal is
@@ -16,11 +22,14 @@
 
 #include "frame.h"
 
+/* Entries a work-item fills: the lanes of the vectors below. */
+#define TABLE_LANES 8
+
 /* x^SHININESS by repeated squaring for an integer exponent: a few multiplications. */
-static float phong_power(float x, float shininess)
+static float8 phong_power(float8 x, float shininess)
 {
 #if SHININESS > 0
-    float result = 1.0f;
+    float8 result = (float8)(1.0f);
     int e = SHININESS;
     while (e) {
         if (e & 1)
@@ -30,25 +39,24 @@ static float phong_power(float x, float shininess)
     }
     return result;
 #else
-    return x > 0.0f ? exp2(shininess * log2(x)) : 0.0f;
+    return x > 0.0f ? exp2(shininess * log2(x)) : (float8)(0.0f);
 #endif
 }
 
-static float facing(float d)
+static float8 facing(float8 d)
 {
 #if TWO_SIDED
     return fabs(d);
 #else
-    return d > 0.0f ? d : 0.0f;
+    return d > 0.0f ? d : (float8)(0.0f);
 #endif
 }
 
 /* 1/sqrt(x) in plain arithmetic (a bit-level first guess, three Newton steps: full float
- * precision), because PoCL compiles sqrt to a call that keeps the work-items from
- * vectorising. For x in the normal float range. */
-static float inverse_sqrt(float x)
+ * precision), because PoCL compiles sqrt to a call. For x in the normal float range. */
+static float8 inverse_sqrt(float8 x)
 {
-    float y = as_float(0x5f3759df - (as_int(x) >> 1));
+    float8 y = as_float8((int8)(0x5f3759df) - (as_int8(x) >> 1));
     y = y * (1.5f - 0.5f * x * y * y);
     y = y * (1.5f - 0.5f * x * y * y);
     y = y * (1.5f - 0.5f * x * y * y);
@@ -56,35 +64,51 @@ static float inverse_sqrt(float x)
 }
 
 __kernel void shade_table(
-    __global const float4 *normals,    /* codes unit normals (x, y, z, 0) in object space */
+    __global const float *normals,     /* the codes' unit normals in object space as three
+                                          planes (x, y, z) of `plane` floats each; entry
+                                          `codes` (no normal) holds (0, 0, 1), the padding 0 */
     const int codes,                   /* codes with a normal; entry `codes` is "no normal" */
     __global const float8 *lights,     /* LIGHTS of them: (L.xyz, I, H.xyz, has H) in eye space */
     const float4 coefficients,         /* ambient, diffuse, specular, shininess */
     __global const frame_t *frame,     /* normal_to_eye */
-    __global float2 *shade)            /* codes + 1 entries: (D, S) */
+    __global float2 *shade,            /* codes + 1 entries: (D, S) */
+    const int plane)                   /* floats per plane: codes + 1 rounded up to lanes */
 {
-    const int n = get_global_id(0);
+    const int n = get_global_id(0) * TABLE_LANES;
     if (n > codes)
         return;
-    /* The "no normal" code gets D = ambient, S = 0 from a zero normal and weight. */
-    const float4 o = n < codes ? normals[n] : (float4)(0.0f, 0.0f, 1.0f, 0.0f);
-    const float has_normal = n < codes ? 1.0f : 0.0f;
+    const float8 ox = vload8(0, normals + n);
+    const float8 oy = vload8(0, normals + plane + n);
+    const float8 oz = vload8(0, normals + 2 * plane + n);
     __global const float *m = frame->normal_to_eye;
-    float ex = m[0] * o.x + m[1] * o.y + m[2] * o.z;
-    float ey = m[3] * o.x + m[4] * o.y + m[5] * o.z;
-    float ez = m[6] * o.x + m[7] * o.y + m[8] * o.z;
-    const float scale = inverse_sqrt(ex * ex + ey * ey + ez * ez);
+    float8 ex = m[0] * ox + m[1] * oy + m[2] * oz;
+    float8 ey = m[3] * ox + m[4] * oy + m[5] * oz;
+    float8 ez = m[6] * ox + m[7] * oy + m[8] * oz;
+    const float8 scale = inverse_sqrt(ex * ex + ey * ey + ez * ez);
     ex *= scale;
     ey *= scale;
     ez *= scale;
-    float d = 0.0f, s = 0.0f;
-    /* A fixed light count and no branch: the loop unrolls and the work-items vectorise. */
+    float8 d = (float8)(0.0f), s = (float8)(0.0f);
+    /* A fixed light count and no branch: the loop unrolls. */
     for (int l = 0; l < LIGHTS; ++l) {
         const float8 light = lights[l];
         d += light.s3 * facing(ex * light.s0 + ey * light.s1 + ez * light.s2);
         s += light.s3 * light.s7
              * phong_power(facing(ex * light.s4 + ey * light.s5 + ez * light.s6), coefficients.w);
     }
-    shade[n] = (float2)(coefficients.x + has_normal * coefficients.y * d,
-                        has_normal * coefficients.z * s);
+    /* The "no normal" code gets D = ambient, S = 0 from a zero weight. */
+    const float8 has_normal = (int8)(0, 1, 2, 3, 4, 5, 6, 7) + n < codes ? (float8)(1.0f)
+                                                                         : (float8)(0.0f);
+    const float8 D = coefficients.x + has_normal * coefficients.y * d;
+    const float8 S = has_normal * coefficients.z * s;
+    const float16 entries = (float16)(D.s0, S.s0, D.s1, S.s1, D.s2, S.s2, D.s3, S.s3,
+                                      D.s4, S.s4, D.s5, S.s5, D.s6, S.s6, D.s7, S.s7);
+    if (n + TABLE_LANES <= codes + 1) {
+        vstore16(entries, 0, (__global float *)(shade + n));
+    } else {  /* the last work-item: only the entries that exist */
+        const float D_[8] = {D.s0, D.s1, D.s2, D.s3, D.s4, D.s5, D.s6, D.s7};
+        const float S_[8] = {S.s0, S.s1, S.s2, S.s3, S.s4, S.s5, S.s6, S.s7};
+        for (int q = 0; n + q <= codes; ++q)
+            shade[n + q] = (float2)(D_[q], S_[q]);
+    }
 }

@@ -268,10 +268,10 @@ class Runtime:
         0.125) varies by about 15 % between groups of 1x1 and 8x8 pixels, 8x1 never more than
         10 % off the best; the preprocessing kernels (one voxel scanline a work-item, 256³
         phantom) count runs in 11 ms with groups of 8, against 18 ms with 1, 15 ms with 64 and
-        27 ms with PoCL's choice; the per-frame shade table (16385 entries at 14-bit normals)
-        runs 0.17 ms in groups of 64 against 0.21 ms with PoCL's choice of 5 groups of 3277
-        (two threads share five groups unevenly; 6 interleaved rounds of 20 builds, CT head's
-        renderer). GPUs keep the driver's choice.
+        27 ms with PoCL's choice; the per-frame shade table (16385 entries at 14-bit normals,
+        eight a work-item) runs 38 us in groups of 64 work-items, 40-41 us in groups of 8, 16
+        or 128 (6 interleaved rounds of 30 builds, CT head's renderer). GPUs keep the driver's
+        choice.
         """
         if not self.is_cpu:
             return None

@@ -25,6 +25,9 @@ __all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table", "path_correcti
 #: errs by about 3e-6 at most for the steepest shear (path sqrt(3)).
 CORRECTION_SIZE = 4096
 
+#: Shade-table entries one work-item of kernels/frame_tables.cl fills (its TABLE_LANES).
+TABLE_LANES = 8
+
 
 @functools.lru_cache(maxsize=4)
 def _log1p_table(size: int) -> tuple[np.ndarray, np.ndarray]:
@@ -121,10 +124,15 @@ class DeviceTables:
             # Own kernel object: its arguments are set once here and stay set.
             self._kernel = cl.Kernel(program, "shade_table")
             table = normal_table(shading.normal_bits)[:-1]
-            normals = np.zeros((table.shape[0], 4), np.float32)
-            normals[:, :3] = table
             self.codes = table.shape[0]
-            self._normals = runtime.upload(normals, "the normal table")
+            # Three planes (x, y, z) for the kernel's vector loads, each codes + 1 entries
+            # rounded up to whole work-items; "no normal" and the padding hold (0, 0, 1).
+            self._items = -(-(self.codes + 1) // TABLE_LANES)
+            plane = self._items * TABLE_LANES
+            planes = np.zeros((3, plane), np.float32)
+            planes[:, :self.codes] = table.T
+            planes[2, self.codes:] = 1.0
+            self._normals = runtime.upload(planes, "the normal table")
             self._lights = runtime.upload(_light_records(shading), "the lights")
         #: (D, S) per normal code, the frame's shade table.
         self.shade = cl.Buffer(runtime.context, cl.mem_flags.READ_WRITE, (self.codes + 1) * 8)
@@ -136,6 +144,7 @@ class DeviceTables:
             k.set_arg(3, np.array([shading.ambient, shading.diffuse, shading.specular,
                                    shading.shininess], np.float32))
             k.set_arg(5, self.shade)
+            k.set_arg(6, np.int32(plane))
         self._frame = None
 
     def build(self, frame, wait_for=None):
@@ -151,7 +160,7 @@ class DeviceTables:
             self._frame = frame
         local = self.runtime.local_size("tables")
         return cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel,
-                                          self.runtime.launch_size((self.codes + 1,), local),
+                                          self.runtime.launch_size((self._items,), local),
                                           local, wait_for=wait_for)
 
     def read(self):
