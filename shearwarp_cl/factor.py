@@ -262,6 +262,17 @@ class ViewFactorization:
         shift = np.floor(t)
         return shift.astype(np.int32), (t - shift).astype(np.float32)
 
+    def write_slice_table(self, out: np.ndarray) -> None:
+        """:meth:`slice_tables` as the compositing kernel reads them, written into ``out``
+        (float32, (nk, 4)): ``floor(t_i), floor(t_j), frac(t_i), frac(t_j)`` per slice, in
+        compositing order. The same values, in a few NumPy calls (it runs every frame)."""
+        k = self.slice_order.astype(np.float64)
+        for column, (shear, offset) in enumerate(zip(self.shear, self.offset)):
+            t = k * shear + offset
+            whole = np.floor(t)
+            out[:, column] = whole
+            out[:, column + 2] = t - whole
+
     def object_to_intermediate(self, points_xyz) -> np.ndarray:
         """Intermediate-image ``(x, y)`` and slice ``k`` of object points ``(..., 3)`` (x, y, z)."""
         p = np.asarray(points_xyz, dtype=np.float64)

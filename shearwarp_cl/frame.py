@@ -29,6 +29,9 @@ FRAME_DTYPE = np.dtype([
     ("dense_rows", "<i4"), ("unused", "<i4", (3,)),
 ])
 assert FRAME_DTYPE.itemsize == 144
+assert FRAME_DTYPE.fields["inverse_q"][1] == FRAME_DTYPE.fields["inverse"][1] + 24
+#: Each field's first 4-byte word in the record (every field is made of 4-byte words).
+_WORD = {name: FRAME_DTYPE.fields[name][1] // 4 for name in FRAME_DTYPE.names}
 
 
 def dense_rows(view: ViewFactorization, rows: int) -> int:
@@ -57,6 +60,10 @@ class _Record:
             self.host = np.zeros(nbytes, np.uint8)
             self.handle = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY, nbytes)
         self.header = self.host[:FRAME_DTYPE.itemsize].view(FRAME_DTYPE)
+        # The header's words as ints and as floats: a frame writes them a slice at a time
+        # (a structured field at a time cost 3x as much).
+        self.ints = self.host[:FRAME_DTYPE.itemsize].view(np.int32)
+        self.floats = self.host[:FRAME_DTYPE.itemsize].view(np.float32)
         tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
         self.table = tail[:4 * quads * slices].reshape(slices, 4 * quads)
         self.correction = tail[4 * quads * slices:]  # the table, then its pad entry
@@ -102,35 +109,36 @@ class FrameRecords:
             record = self._records[side] = _Record(self.runtime, nk, self.shared, quads)
         elif record.last_use is not None:
             record.last_use.wait()  # the frame before last: long finished in a render loop
-        h = record.header[0]
+        ints, floats = record.ints, record.floats
         if view is not None:
-            h["ni"], h["nj"], h["nk"] = view.counts
-            h["k_first"], h["k_step"] = view.k_first, view.k_step
-            h["max_ray_opacity"] = max_ray_opacity
-            h["normal_to_eye"] = np.asarray(view.normal_to_eye).ravel()
+            ints[_WORD["ni"]:_WORD["k_step"] + 1] = (*view.counts, view.k_first, view.k_step)
+            floats[_WORD["max_ray_opacity"]] = max_ray_opacity
+            if normal_to_eye is None:
+                normal_to_eye = view.normal_to_eye
             if view.perspective:
                 record.table[:] = view.perspective_slice_table()
-                h["eye_x"], h["eye_y"] = view.eye_foot
-                h["inverse_d2"] = 1.0 / view.unit_distance ** 2
-                h["dense_rows"] = dense_rows(view, self.runtime.rows_per_item())
+                floats[_WORD["eye_x"]:_WORD["eye_y"] + 1] = view.eye_foot
+                floats[_WORD["inverse_d2"]] = 1.0 / view.unit_distance ** 2
+                ints[_WORD["dense_rows"]] = dense_rows(view, self.runtime.rows_per_item())
             else:
-                shift, frac = view.slice_tables()
-                record.table[:, :2] = shift
-                record.table[:, 2:] = frac
+                view.write_slice_table(record.table)
             intermediate_size = intermediate_size or view.intermediate_size
         if intermediate_size is not None:
-            h["width"], h["height"] = intermediate_size
-        h["out_width"], h["out_height"] = out_size
+            ints[_WORD["width"]:_WORD["height"] + 1] = intermediate_size
+        ints[_WORD["out_width"]:_WORD["out_height"] + 1] = out_size
         if inverse_warp is not None:
             inverse_warp = np.asarray(inverse_warp)
-            h["inverse"] = inverse_warp[:2].ravel()
-            h["inverse_q"] = inverse_warp[2] if inverse_warp.shape[0] == 3 else (0.0, 0.0, 1.0)
+            at = _WORD["inverse"]
+            floats[at:at + 6] = inverse_warp[:2].ravel()
+            floats[at + 6:at + 9] = (inverse_warp[2] if inverse_warp.shape[0] == 3
+                                     else (0.0, 0.0, 1.0))  # inverse_q follows inverse
         if normal_to_eye is not None:
-            h["normal_to_eye"] = np.asarray(normal_to_eye).ravel()
+            at = _WORD["normal_to_eye"]
+            floats[at:at + 9] = np.asarray(normal_to_eye).ravel()
         if path_length is None and view is not None:
             path_length = view.path_length
         if path_length is not None:
-            h["path_length"] = path_length
+            floats[_WORD["path_length"]] = path_length
             if record.path_length != path_length:  # a view that keeps its shear keeps the table
                 correction_table(path_length, out=record.correction[:-1])
                 record.path_length = path_length

@@ -125,3 +125,14 @@ def test_slice_tables_are_floor_and_fraction():
     np.testing.assert_allclose(shift[:, 0] + frac[:, 0], ti, atol=1e-6)
     np.testing.assert_allclose(shift[:, 1] + frac[:, 1], tj, atol=1e-6)
     assert frac.min() >= 0 and frac.max() < 1
+
+
+@pytest.mark.parametrize("angles", [(31, 22), (-140, 60), (45, 0), (200, -35)])
+def test_write_slice_table_matches_slice_tables(angles):
+    # The frame record's slice table (written every frame) holds exactly slice_tables().
+    view = factorize_view(Camera.orbit(*angles).matrix(SHAPE, SPACING, SIZE), SHAPE, SPACING)
+    out = np.full((view.counts[2], 4), np.nan, np.float32)
+    view.write_slice_table(out)
+    shift, frac = view.slice_tables()
+    np.testing.assert_array_equal(out[:, :2], shift.astype(np.float32))
+    np.testing.assert_array_equal(out[:, 2:], frac)

@@ -1,0 +1,48 @@
+"""The frame record: every field where kernels/frame.h reads it."""
+
+import numpy as np
+import pytest
+
+from shearwarp_cl import Camera
+from shearwarp_cl.factor import factorize_view
+from shearwarp_cl.frame import FrameRecords, dense_rows
+from shearwarp_cl.tables import correction_table
+from shearwarp_cl.warp import inverse_warp
+
+SHAPE = (40, 52, 64)
+SPACING = (1.5, 1.0, 0.8)
+
+
+@pytest.mark.parametrize("camera", [Camera.orbit(31, 22), Camera.orbit(-120, -50),
+                                    Camera.orbit(20, 10, fov=40)], ids=["parallel", "below",
+                                                                        "perspective"])
+def test_record_fields(runtime, camera):
+    view = factorize_view(camera.matrix(SHAPE, SPACING, (300, 200)), SHAPE, SPACING)
+    warp = view.homography if view.perspective else view.warp
+    records = FrameRecords(runtime)
+    records.write(view, max_ray_opacity=0.9, inverse_warp=inverse_warp(warp), out_size=(300, 200))
+    record = records._current
+    h = record.header[0]  # the record read through kernels/frame.h's layout
+    assert (h["ni"], h["nj"], h["nk"]) == view.counts
+    assert (h["k_first"], h["k_step"]) == (view.k_first, view.k_step)
+    assert (h["width"], h["height"]) == view.intermediate_size
+    assert (h["out_width"], h["out_height"]) == (300, 200)
+    assert h["max_ray_opacity"] == np.float32(0.9)
+    assert h["path_length"] == np.float32(view.path_length)
+    np.testing.assert_array_equal(h["normal_to_eye"],
+                                  np.asarray(view.normal_to_eye, np.float32).ravel())
+    inverse = np.asarray(inverse_warp(warp), np.float32)
+    np.testing.assert_array_equal(h["inverse"], inverse[:2].ravel())
+    np.testing.assert_array_equal(h["inverse_q"], inverse[2] if inverse.shape[0] == 3
+                                  else np.float32([0, 0, 1]))
+    if view.perspective:
+        np.testing.assert_array_equal((h["eye_x"], h["eye_y"]), np.float32(view.eye_foot))
+        assert h["inverse_d2"] == np.float32(1.0 / view.unit_distance ** 2)
+        assert h["dense_rows"] == dense_rows(view, runtime.rows_per_item())
+        np.testing.assert_array_equal(record.table, view.perspective_slice_table())
+    else:
+        shift, frac = view.slice_tables()
+        np.testing.assert_array_equal(record.table[:, :2], shift)
+        np.testing.assert_array_equal(record.table[:, 2:], frac)
+    np.testing.assert_array_equal(record.correction[:-1], correction_table(view.path_length))
+    assert record.correction[-1] == 1.0
