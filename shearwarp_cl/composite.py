@@ -223,7 +223,7 @@ class Compositor:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
             frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
-        tables_event = self.tables.build(frame)
+        tables_event = self.tables.build(frame, normal_to_eye=view.normal_to_eye)
         kernel.set_arg(_ARG_FRAME, frame)
         local = self.runtime.local_size("composite")
         event = cl.enqueue_nd_range_kernel(

@@ -146,15 +146,27 @@ class DeviceTables:
             k.set_arg(5, self.shade)
             k.set_arg(6, np.int32(plane))
         self._frame = None
+        self._built_for = None  # the shading frame the table in `shade` was built for
 
-    def build(self, frame, wait_for=None):
+    def build(self, frame, wait_for=None, normal_to_eye=None):
         """Enqueue the shade table for the frame whose record
         (:class:`~shearwarp_cl.frame.FrameRecords`) is ``frame``; returns its event, or None
-        when unshaded. Nothing waits."""
+        when unshaded. Nothing waits.
+
+        ``normal_to_eye``, the record's shading frame, lets a frame keep the table: when it
+        is the one the table was last built for, nothing is enqueued and None is returned
+        (frames of one view with other transfer functions, thresholds or image sizes)."""
         import pyopencl as cl
 
         if self._kernel is None:
             return None
+        if normal_to_eye is not None:
+            key = np.asarray(normal_to_eye, np.float64).tobytes()
+            if key == self._built_for:
+                return None
+            self._built_for = key
+        else:
+            self._built_for = None
         if frame is not self._frame:  # buffer arguments are cheap to set, but not free
             self._kernel.set_arg(4, frame)
             self._frame = frame

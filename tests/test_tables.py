@@ -113,3 +113,21 @@ def test_frame_records_keep_each_frames_correction_table(runtime):
         records.write(normal_to_eye=np.eye(3), path_length=path)
         np.testing.assert_array_equal(records._current.correction[:-1], correction_table(path))
         assert records._current.correction[-1] == 1.0
+
+
+def test_shade_table_kept_while_the_view_stays(runtime, demo):
+    """A frame with the last frame's shading frame keeps the table (no kernel); any other view
+    rebuilds it: A, A, B, A renders as A and B render alone."""
+    from shearwarp_cl import Camera, Renderer, preset
+
+    a, b = Camera.orbit(30, 20), Camera.orbit(75, -10)
+    alone = {}
+    for name, camera in (("a", a), ("b", b)):
+        alone[name] = Renderer(demo, preset("ct-bone")).render(camera, (64, 64))
+    renderer = Renderer(demo, preset("ct-bone"))
+    events = []
+    for name, camera in (("a", a), ("a", a), ("b", b), ("a", a)):
+        image = renderer.render(camera, (64, 64))
+        np.testing.assert_array_equal(image, alone[name])
+        events.append(renderer.timings["tables_ms"] > 0)
+    assert events == [True, False, True, True]
