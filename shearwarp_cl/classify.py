@@ -206,19 +206,28 @@ class ClassifiedVolume:
 
 
 def classify_volume(volume: Volume, transfer_function: TransferFunction,
-                    shading: Shading | None = None, *, runtime=None) -> ClassifiedVolume:
+                    shading: Shading | None = None, *, runtime=None,
+                    reuse: DevicePreprocessor | None = None) -> ClassifiedVolume:
     """Classify ``volume`` with ``transfer_function`` and, when ``shading`` is given, quantise
     its normals. See :class:`ClassifiedVolume` for the result's layout.
 
     Without ``runtime`` this is the NumPy definition, computed at once (the golden oracle and
     the tests use it). With a :class:`~shearwarp_cl.device.Runtime` the raw volume goes to
     that device and the result is computed there, lazily, by the same arithmetic
-    (:mod:`shearwarp_cl.preprocess`).
+    (:mod:`shearwarp_cl.preprocess`). ``reuse``, the device preprocessor of an earlier
+    classification of the same ``volume`` and ``shading`` on that device (another transfer
+    function's ``ClassifiedVolume.device``), lends its raw volume there: only the new transfer
+    function's tables are uploaded.
     """
     check_scene(volume, transfer_function, shading)
     bits = None if shading is None else shading.normal_bits
     if runtime is not None:
-        device = DevicePreprocessor(runtime, volume.data, volume.spacing, transfer_function, bits)
+        if (reuse is not None and reuse.runtime is runtime and reuse.normal_bits == bits
+                and reuse.shape == volume.shape):
+            device = reuse.with_transfer_function(transfer_function)
+        else:
+            device = DevicePreprocessor(runtime, volume.data, volume.spacing, transfer_function,
+                                        bits)
         return ClassifiedVolume(normal_bits=bits, spacing=volume.spacing,
                                 timings=dict(device.timings), device=device)
     timings = {}

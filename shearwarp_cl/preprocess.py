@@ -21,6 +21,7 @@ same order and precision, and the tests hold the kernels to them voxel for voxel
 
 from __future__ import annotations
 
+import copy
 import time
 
 import numpy as np
@@ -131,12 +132,55 @@ class DevicePreprocessor:
         self.shape = data.shape
         self._itemsize = data.dtype.itemsize
         self._dtype = np.dtype(data.dtype)
-        self.channels = transfer_function.channels
         self.normal_bits = normal_bits
         self.timings: dict[str, float] = {}
-        cl_type, bias = _CL_TYPES[np.dtype(data.dtype)]
         self._fp64 = bool(runtime.device.double_fp_config)
         self._real = np.float64 if self._fp64 else np.float32
+
+        start = time.perf_counter()
+        self._data = runtime.upload(data, "the volume")
+        nz, ny, nx = data.shape
+        dz, dy, dx = (float(s) for s in spacing)
+        self._geometry = np.zeros((), _GEOMETRY)
+        self._geometry["n"] = (nx, ny, nz)
+        self._geometry["stride"] = (1, nx, nx * ny)
+        self._geometry["h"] = np.array((dx, dy, dz), np.float32)
+        # numpy.gradient divides by 2. * h computed in double, then rounded to float32.
+        self._geometry["h2"] = np.array((2.0 * dx, 2.0 * dy, 2.0 * dz), np.float32)
+        upload = time.perf_counter() - start
+        self._use_transfer_function(transfer_function)
+        self.timings["upload_volume"] += upload
+
+        self._shading_args = [np.int32(0), self._real(1.0), self._real(-1.0), np.int32(2),
+                              runtime.upload(np.zeros(4, np.float32), "the normal table")]
+        if normal_bits is not None:
+            start = time.perf_counter()
+            scale = _integer_normal_scale(data, (dz, dy, dx))
+            unit, thr2 = scale if scale is not None else self._normal_scale()
+            p = 1 << (normal_bits // 2)
+            centres = np.zeros((p * p, 4), np.float32)
+            centres[:, :3] = np.stack(_normal_components(normal_bits), axis=1)[:-1]
+            self._shading_args = [np.int32(1), self._real(unit), self._real(thr2), np.int32(p),
+                                  runtime.upload(centres, "the normal table")]
+            if scale is None:
+                self.timings["gradients"] = time.perf_counter() - start
+
+    def with_transfer_function(self, transfer_function: TransferFunction) -> DevicePreprocessor:
+        """A preprocessor of the same volume for ``transfer_function``: the raw volume, its
+        geometry and the normals' scale stay on the device, shared; only the transfer
+        function's tables are uploaded (and, for another channel count, other kernels looked
+        up). This one is unchanged. Its ``timings`` hold ``build_preprocess`` and
+        ``upload_volume`` (the tables alone)."""
+        other = copy.copy(self)
+        other.timings = {}
+        other._use_transfer_function(transfer_function)
+        return other
+
+    def _use_transfer_function(self, transfer_function: TransferFunction) -> None:
+        """The kernels for the transfer function's channel count and its tables on the device."""
+        runtime = self.runtime
+        self.channels = transfer_function.channels
+        cl_type, bias = _CL_TYPES[self._dtype]
         options = ()
         if not runtime.is_cpu:
             options = ("-cl-fp32-correctly-rounded-divide-sqrt",)
@@ -150,20 +194,10 @@ class DevicePreprocessor:
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
-        self._data = runtime.upload(data, "the volume")
-        nz, ny, nx = data.shape
-        dz, dy, dx = (float(s) for s in spacing)
-        self._geometry = np.zeros((), _GEOMETRY)
-        self._geometry["n"] = (nx, ny, nz)
-        self._geometry["stride"] = (1, nx, nx * ny)
-        self._geometry["h"] = np.array((dx, dy, dz), np.float32)
-        # numpy.gradient divides by 2. * h computed in double, then rounded to float32.
-        self._geometry["h2"] = np.array((2.0 * dx, 2.0 * dy, 2.0 * dz), np.float32)
-
         tf = transfer_function
         if bias is not None:
-            alpha_table = tf.opacity_table(data.dtype)
-            color_table = tf.color_table(data.dtype)
+            alpha_table = tf.opacity_table(self._dtype)
+            color_table = tf.color_table(self._dtype)
         else:
             alpha_table = color_table = np.zeros(1, np.float32)
         opacity_x, opacity_y = zip(*tf.opacity_points)
@@ -182,20 +216,6 @@ class DevicePreprocessor:
                         runtime.upload(np.concatenate(blocks).astype(self._real),
                                        "the transfer function's points")]
         self.timings["upload_volume"] = time.perf_counter() - start
-
-        self._shading_args = [np.int32(0), self._real(1.0), self._real(-1.0), np.int32(2),
-                              runtime.upload(np.zeros(4, np.float32), "the normal table")]
-        if normal_bits is not None:
-            start = time.perf_counter()
-            scale = _integer_normal_scale(data, (dz, dy, dx))
-            unit, thr2 = scale if scale is not None else self._normal_scale()
-            p = 1 << (normal_bits // 2)
-            centres = np.zeros((p * p, 4), np.float32)
-            centres[:, :3] = np.stack(_normal_components(normal_bits), axis=1)[:-1]
-            self._shading_args = [np.int32(1), self._real(unit), self._real(thr2), np.int32(p),
-                                  runtime.upload(centres, "the normal table")]
-            if scale is None:
-                self.timings["gradients"] = time.perf_counter() - start
 
     def _rows(self):
         nz, ny, _ = self.shape

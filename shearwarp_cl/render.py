@@ -162,6 +162,7 @@ class Renderer:
         self._warpers: dict = {}
         self._tables = None
         self._source = None  # classification="octree": the raw volume and its answers
+        self._device_volume = None  # the raw volume a transfer-function change left on the device
         self._records = FrameRecords(self.runtime)
         self.preprocessing: dict[str, float] = {}
         self.timings: Mapping[str, float] = {}
@@ -176,7 +177,8 @@ class Renderer:
         created on first use, its dense arrays computed only if asked for."""
         if self._classified is None:
             self._classified = classify_volume(self.volume, self.transfer_function, self.shading,
-                                               runtime=self.runtime)
+                                               runtime=self.runtime, reuse=self._device_volume)
+            self._device_volume = None
             self.preprocessing.update(self._classified.timings)
         return self._classified
 
@@ -227,6 +229,9 @@ class Renderer:
             self.preprocessing.update(self._source.timings)
             self._compositors = {a: c for a, c in self._compositors.items() if c.current}
             return
+        # The raw volume stays on the device for the next classification.
+        if self._classified is not None and self._classified.device is not None:
+            self._device_volume = self._classified.device
         self._classified = None
         self._encodings = {}
         self._compositors = {}

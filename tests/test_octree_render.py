@@ -187,6 +187,21 @@ def test_transfer_function_changes_between_frames(demo, mode):
     np.testing.assert_allclose(image, first, atol=1e-6)
 
 
+def test_rle_transfer_function_change_keeps_the_raw_volume_on_the_device(demo):
+    """classification="rle": the next classification reuses the raw volume's device buffer
+    (only the tables are uploaded), and the classification before it is left as it was."""
+    renderer = Renderer(demo, GRAY)
+    renderer.render(Camera.orbit(30, 20), SIZE)
+    before = renderer.classified
+    encoded = before.device.encode(2, 0.05, "float32")["voxels"]
+    renderer.set_transfer_function(RGB)
+    renderer.render(Camera.orbit(30, 20), SIZE)
+    assert renderer.classified is not before
+    assert renderer.classified.device._data is before.device._data
+    assert renderer.classified.channels == 3 and before.channels == 1
+    np.testing.assert_array_equal(before.device.encode(2, 0.05, "float32")["voxels"], encoded)
+
+
 def test_transfer_function_change_keeps_the_volume_on_the_device(demo):
     renderer = Renderer(demo, GRAY, classification="octree")
     renderer.render(Camera.orbit(30, 20), SIZE)
