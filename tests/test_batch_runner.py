@@ -61,6 +61,31 @@ def _signal_batch(job: Path, signum: int, ready, what: str, *options):
     return proc.returncode, err
 
 
+def test_an_interrupt_before_a_write_can_clean_up_leaves_no_temporary(tmp_path, monkeypatch):
+    """The signal's exception can come just after a frame's temporary file is made and before
+    the writer's own handler is in place (another thread took the signal); the run still
+    leaves no temporary behind, and the frames before it stay recorded."""
+    from shearwarp_cl.batch import BatchInterrupted
+
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=6, size=[24, 24])])
+    real_save = worker_module.save_image
+    written = []
+
+    def save_image(path, image, **kw):
+        if len(written) == 3:
+            Path(path).with_name(f".{Path(path).name}.tmp-abc123.png").write_bytes(b"")
+            raise BatchInterrupted(signal.SIGTERM)
+        real_save(path, image, **kw)
+        written.append(path)
+
+    monkeypatch.setattr(worker_module, "save_image", save_image)
+    with pytest.raises(BatchInterrupted):
+        run(job, progress=False, chunk_size=1)
+    assert temporaries(tmp_path) == []
+    assert len(_records(tmp_path / "out" / "spin.manifest.jsonl")) == 3
+
+
 @pytest.mark.parametrize("signum", [signal.SIGINT, signal.SIGTERM, signal.SIGHUP, signal.SIGKILL],
                          ids=["SIGINT", "SIGTERM", "SIGHUP", "SIGKILL"])
 def test_a_killed_run_loses_no_finished_frame_and_leaves_no_temporary(tmp_path, signum):

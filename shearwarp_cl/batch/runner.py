@@ -30,6 +30,7 @@ from .job import Job, load_job, parse_job
 from .manifest import remove_stale_temporaries, settings_hash
 from .outputs import write_contact_sheet, write_movie
 from .plan import Plan, chunks, describe, make_plan
+from .worker import WRITING as worker_writing
 from .worker import render_chunk, write_gathered
 
 __all__ = ["run", "BatchInterrupted"]
@@ -330,6 +331,9 @@ def _execute(plan: Plan, executor, workers, scheduler, client, gather, device, c
                    "resume") from None
     except BaseException:
         bar.close()
+        # A frame this process was writing when a signal came leaves no temporary file.
+        for path in worker_writing:
+            remove_stale_temporaries(Path(path))
         raise
     finally:
         with contextlib.suppress(BaseException):

@@ -38,6 +38,10 @@ _RENDERERS: OrderedDict = OrderedDict()
 BUSY = threading.Event()
 #: Set when a SIGTERM arrived during a chunk: the process exits once the chunk has unwound.
 STOP = threading.Event()
+#: The frame file this process is writing, if any: an interrupted run removes the temporary
+#: file it may leave (a signal's exception can land between the temporary's creation and the
+#: code that would remove it: other threads, PoCL's among them, may take the signal).
+WRITING: list = []
 #: Counters of this process (for tests and the summary): volume loads, renderers built.
 STATS = {"volume_loads": 0, "renderers": 0}
 
@@ -186,7 +190,9 @@ def _render_frames(chunk: Chunk, write: bool, device, results: list) -> list:
                   "worker": f"{os.uname().nodename}:{os.getpid()}"}
         if write:
             start = time.perf_counter()
+            WRITING[:] = [task.path]
             save_image(task.path, image, bit_depth=task.bit_depth)
+            WRITING.clear()
             timings["write_ms"] = (time.perf_counter() - start) * 1e3
             result.update(_checksum(task.path))
         else:
