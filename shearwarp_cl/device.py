@@ -27,11 +27,14 @@ INSTALL_HINT = (
 _RUNTIMES: dict = {}
 
 #: Intermediate scanlines a compositing work-item on a CPU: each voxel row a band needs is
-#: decoded once for the band, so taller bands decode fewer rows twice. 8 against 4 (same
-#: images, bit for bit), CT and MRI heads at 512^2, shaded, gray and RGB, 6 interleaved sweeps
-#: of 15 frames on this 2-vCPU machine: compositing 2-8 % faster (MRI gray 4.28 -> 3.97 ms);
-#: the octree source measured the same way by instructions (9.41 / 8.70 M a frame, 4 / 8).
-ROWS_PER_ITEM_CPU = 8
+#: decoded once for the band, so taller bands decode fewer rows twice. Same images, bit for
+#: bit, at every height. 8 against 4: CT and MRI heads at 512^2, shaded, gray and RGB, 6
+#: interleaved sweeps of 15 frames on this 2-vCPU machine: compositing 2-8 % faster (MRI gray
+#: 4.28 -> 3.97 ms); the octree source by instructions 9.41 / 8.70 M a frame. 16 against 8:
+#: compositing instructions -1.3 % (CT head) and -1.2 % (MRI head), callgrind, 3 frames;
+#: interleaved, 8 rounds of 10 frames: CT gray -8 / +1 %, CT RGB -1 %, MRI gray -3 / -9 %,
+#: MRI RGB -6 %, perspective (fov 40) CT -8 %, MRI -3.5 %, the octree source CT -7 %, MRI -7 %.
+ROWS_PER_ITEM_CPU = 16
 
 
 def _pin_pocl_threads() -> None:
