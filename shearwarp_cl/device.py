@@ -34,7 +34,11 @@ _RUNTIMES: dict = {}
 #: compositing instructions -1.3 % (CT head) and -1.2 % (MRI head), callgrind, 3 frames;
 #: interleaved, 8 rounds of 10 frames: CT gray -8 / +1 %, CT RGB -1 %, MRI gray -3 / -9 %,
 #: MRI RGB -6 %, perspective (fov 40) CT -8 %, MRI -3.5 %, the octree source CT -7 %, MRI -7 %.
+#: That is on 2 compute units; a CPU with more than FEW_COMPUTE_UNITS keeps 8 (a 400-row
+#: intermediate image is then 50 bands, not 25, for its threads to share; not measured here).
 ROWS_PER_ITEM_CPU = 16
+ROWS_PER_ITEM_MANY_CORES = 8
+FEW_COMPUTE_UNITS = 4
 
 
 def _pin_pocl_threads() -> None:
@@ -230,6 +234,7 @@ class Runtime:
         self._programs = {}
         self._kernels = {}
         self._is_cpu = None
+        self._rows_per_item = None
 
     @property
     def description(self) -> str:
@@ -300,9 +305,16 @@ class Runtime:
 
     def rows_per_item(self) -> int:
         """Intermediate scanlines per compositing work-item: several on a CPU, where
-        neighbouring scanlines then share voxel rows in cache; one on a GPU, which needs the
-        parallelism more."""
-        return ROWS_PER_ITEM_CPU if self.is_cpu else 1
+        neighbouring scanlines then share voxel rows in cache (fewer on a CPU of many compute
+        units, which needs more bands); one on a GPU, which needs the parallelism more."""
+        if self._rows_per_item is None:  # asked every perspective frame
+            if not self.is_cpu:
+                self._rows_per_item = 1
+            elif self.device.max_compute_units <= FEW_COMPUTE_UNITS:
+                self._rows_per_item = ROWS_PER_ITEM_CPU
+            else:
+                self._rows_per_item = ROWS_PER_ITEM_MANY_CORES
+        return self._rows_per_item
 
     def kernel(self, name: str, function: str, options=(), **defines):
         """The kernel ``function`` of :meth:`program`, one object per process (retrieving a
