@@ -66,7 +66,7 @@ static float8 inverse_sqrt(float8 x)
 __kernel void shade_table(
     __global const float *normals,     /* the codes' unit normals in object space as three
                                           planes (x, y, z) of `plane` floats each; entry
-                                          `codes` (no normal) holds (0, 0, 1), the padding 0 */
+                                          `codes` (no normal) and the padding hold (0, 0, 1) */
     const int codes,                   /* codes with a normal; entry `codes` is "no normal" */
     __global const float8 *lights,     /* LIGHTS of them: (L.xyz, I, H.xyz, has H) in eye space */
     const float4 coefficients,         /* ambient, diffuse, specular, shininess */

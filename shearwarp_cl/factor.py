@@ -265,10 +265,8 @@ class ViewFactorization:
     def write_slice_table(self, out: np.ndarray) -> None:
         """:meth:`slice_tables` as the compositing kernel reads them, written into ``out``
         (float32, (nk, 4)): ``floor(t_i), floor(t_j), frac(t_i), frac(t_j)`` per slice, in
-        compositing order. The same values, in a few NumPy calls (it runs every frame)."""
-        k = self.slice_order.astype(np.float64)
-        for column, (shear, offset) in enumerate(zip(self.shear, self.offset)):
-            t = k * shear + offset
+        compositing order. The same values without the intermediate arrays (it runs every frame)."""
+        for column, t in enumerate(self.slice_translation(self.slice_order)):
             whole = np.floor(t)
             out[:, column] = whole
             out[:, column + 2] = t - whole

@@ -125,9 +125,9 @@ def test_shade_table_kept_while_the_view_stays(runtime, demo):
     for name, camera in (("a", a), ("b", b)):
         alone[name] = Renderer(demo, preset("ct-bone")).render(camera, (64, 64))
     renderer = Renderer(demo, preset("ct-bone"))
-    events = []
+    built = []
     for name, camera in (("a", a), ("a", a), ("b", b), ("a", a)):
         image = renderer.render(camera, (64, 64))
         np.testing.assert_array_equal(image, alone[name])
-        events.append(renderer.timings["tables_ms"] > 0)
-    assert events == [True, False, True, True]
+        built.append(renderer.timings["tables_ms"] > 0)
+    assert built == [True, False, True, True]
