@@ -26,7 +26,8 @@
  *                      opaque (CPUs); 1: one pixel at a time (GPUs, where work-items are
  *                      the parallelism)
  *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm
- *   SOURCE             0: decode a run-length encoding of the classified voxels (default);
+ *   SOURCE             0: decode a run-length encoding of the classified voxels (default;
+ *                      SCANLINES_PER_OFFSET says how often it keeps a scanline's offsets);
  *                      1: classify the raw volume on the fly in the stretches a min-max octree
  *                      left (kernels/source_volume.h, which says its own -D options)
  *   PERSPECTIVE        0 (default): parallel; 1: each slice also scaled, resampled with a
@@ -160,20 +161,49 @@ static int span_opaque(__global int *links, int present, int x, int end)
 #include "source_volume.h"
 #endif
 
-/* Decode and shade the stored runs of one voxel scanline into its dense row (voxel i at
- * dense[i + 1]); record the runs decoded in `spans` and return their count. A run is skipped
- * when every pixel it feeds, in the band rows it feeds (FEED_PARAMS), is already opaque. */
-static int decode_row(__global const ushort *run_lengths, int run, int run_end, int voxel,
+#if SOURCE == 0
+/* The encoding (shearwarp_cl/rle.py): byte run lengths, transparent first, alternating, each
+ * scanline's adding up to ni and ending with a transparent one (a run over 255 is split by an
+ * empty run of the other kind); the offsets of a scanline's first run and first stored voxel
+ * are kept for every SCANLINES_PER_OFFSET-th scanline. A cursor is (next run, next voxel). */
+
+/* The cursor of scanline `line`: from the offsets kept for the last scanline at or before it,
+ * walked forward over the runs of the scanlines between (at most SCANLINES_PER_OFFSET - 1). */
+static int2 seek_scanline(__global const uchar *run_lengths, __global const int2 *scan_offsets,
+                          int line, int ni)
+{
+    int2 cursor = scan_offsets[line / SCANLINES_PER_OFFSET];
+    for (int n = line % SCANLINES_PER_OFFSET; n > 0; --n) {
+        int run = cursor.x, voxel = cursor.y;
+        int i = run_lengths[run++];
+        while (i < ni) {
+            const int stored = run_lengths[run++];
+            voxel += stored;
+            i += stored + run_lengths[run++];
+        }
+        cursor = (int2)(run, voxel);
+    }
+    return cursor;
+}
+
+/* Decode and shade the stored runs of the scanline at `cursor` into its dense row (voxel i at
+ * dense[i + 1]), leaving the cursor at the next scanline; record the runs decoded in `spans`
+ * and return their count. A run is skipped when every pixel it feeds, in the band rows it
+ * feeds (FEED_PARAMS), is already opaque. */
+static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
                       __global const voxel_t *voxels,
                       __global const ushort *normals, __global const float2 *shade,
                       __global sample_t *dense, __global int2 *spans, FEED_PARAMS)
 {
     int count = 0;
-    int i = run_lengths[run];  /* the leading transparent run */
-    for (int r = run + 1; r < run_end; r += 2) {
-        const int end = i + run_lengths[r];
+    int run = cursor->x, voxel = cursor->y;
+    int i = run_lengths[run++];  /* the leading transparent run */
+    while (i < ni) {
+        const int end = i + run_lengths[run++];
 #if SKIP_OPAQUE
-        if (!RUN_HIDDEN(i, end))
+        if (end > i && !RUN_HIDDEN(i, end))
+#else
+        if (end > i)
 #endif
         {
             int v = i;
@@ -205,10 +235,12 @@ static int decode_row(__global const ushort *run_lengths, int run, int run_end, 
             spans[count++] = (int2)(i, end);
         }
         voxel += end - i;
-        i = end + (r + 1 < run_end ? run_lengths[r + 1] : 0);
+        i = end + run_lengths[run++];
     }
+    *cursor = (int2)(run, voxel);
     return count;
 }
+#endif
 
 /* alpha'/alpha for opacity a, through the table. Interpolated: the nearest entry of even
  * 4096 errs in one direction slice after slice where the data is uniform (5e-3 on the CT
@@ -348,16 +380,15 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 
 __kernel void composite(
 #if SOURCE == 0
-    __global const ushort *run_lengths,   /* all scanlines' runs */
-    __global const int *run_offsets,      /* per voxel scanline k * nj + j, and one past */
-    __global const int *voxel_offsets,    /* per voxel scanline */
+    __global const uchar *run_lengths,    /* all scanlines' runs (scanline k * nj + j) */
+    __global const int2 *scan_offsets,    /* (first run, first voxel) of every
+                                             SCANLINES_PER_OFFSET-th scanline */
     __global const voxel_t *voxels,       /* stored voxels, premultiplied colour then opacity */
     __global const ushort *normals,       /* per stored voxel (unused when unshaded) */
 #else
     __global const int *stretches,        /* the axis's octree stretches (source_volume.h) */
     __global const source_voxel_t *values,  /* the raw volume [z][y][x], shaded with the
                                                normal codes */
-    __global const void *reserved,        /* unused: keeps the shade table argument 5 */
     __global const float *magnitude,      /* |g| per voxel (unused without gradient opacity) */
     __global const float *classes,        /* the transfer function's tables (source_volume.h) */
 #endif
@@ -440,7 +471,7 @@ __kernel void composite(
     }
 
 #if PERSPECTIVE
-    composite_band_perspective(run_lengths, run_offsets, voxel_offsets, voxels, normals, shade,
+    composite_band_perspective(run_lengths, scan_offsets, voxels, normals, shade,
                                frame, image, skip, dense, spans, span_count, path_table,
                                y_first, rows);
 #else
@@ -456,22 +487,25 @@ __kernel void composite(
         const int j_low = y_first - shift_j - 1;
         if (j_low + rows < 0 || j_low >= nj)
             continue;
+#if SOURCE == 0
+        /* The rows are consecutive scanlines: one seek, then each decode ends where the next
+         * scanline begins. */
+        int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + (j_low > 0 ? j_low : 0),
+                                    ni);
+#endif
         for (int t = 0; t <= rows; ++t) {
             const int j = j_low + t;
             span_count[t] = 0;
             if (j < 0 || j >= nj)
                 continue;
-            const int line = k * nj + j;
             const int has_above = t >= 1, has_below = t < rows;
             __global int *above = skip + (size_t)(y_first + (has_above ? t - 1 : 0)) * (width + 1);
             __global int *below = skip + (size_t)(y_first + (has_below ? t : 0)) * (width + 1);
 #if SOURCE == 0
-            span_count[t] = decode_row(run_lengths, run_offsets[line], run_offsets[line + 1],
-                                       voxel_offsets[line], voxels, normals, shade,
+            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
                                        above, has_above, below, has_below, shift_i);
 #else
-            (void)line;
             span_count[t] = decode_source_row(stretches, values, magnitude, classes,
                                               shade, k, j, dense + t * row_stride,
                                               spans + t * span_stride, above, has_above, below,

@@ -4,8 +4,8 @@
  * resample_perspective.h. */
 
 static void composite_band_perspective(
-    __global const ushort *run_lengths, __global const int *run_offsets,
-    __global const int *voxel_offsets, __global const voxel_t *voxels,
+    __global const uchar *run_lengths, __global const int2 *scan_offsets,
+    __global const voxel_t *voxels,
     __global const ushort *normals, __global const float2 *shade,
     __global const frame_t *frame, __global sample_t *image, __global int *skip,
     __global sample_t *dense, __global int2 *spans, int *span_count,
@@ -36,16 +36,16 @@ static void composite_band_perspective(
         if (j_max < j_min)
             continue;
         const int count = j_max - j_min + 1;
+        /* consecutive scanlines: one seek, then each decode leaves the cursor at the next */
+        int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + j_min, ni);
         for (int t = 0; t < count; ++t) {
             const int j = j_min + t;
-            const int line = k * nj + j;
             /* Band rows y with |(y - t_j) / s - j| < reach, a row wider each way (rounding). */
             int row_lo = ifloor(scale * ((float)j - reach) + t_j) - y_first;
             int row_hi = iceil(scale * ((float)j + reach) + t_j) - y_first;
             row_lo = row_lo > 0 ? row_lo : 0;
             row_hi = row_hi < rows - 1 ? row_hi : rows - 1;
-            span_count[t] = decode_row(run_lengths, run_offsets[line], run_offsets[line + 1],
-                                       voxel_offsets[line], voxels, normals, shade,
+            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
                                        skip, y_first, link_stride, row_lo, row_hi,
                                        scale, t_i, reach, width);

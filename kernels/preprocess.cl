@@ -263,6 +263,22 @@ static int scanline(const scan_t *sc, const geometry_t *g, long *index, int *pos
  * a large power of two in memory: walking alone, every step then lands in the same few cache
  * sets and each line is fetched again from far away for every scanline. (The encoding pass
  * ran slower so, 1.1 -> 1.5 s at 512^3: its work on the stored voxels dominates there.) */
+/* Run lengths are bytes (shearwarp_cl/rle.py's MAX_RUN): a longer run is written as MAX_RUN, 0,
+ * MAX_RUN, 0, ..., rest, the zero-length runs being of the other kind. */
+#define MAX_RUN 255
+#define RUN_BYTES(length) (1 + 2 * (((length) > 0 ? (length) - 1 : 0) / MAX_RUN))
+
+/* Write a run of `length` at run_lengths[run], split as needed; returns the next index. */
+static int put_run(__global uchar *run_lengths, int run, int length)
+{
+    for (; length > MAX_RUN; length -= MAX_RUN) {
+        run_lengths[run++] = MAX_RUN;
+        run_lengths[run++] = 0;
+    }
+    run_lengths[run++] = (uchar)length;
+    return run;
+}
+
 #define LOCKSTEP 0
 #define SCAN_KERNEL(name) name
 #include "preprocess_scan.h"
@@ -282,7 +298,7 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
                           int shaded, real_t unit, real_t thr2, int p,
                           __global const float4 *centres, __global const int4 *counts,
                           __global const int *run_offsets, __global const int *voxel_offsets,
-                          int format, __global ushort *run_lengths,
+                          int format, __global uchar *run_lengths,
                           __global uchar *voxels, __global ushort *normals)
 {
     int pos[3];
@@ -295,10 +311,10 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
     const int4 count = counts[s];
     int run = run_offsets[s], out = voxel_offsets[s];
     if (count.x == 0) {
-        run_lengths[run] = (ushort)sc.ni;
+        put_run(run_lengths, run, sc.ni);
         return;
     }
-    run_lengths[run++] = (ushort)count.z;  /* leading transparent run, maybe empty */
+    run = put_run(run_lengths, run, count.z);  /* leading transparent run, maybe empty */
     const long step = g.stride[sc.ai];
     index += count.z * step;
     int previous = 1, length = 0;
@@ -310,7 +326,7 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
         const float alpha = voxel_alpha(data, index, &tf, d);
         const int keep = alpha > min_opacity;
         if (keep != previous) {
-            run_lengths[run++] = (ushort)length;
+            run = put_run(run_lengths, run, length);
             length = 0;
             previous = keep;
         }
@@ -343,8 +359,8 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
         }
         out++;
     }
-    run_lengths[run++] = (ushort)length;          /* the last stored run */
-    run_lengths[run] = (ushort)(sc.ni - 1 - count.w);  /* trailing transparent, maybe empty */
+    run = put_run(run_lengths, run, length);             /* the last stored run */
+    put_run(run_lengths, run, sc.ni - 1 - count.w);  /* trailing transparent, maybe empty */
 }
 
 /* ---- fields for on-the-fly classification (the compositing kernel's SOURCE=1) ---------- */

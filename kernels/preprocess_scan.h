@@ -1,8 +1,9 @@
 /* The run-counting kernel of kernels/preprocess.cl, included there twice: with LOCKSTEP 0
  * and 1, SCAN_KERNEL(name) naming each build's kernel (see there). */
 
-/* Per scanline: (stored voxels, runs, first stored i, last stored i) of the encoding with
- * threshold min_opacity; (0, 1, ni, -1) for a scanline with nothing stored. */
+/* Per scanline: (stored voxels, run-length bytes, first stored i, last stored i) of the
+ * encoding with threshold min_opacity, runs over MAX_RUN counted as split (RUN_BYTES);
+ * (0, RUN_BYTES(ni), ni, -1) for a scanline with nothing stored. */
 __kernel void SCAN_KERNEL(count_runs)(
     __global const DTYPE *data, const geometry_t g, const scan_t sc,
     __global const float *alpha_table, __global const float *color_table,
@@ -25,7 +26,7 @@ __kernel void SCAN_KERNEL(count_runs)(
                            gradient_count};
     const long step = g.stride[sc.ai];
     const int ni = sc.ni;
-    int stored = 0, runs = 1, previous = 0, first = ni, last = -1;
+    int stored = 0, runs = 0, length = 0, previous = 0, first = ni, last = -1;
     for (int i = 0; i < ni; i++, index += step) {
         float3 d = (float3)(0.0f);
         if (gradient_count > 0) {
@@ -33,8 +34,12 @@ __kernel void SCAN_KERNEL(count_runs)(
             d = gradient(data, index, pos[0], pos[1], pos[2], &g);
         }
         const int keep = voxel_alpha(data, index, &tf, d) > min_opacity;
-        runs += keep != previous;
-        previous = keep;
+        if (keep != previous) {
+            runs += RUN_BYTES(length);
+            length = 0;
+            previous = keep;
+        }
+        length++;
         stored += keep;
         first = (keep && first == ni) ? i : first;
         last = keep ? i : last;
@@ -42,7 +47,8 @@ __kernel void SCAN_KERNEL(count_runs)(
         barrier(CLK_LOCAL_MEM_FENCE);
 #endif
     }
-    runs += previous;  /* the closing (empty) transparent run */
+    runs += RUN_BYTES(length) + previous;  /* the last run, and an empty transparent one after
+                                              a stored one */
     if (s >= 0)
         counts[s] = (int4)(stored, runs, first, last);
 }

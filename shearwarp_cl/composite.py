@@ -17,7 +17,7 @@ import numpy as np
 from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .errors import InputError
 from .factor import MIN_SLICE_SCALE, ViewFactorization
-from .rle import RunLengthVolume
+from .rle import SCANLINES_PER_OFFSET, RunLengthVolume
 from .frame import FrameRecords, dense_rows
 from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables,
                      paired_path_table, path_correction_table)
@@ -25,9 +25,9 @@ from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables
 __all__ = ["Compositor", "CompositeResult"]
 
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
-_ARG_SHADE, _ARG_FRAME = 5, 6
-_ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
-_ARG_PATH_TABLE = 11  # perspective only: the (alpha, path length) correction table
+_ARG_SHADE, _ARG_FRAME = 4, 5
+_ARG_IMAGE = 6  # image, skip, scratch, scratch_spans
+_ARG_PATH_TABLE = 10  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -78,8 +78,7 @@ class Compositor:
         self.encoding = encoding
         upload = runtime.upload
         self._runs = upload(encoding.run_lengths, "the run lengths")
-        self._run_offsets = upload(encoding.run_offsets, "the run offsets")
-        self._voxel_offsets = upload(encoding.voxel_offsets, "the voxel offsets")
+        self._scan_offsets = upload(encoding.scan_offsets, "the scanline offsets")
         self.voxel_precision = validate_precision(
             encoding.precision if voxel_precision is None else voxel_precision)
         # Padded by a group of records: the kernel's last group of a run may read past it.
@@ -90,16 +89,17 @@ class Compositor:
         normals = encoding.normals if shaded else np.zeros(1, np.uint16)
         self._normals = upload(_pad(normals, group), "the normal codes")
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
-        self.device_bytes = int(sum(b.size for b in (self._runs, self._run_offsets,
-                                                     self._voxel_offsets, self._voxels, self._normals)))
+        self.device_bytes = int(sum(b.size for b in (self._runs, self._scan_offsets,
+                                                     self._voxels, self._normals)))
         self._setup(runtime, encoding.axis, encoding.counts[0], encoding.channels, shaded,
-                    (self._runs, self._run_offsets, self._voxel_offsets, self._voxels,
-                     self._normals), tables, skip_runs=skip_runs, skip_opaque=skip_opaque,
-                    VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision])
+                    (self._runs, self._scan_offsets, self._voxels, self._normals), tables,
+                    skip_runs=skip_runs, skip_opaque=skip_opaque,
+                    VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
+                    SCANLINES_PER_OFFSET=SCANLINES_PER_OFFSET)
 
     def _setup(self, runtime, axis, ni, channels, shaded, source_buffers, tables, *, skip_runs,
                skip_opaque, rows=None, **defines):
-        """Build the kernel for a voxel source (its -D ``defines`` and its five leading
+        """Build the kernel for a voxel source (its -D ``defines`` and its four leading
         ``source_buffers``, bound once) and the state every source shares; ``rows``
         intermediate scanlines a work-item (default :meth:`~shearwarp_cl.device.Runtime.
         rows_per_item`)."""
@@ -128,7 +128,7 @@ class Compositor:
         self._records = None  # frame records of its own, when the caller passes none
 
     def _bind_source(self, source_buffers):
-        """Bind the source's five leading buffers to every kernel built so far (and to those
+        """Bind the source's four leading buffers to every kernel built so far (and to those
         built later)."""
         self._source_buffers = tuple(source_buffers)
         for kernel in self._kernels.values():

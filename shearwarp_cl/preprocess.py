@@ -281,9 +281,11 @@ class DevicePreprocessor:
         """The run-length encoding of principal ``axis`` (0 = x, 1 = y, 2 = z).
 
         Returns a dict with the fields of :class:`~shearwarp_cl.rle.RunLengthVolume`:
-        ``counts`` ``(ni, nj, nk)``, ``run_lengths`` (uint16), ``run_offsets`` and
-        ``voxel_offsets`` (int32, one per scanline and one past), ``voxels`` ``(n, C + 1)`` at
-        ``precision`` (see :data:`PACKED_FORMATS`) and ``normals`` (uint16 ``(n,)`` or None).
+        ``counts`` ``(ni, nj, nk)``, ``run_lengths`` (uint8, runs over 255 split),
+        ``voxels`` ``(n, C + 1)`` at ``precision`` (see :data:`PACKED_FORMATS`) and
+        ``normals`` (uint16 ``(n,)`` or None); and, in place of the encoding's sampled
+        ``scan_offsets``, every scanline's ``run_offsets`` and ``voxel_offsets`` (int32, one
+        per scanline and one past), which :func:`shearwarp_cl.rle.encode_axis` samples.
         """
         cl = self._cl
         queue = self.runtime.queue
@@ -329,7 +331,7 @@ class DevicePreprocessor:
         shaded = self.normal_bits is not None
         voxels = np.empty((total_voxels, self.channels + 1), component)
         normals = np.empty(total_voxels, np.uint16) if shaded else None
-        run_lengths = np.empty(total_runs, np.uint16)
+        run_lengths = np.empty(total_runs, np.uint8)
         self.runtime.check_allocation(voxels.nbytes, "the classified voxels")
         flags = cl.mem_flags
         ctx = self.runtime.context

@@ -2,9 +2,16 @@
 
 The voxels are reordered to ``[k][j][i]`` (slices, rows, scanlines) for the axis, and each
 voxel scanline becomes alternating run lengths -- transparent, non-transparent, transparent,
-... always starting with a (possibly empty) transparent run -- plus the non-transparent voxels
-packed one after the other. Transparent voxels (opacity at or below ``min_voxel_opacity``) are
-not stored at all: the compositing kernel steps over a whole transparent run at once.
+... always starting and ending with a (possibly empty) transparent run -- plus the
+non-transparent voxels packed one after the other. Transparent voxels (opacity at or below
+``min_voxel_opacity``) are not stored at all: the compositing kernel steps over a whole
+transparent run at once.
+
+The layout is VolPack's, byte for byte in size: run lengths are one byte each (a run longer
+than 255 is split by a zero-length run of the other kind: 300 transparent voxels are 255, 0,
+45), and only every :data:`SCANLINES_PER_OFFSET`-th scanline keeps the offsets of its first
+run and first stored voxel; a reader walks forward from there (each scanline's runs add up to
+its length).
 
 Two implementations of one definition: a classified volume backed by a device (the
 renderer's) is encoded there, straight from the raw voxels, by
@@ -24,7 +31,17 @@ from .classify import ClassifiedVolume, pack_voxels, unpack_voxels, validate_pre
 from .errors import InputError
 from .volume import PERMUTATIONS, permuted_order
 
-__all__ = ["RunLengthVolume", "encode_axis"]
+__all__ = ["MAX_RUN", "RunLengthVolume", "SCANLINES_PER_OFFSET", "encode_axis", "sample_offsets",
+           "split_runs"]
+
+#: The longest run one length byte holds; longer runs are split by zero-length runs.
+MAX_RUN = 255
+
+#: Scanlines per stored offset pair: every 16th scanline's first run and first stored voxel
+#: are kept. VolPack keeps them every 8 (its offsets per slice); 16 makes every encoding of
+#: the CT and MRI heads 0.1-1.8 % smaller than VolPack's of the same axis, for a walk over at
+#: most 15 scanlines' run lengths where a work-item starts its band in a slice.
+SCANLINES_PER_OFFSET = 16
 
 
 @dataclass
@@ -37,12 +54,14 @@ class RunLengthVolume:
         Principal axis (0 = x, 1 = y, 2 = z) the slices are perpendicular to.
     counts : tuple of int
         ``(ni, nj, nk)``.
-    run_lengths : ndarray of uint16
-        All scanlines' run lengths, scanline after scanline (scanline ``s = k * nj + j``).
-    run_offsets : ndarray of int32, shape (nk * nj + 1,)
-        Index of each scanline's first run in ``run_lengths``.
-    voxel_offsets : ndarray of int32, shape (nk * nj + 1,)
-        Index of each scanline's first stored voxel in ``voxels``.
+    run_lengths : ndarray of uint8
+        All scanlines' run lengths, scanline after scanline (scanline ``s = k * nj + j``),
+        runs over :data:`MAX_RUN` split (:func:`split_runs`). Each scanline has an odd number
+        of them, which add up to ``ni``.
+    scan_offsets : ndarray of int32, shape (ceil(nk * nj / SCANLINES_PER_OFFSET) + 1, 2)
+        For scanlines ``0, SCANLINES_PER_OFFSET, 2 * SCANLINES_PER_OFFSET, ...``: the index of
+        its first run in ``run_lengths`` and of its first stored voxel in ``voxels``; the last
+        row holds the totals.
     voxels : ndarray, shape (n, C + 1)
         The non-transparent voxels, premultiplied colour then opacity, stored at
         ``precision``: float32, float16, or uint8 (unorm8, value ``q / 255``).
@@ -55,8 +74,7 @@ class RunLengthVolume:
     axis: int
     counts: tuple
     run_lengths: np.ndarray
-    run_offsets: np.ndarray
-    voxel_offsets: np.ndarray
+    scan_offsets: np.ndarray
     voxels: np.ndarray
     normals: np.ndarray | None
     min_voxel_opacity: float
@@ -74,19 +92,31 @@ class RunLengthVolume:
     @property
     def nbytes(self) -> int:
         """Bytes of the encoding (runs, offsets, voxels and normals)."""
-        parts = [self.run_lengths, self.run_offsets, self.voxel_offsets, self.voxels]
+        parts = [self.run_lengths, self.scan_offsets, self.voxels]
         if self.normals is not None:
             parts.append(self.normals)
         return int(sum(p.nbytes for p in parts))
+
+    def stored_runs(self) -> np.ndarray:
+        """Per entry of ``run_lengths``, whether it is a run of stored voxels.
+
+        Within a scanline the runs alternate, transparent first; and since every scanline
+        has an odd number of runs, the scanlines before scanline ``s`` hold ``s`` mod 2 runs
+        mod 2. So run ``e`` of scanline ``s`` is stored where ``e - s`` is odd; ``s`` is known
+        from the voxels before the run (a run never crosses scanlines), except for empty
+        runs, which store nothing either way.
+        """
+        lengths = self.run_lengths.astype(np.int64)
+        before = np.cumsum(lengths) - lengths
+        line = before // max(self.counts[0], 1)
+        return (lengths > 0) & ((np.arange(lengths.size) - line) % 2 == 1)
 
     def decode(self) -> tuple[np.ndarray, np.ndarray | None]:
         """Dense ``[k, j, i]`` voxels as float32 values (and normal codes) with transparent
         voxels zeroed."""
         ni, nj, nk = self.counts
         scanlines = nk * nj
-        runs_per_line = np.diff(self.run_offsets)
-        rank = np.arange(self.run_lengths.size) - np.repeat(self.run_offsets[:-1], runs_per_line)
-        stored = np.repeat(rank % 2 == 1, self.run_lengths).reshape(scanlines, ni)
+        stored = np.repeat(self.stored_runs(), self.run_lengths).reshape(scanlines, ni)
         voxels = np.zeros((scanlines, ni, self.channels + 1), dtype=np.float32)
         voxels[stored] = unpack_voxels(self.voxels)
         normals = None
@@ -111,6 +141,8 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     start = time.perf_counter()
     if classified.device is not None:
         fields = classified.device.encode(axis, min_voxel_opacity, precision)
+        fields["scan_offsets"] = sample_offsets(fields.pop("run_offsets"),
+                                                fields.pop("voxel_offsets"))
         return RunLengthVolume(axis=axis, **fields, min_voxel_opacity=float(min_voxel_opacity),
                                build_seconds=time.perf_counter() - start, precision=precision)
     return _encode_arrays(classified, axis, min_voxel_opacity, precision, start)
@@ -141,11 +173,13 @@ def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> Run
     boundaries[np.arange(line.size) + 2 * line + 1] = position
     lengths = np.diff(boundaries)
     lengths = np.delete(lengths, boundary_start[1:-1] - 1)  # the jumps between scanlines
+    run_lengths, entries = split_runs(lengths)
 
-    run_offsets = np.zeros(scanlines + 1, dtype=np.int32)
-    np.cumsum(changes + 1, out=run_offsets[1:])
-    voxel_offsets = np.zeros(scanlines + 1, dtype=np.int32)
-    np.cumsum(stored.sum(axis=1), out=voxel_offsets[1:])
+    # Entries per scanline: its runs (changes + 1) and the extra ones its long runs split into.
+    runs_per_line = changes + 1
+    line_entries = np.add.reduceat(entries, np.cumsum(runs_per_line) - runs_per_line)
+    run_offsets = np.concatenate(([0], np.cumsum(line_entries)))
+    voxel_offsets = np.concatenate(([0], np.cumsum(stored.sum(axis=1))))
 
     flat_stored = stored.reshape(nk, nj, ni)
     packed = pack_voxels(voxels[flat_stored], precision)
@@ -155,12 +189,35 @@ def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> Run
     return RunLengthVolume(
         axis=axis,
         counts=(ni, nj, nk),
-        run_lengths=lengths.astype(np.uint16),
-        run_offsets=run_offsets,
-        voxel_offsets=voxel_offsets,
+        run_lengths=run_lengths,
+        scan_offsets=sample_offsets(run_offsets, voxel_offsets),
         voxels=packed,
         normals=normals,
         min_voxel_opacity=float(min_voxel_opacity),
         build_seconds=time.perf_counter() - start,
         precision=precision,
     )
+
+
+def sample_offsets(run_offsets, voxel_offsets) -> np.ndarray:
+    """The stored ``scan_offsets`` from every scanline's first run and first stored voxel
+    (``scanlines + 1`` each, the totals last): those of every :data:`SCANLINES_PER_OFFSET`-th
+    scanline, then the totals."""
+    run_offsets, voxel_offsets = np.asarray(run_offsets), np.asarray(voxel_offsets)
+    kept = np.append(np.arange(0, run_offsets.size - 1, SCANLINES_PER_OFFSET), run_offsets.size - 1)
+    return np.stack([run_offsets[kept], voxel_offsets[kept]], axis=1).astype(np.int32)
+
+
+def split_runs(lengths) -> tuple[np.ndarray, np.ndarray]:
+    """Run lengths as bytes: each run over :data:`MAX_RUN` becomes ``MAX_RUN, 0, MAX_RUN, 0,
+    ..., rest`` (the zero-length runs are of the other kind, so the alternation holds).
+    Returns the uint8 entries and, per run, how many entries it became."""
+    lengths = np.asarray(lengths, dtype=np.int64)
+    splits = np.maximum(lengths - 1, 0) // MAX_RUN
+    entries = 1 + 2 * splits
+    first = np.cumsum(entries) - entries
+    run = np.repeat(np.arange(lengths.size), entries)
+    rank = np.arange(run.size) - first[run]
+    last = rank == entries[run] - 1
+    values = np.where(last, lengths[run] - MAX_RUN * splits[run], np.where(rank % 2 == 0, MAX_RUN, 0))
+    return values.astype(np.uint8), entries

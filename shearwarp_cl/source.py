@@ -268,9 +268,9 @@ class OctreeSource:
                     NODE_SHIFT=self.octree.node_shift, VOXEL_FORMAT=0)
 
     def buffers(self, axis: int) -> tuple:
-        """The kernel's five source arguments for principal ``axis``: stretches, the raw values
-        (shaded: beside their normal codes), a placeholder, gradient magnitudes and the
-        transfer function's tables."""
+        """The kernel's four source arguments for principal ``axis``: stretches, the raw values
+        (shaded: beside their normal codes), gradient magnitudes and the transfer function's
+        tables."""
         stretches = self._stretches.get(axis)
         if stretches is None:
             start = time.perf_counter()
@@ -281,5 +281,4 @@ class OctreeSource:
             self._stretches[axis] = stretches
             self.timings[f"stretches_{'xyz'[axis]}"] = time.perf_counter() - start
         magnitude = self._magnitude[0] if self._magnitude is not None else self._placeholder
-        return (stretches, self._voxels, self._placeholder, magnitude,
-                self._classes)
+        return (stretches, self._voxels, magnitude, self._classes)

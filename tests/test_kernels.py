@@ -74,6 +74,23 @@ def test_skips_change_speed_not_the_image(demo, tf, precision):
         np.testing.assert_array_equal(image, images[0])
 
 
+@pytest.mark.parametrize("view", [(0, 0), (25, 15), (-30, -20)])
+@pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
+def test_runs_longer_than_a_byte_match_golden(view, shading):
+    """Scanlines of 600 voxels along x, seen along z: translucent stored runs of 560 voxels
+    and transparent runs up to 600, each split into byte runs by empty ones, and scanlines
+    reached through the offsets kept every 16th scanline."""
+    data = np.zeros((6, 40, 600), np.uint8)
+    data[:, 3:37, 20:580] = 60
+    data[:, 12:28, 100:400] = 250
+    data[2:4, :, 290:310] = 0
+    tf = TransferFunction([(0, 0.0), (60, 0.05), (250, 0.6)])
+    _, renderer = assert_matches_golden(Volume(data), tf, Camera.orbit(*view), (200, 60),
+                                        shading, 0.02, 0.95)
+    assert renderer.factorize(Camera.orbit(*view), (200, 60))[0].axis == 2
+    assert np.count_nonzero(renderer.encoding(2).run_lengths == 255) > 100
+
+
 def test_intermediate_image_matches_golden_compositing(demo, runtime):
     """The compositing kernel alone, before the warp, against dense float64 compositing."""
     renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95,

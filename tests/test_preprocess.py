@@ -69,7 +69,7 @@ def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
         expected = encode_axis(reference, axis, threshold, precision)
         got = encode_axis(device, axis, threshold, precision)
         assert got.counts == expected.counts and got.precision == precision
-        for name in ("run_lengths", "run_offsets", "voxel_offsets", "voxels", "normals"):
+        for name in ("run_lengths", "scan_offsets", "voxels", "normals"):
             a, b = getattr(got, name), getattr(expected, name)
             assert a.dtype == b.dtype, name
             np.testing.assert_array_equal(a, b, err_msg=name)
@@ -100,7 +100,7 @@ def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_na
     for axis in (0, 1):
         expected = encode_axis(reference, axis, 0.05, "unorm8")
         got = encode_axis(device, axis, 0.05, "unorm8")
-        for name in ("run_lengths", "run_offsets", "voxel_offsets", "voxels", "normals"):
+        for name in ("run_lengths", "scan_offsets", "voxels", "normals"):
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
     assert launched == [("count_runs", True), ("encode_runs", False)] * 2
 
@@ -111,12 +111,37 @@ def test_encoding_of_a_transparent_volume_and_of_single_voxel_axes(runtime):
     encoding = encode_axis(empty, 0, 0.05)
     assert encoding.voxel_count == 0 and encoding.normals.size == 0
     np.testing.assert_array_equal(encoding.run_lengths, np.full(3 * 5, 4))
+    np.testing.assert_array_equal(encoding.scan_offsets, [[0, 0], [15, 0]])
     thin = Volume(np.array([[[0, 30, 30, 0, 25]]], np.uint8), spacing=(2.0, 1.0, 0.5))
     for axis in (0, 1, 2):
         expected = encode_axis(classify_volume(thin, tf, Shading()), axis, 0.05)
         got = encode_axis(classify_volume(thin, tf, Shading(), runtime=runtime), axis, 0.05)
-        for name in ("run_lengths", "run_offsets", "voxel_offsets", "voxels", "normals"):
+        for name in ("run_lengths", "scan_offsets", "voxels", "normals"):
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+
+
+@pytest.mark.parametrize("lockstep", [False, True])
+def test_encoding_of_runs_longer_than_a_byte_matches_numpy(runtime, monkeypatch, lockstep):
+    """Scanlines of 600 voxels: transparent and stored runs of 255, 256, 300, 510 and 511+
+    voxels, each split by zero-length runs the same way on both sides."""
+    import shearwarp_cl.preprocess as preprocess
+
+    monkeypatch.setattr(preprocess, "LOCKSTEP_STEP_BYTES", 0 if lockstep else 2**62)
+    data = np.zeros((3, 40, 600), np.uint8)
+    data[0, :, 45:300] = 200            # stored 255, then transparent 300
+    data[1, :, 0:511] = 200             # stored 511 (255, 0, 255, 0, 1)
+    data[1, :, 555:] = 200
+    data[2, 1::2, 300:556] = 200        # stored 256, every other row: some scanlines empty
+    tf = TransferFunction([(10, 0.0), (20, 1.0)])
+    volume = Volume(data)
+    reference = classify_volume(volume, tf, Shading())
+    device = classify_volume(volume, tf, Shading(), runtime=runtime)
+    for axis in (0, 1, 2):
+        expected = encode_axis(reference, axis, 0.05, "unorm8")
+        got = encode_axis(device, axis, 0.05, "unorm8")
+        for name in ("run_lengths", "scan_offsets", "voxels", "normals"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), name)
+    assert np.count_nonzero(encode_axis(device, 2, 0.05).run_lengths == 255) > 100  # along x
 
 
 def test_normal_threshold_when_the_largest_gradient_matters(runtime):

@@ -5,7 +5,7 @@ from shearwarp_cl import Shading, TransferFunction, Volume
 from shearwarp_cl.classify import classify_volume
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.factor import permuted_order
-from shearwarp_cl.rle import encode_axis
+from shearwarp_cl.rle import MAX_RUN, SCANLINES_PER_OFFSET, encode_axis, split_runs
 
 
 def classified_random(rng, shape=(7, 9, 11), rgb=False, shading=None):
@@ -36,29 +36,82 @@ def test_decode_gives_back_the_thresholded_classified_volume(axis, threshold, rg
     assert encoding.voxel_count == keep.sum()
 
 
-def test_runs_alternate_and_cover_every_scanline(rng):
-    classified = classified_random(rng)
-    encoding = encode_axis(classified, 2, 0.2)
+def walk_scanlines(encoding):
+    """Each scanline's runs, read the way the compositing kernel reads them: from the offsets
+    kept for every SCANLINES_PER_OFFSET-th scanline, then run after run until the scanline's
+    length is covered. Returns [(first run, first voxel, runs)] per scanline."""
     ni, nj, nk = encoding.counts
-    per_line = np.add.reduceat(encoding.run_lengths.astype(np.int64), encoding.run_offsets[:-1])
-    assert np.all(per_line == ni)
-    runs = np.diff(encoding.run_offsets)
-    assert np.all(runs % 2 == 1)  # transparent first and last
-    # stored runs add up to the stored voxels of each scanline
-    rank = np.arange(encoding.run_lengths.size) - np.repeat(encoding.run_offsets[:-1], runs)
-    stored = np.where(rank % 2 == 1, encoding.run_lengths, 0)
-    np.testing.assert_array_equal(np.add.reduceat(stored, encoding.run_offsets[:-1]),
-                                  np.diff(encoding.voxel_offsets))
-    # only the first and last run of a scanline may be empty
-    inner = (rank > 0) & (rank < np.repeat(runs, runs) - 1)
-    assert np.all(encoding.run_lengths[inner] > 0)
+    runs = encoding.run_lengths.tolist()
+    lines = []
+    for line in range(nj * nk):
+        if line % SCANLINES_PER_OFFSET == 0:
+            run, voxel = encoding.scan_offsets[line // SCANLINES_PER_OFFSET].tolist()
+        first = (run, voxel)
+        covered, own = runs[run], [runs[run]]
+        run += 1
+        while covered < ni:
+            stored, transparent = runs[run], runs[run + 1]
+            own += [stored, transparent]
+            voxel += stored
+            covered += stored + transparent
+            run += 2
+        assert covered == ni
+        lines.append((*first, own))
+    assert (run, voxel) == tuple(encoding.scan_offsets[-1])
+    assert run == len(runs) and voxel == encoding.voxel_count
+    return lines
+
+
+def test_runs_alternate_and_cover_every_scanline(rng):
+    classified = classified_random(rng, shape=(7, 9, 23))  # 63 scanlines along z: 4 offsets
+    encoding = encode_axis(classified, 2, 0.2)
+    assert encoding.run_lengths.dtype == np.uint8
+    assert encoding.scan_offsets.shape == (-(-63 // SCANLINES_PER_OFFSET) + 1, 2)
+    stored = classified.stored(0.2).transpose(permuted_order(2)).reshape(63, -1)
+    for line, (_, voxel, runs) in enumerate(walk_scanlines(encoding)):
+        assert len(runs) % 2 == 1  # transparent first and last
+        # stored runs add up to the stored voxels of the scanline, and are where they are
+        mask = np.repeat(np.arange(len(runs)) % 2 == 1, runs)
+        np.testing.assert_array_equal(mask, stored[line])
+        # only the first and last run of a scanline may be empty (no run here is long)
+        assert all(length > 0 for length in runs[1:-1])
+
+
+def test_runs_longer_than_a_byte_are_split_by_empty_runs():
+    """Transparent 300 = 255, 0, 45; stored 511 = 255, 0, 255, 0, 1; 255 is one byte."""
+    data = np.zeros((1, 3, 1100), np.uint8)
+    data[0, 0, 300:811] = 255           # 300 transparent, 511 stored, 289 transparent
+    data[0, 1, :255] = 255              # 255 stored, 845 transparent
+    tf = TransferFunction([(0, 0.0), (255, 1.0)])
+    classified = classify_volume(Volume(data), tf)
+    encoding = encode_axis(classified, 2, 0.5)  # scanlines along x
+    lines = walk_scanlines(encoding)
+    assert lines[0][2] == [255, 0, 45, 255, 0, 255, 0, 1, 255, 0, 34]
+    assert lines[1][2] == [0, 255, 255, 0, 255, 0, 255, 0, 80]
+    assert lines[2][2] == [255, 0, 255, 0, 255, 0, 255, 0, 80]
+    assert lines[1][:2] == (11, 511) and lines[2][:2] == (20, 766)
+    voxels, _ = encoding.decode()
+    np.testing.assert_array_equal(voxels[..., -1] > 0.5, data > 0)
+
+
+def test_split_runs_keeps_the_alternation():
+    lengths = np.array([0, 1, 254, 255, 256, 510, 511, 765, 766, 0])
+    values, entries = split_runs(lengths)
+    np.testing.assert_array_equal(entries, [1, 1, 1, 1, 3, 3, 5, 5, 7, 1])
+    assert values.dtype == np.uint8 and values.size == entries.sum()
+    # each run's entries add up to it, its even entries are MAX_RUN but the last
+    first = np.cumsum(entries) - entries
+    for length, start, count in zip(lengths, first, entries):
+        own = values[start:start + count].astype(int)
+        assert own.sum() == length and np.all(own[1:-1:2] == 0)
+        assert np.all(own[:-1:2] == MAX_RUN)
 
 
 def test_unshaded_encoding_stores_no_normals_and_reports_bytes(rng):
     encoding = encode_axis(classified_random(rng), 0, 0.05)
     assert encoding.normals is None
-    assert encoding.nbytes == (encoding.run_lengths.nbytes + encoding.run_offsets.nbytes
-                               + encoding.voxel_offsets.nbytes + encoding.voxels.nbytes)
+    assert encoding.nbytes == (encoding.run_lengths.nbytes + encoding.scan_offsets.nbytes
+                               + encoding.voxels.nbytes)
 
 
 def test_fully_transparent_volume_encodes_to_no_voxels(rng):
