@@ -667,14 +667,19 @@ def markdown_preprocessing(results) -> str:
             runs = [r["volpack"] for r in col["rows"] if "volpack" in r]
             ax = p["first_axis"]
             vpre = statistics.median(r["preprocess_s"]["total"] for r in runs) if runs else None
+            ours_bytes = p["encoding_bytes_all_axes"].get(ax)
+            # VolPack's encoding of the same axis (vpGeti VP_VIEW_?_SIZE), where the harness gave it
+            vp_axis = (runs[0].get("rle_bytes_axis") or {}).get(ax) if runs else None
+            size_ratio = ("-" if not (ours_bytes and vp_axis)
+                          else f"{_fmt_mb(vp_axis)} ({ours_bytes / vp_axis:.3f})")
             rows.append([c["name"], col["preset"], _stages(p), f"{_f(p['encoding_s'][ax])} ({ax})",
                          _f(p["encoding_all_axes_s"]), _f(p["upload_s"]), _f(p["first_image_s"]),
-                         _fmt_mb(p["peak_rss_delta_bytes"]),
-                         _fmt_mb(p["encoding_bytes_all_axes"].get(ax)),
+                         _fmt_mb(p["peak_rss_delta_bytes"]), _fmt_mb(ours_bytes), size_ratio,
                          _f(vpre), "-" if not runs else _fmt_mb(runs[0]["rle_bytes"])])
     return md_table(["case", "preset", "stages", "encode 1 axis",
                      "encode 3 axes", "upload", "1st image", "peak RSS, MB", "encoding 1 axis, MB",
-                     "VolPack (3 axes), s", "VolPack RLE 3 axes, MB"], rows)
+                     "VolPack, same axis, MB (ours / VolPack)", "VolPack (3 axes), s",
+                     "VolPack RLE 3 axes, MB"], rows)
 
 
 # --------------------------------------------------------------------------------------------
