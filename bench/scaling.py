@@ -13,8 +13,8 @@ elevation 20), 8-bit output where the Renderer has it (``--dtype``).
 * Volume size: N in ``--volumes`` at ``--base-image`` (512^2).
 * Image size: S^2 in ``--images`` on the ``--base-volume`` (256^3).
 * One core against two: every point is measured in a fresh process, once under
-  ``taskset -c 0`` (PoCL's threads are then left unpinned, ``device._pin_pocl_threads``) and
-  once on both cores.
+  ``taskset -c 0`` (PoCL's threads are then left unpinned, ``device._pin_pocl_threads``, which
+  also takes back the POCL_AFFINITY this parent process hands down) and once on both cores.
 * Preprocessing: the sum of ``Renderer.preprocessing`` but the program builds (the volume's
   upload, gradients, classification, normals, the encoding of the first view's axis and its
   upload, whichever the checkout's path reports) and the wall time from ``Renderer(...)`` to

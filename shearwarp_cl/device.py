@@ -41,22 +41,35 @@ ROWS_PER_ITEM_MANY_CORES = 8
 FEW_COMPUTE_UNITS = 4
 
 
+#: Set beside POCL_AFFINITY when this package set it, so that a child process (which inherits
+#: both) can tell its parent's choice from its user's.
+POCL_AFFINITY_MARK = "SHEARWARP_CL_SET_POCL_AFFINITY"
+
+
 def _pin_pocl_threads() -> None:
     """Ask PoCL to pin its worker threads to the CPUs (POCL_AFFINITY=1) unless told otherwise.
 
     Measured on the 2-core machine of DESIGN.md: the compositing kernel's time varied from 2.0
     to 4.7 ms between runs as the scheduler moved PoCL's threads, against a steady 1.9-2.1 ms
-    pinned. Left alone when the user set the variable or restricted this process to fewer CPUs
-    (pinning would ignore that restriction). Must run before PoCL initialises.
+    pinned. Left alone when the user set the variable; not set, or taken back when a parent
+    process set it, where this process is restricted to fewer CPUs: PoCL's pinning overrides
+    the restriction (a ``taskset -c 0`` child of a pinned parent ran on both cores). Must run
+    before PoCL initialises.
     """
-    if "POCL_AFFINITY" in os.environ:
+    inherited = os.environ.get(POCL_AFFINITY_MARK) == "1"
+    if "POCL_AFFINITY" in os.environ and not inherited:
         return
     try:
         restricted = len(os.sched_getaffinity(0)) < (os.cpu_count() or 1)
     except (AttributeError, OSError):  # no sched_getaffinity on this platform
         return
-    if not restricted:
+    if restricted:
+        if inherited:
+            os.environ.pop("POCL_AFFINITY", None)
+            os.environ.pop(POCL_AFFINITY_MARK, None)
+    else:
         os.environ["POCL_AFFINITY"] = "1"
+        os.environ[POCL_AFFINITY_MARK] = "1"
 
 
 def _cl():
