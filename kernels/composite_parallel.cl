@@ -18,8 +18,9 @@
  *   SHADED             0/1: voxel colour = stored colour * D[n] + opacity * S[n]
  *   SKIP_RUNS          0/1: composite only where either voxel row has decoded voxels
  *                      (0: every pixel of the rows' span, the dense reference)
- *   SKIP_OPAQUE        0/1: follow skip links over opaque intermediate pixels, and decode no
- *                      run whose pixels are all opaque
+ *   SKIP_OPAQUE        0/1: step over opaque intermediate pixels (by their bits, or skip
+ *                      links for long stretches), and decode no run whose pixels are all
+ *                      opaque
  *   CORRECTION_SIZE    intervals of the opacity-correction ratio table
  *   ROWS               intermediate scanlines per work-item
  *   PIXEL_GROUP        4: composite four neighbouring pixels as one vector where none is
@@ -138,6 +139,44 @@ static int span_opaque(__global int *links, int present, int x, int end)
     return links[x] != 0 && next_open(links, x) >= end;
 }
 
+/* The opaque pixels of a row as bits too (parallel views): the rows' bit rows follow all
+ * their links in the skip buffer, OPAQUE_WORDS(width) words a row (shearwarp_cl/composite.py's
+ * opaque_words), bit x of a row for pixel x. Whether a run's pixels are all opaque is then a
+ * mask test on two words, and the next open pixel within 32 a count of bits. Following the
+ * links took a loop whose trip count varied run by run: on the MRI head those loops' exits
+ * were 38 % of the kernel's mispredicted branches (callgrind). With the bits: MRI head
+ * mispredictions -36 %, instructions the same, compositing -8 %; 256^3 phantom -3 to -4 %;
+ * CT head mispredictions -22 %, instructions +4 %, compositing +2 to +3 % (interleaved A/B,
+ * 512^2, this 2-vCPU machine, one and two PoCL threads). */
+#define OPAQUE_WORDS(width) (((width) + 1) / 32 + 2)
+
+/* The 32 bits from bit x on (a spare word ends every row). */
+static uint bits_from(__global const uint *bits, int x)
+{
+    const int word = x >> 5;
+    const ulong two = (ulong)bits[word] | ((ulong)bits[word + 1] << 32);
+    return (uint)(two >> (x & 31));
+}
+
+/* Whether pixels [x, end) (end > x) are all opaque. */
+static int bits_all_set(__global const uint *bits, int x, int end)
+{
+    for (; end - x > 32; x += 32)
+        if (bits_from(bits, x) != 0xffffffffu)
+            return 0;
+    const uint need = 0xffffffffu >> (32 - (end - x));
+    return (bits_from(bits, x) & need) == need;
+}
+
+/* Mark pixels x + l opaque for each bit l of `lanes` (at most 4 bits). */
+static void set_bits(__global uint *bits, int x, uint lanes)
+{
+    const int word = x >> 5, shift = x & 31;
+    const ulong two = (ulong)lanes << shift;
+    bits[word] |= (uint)two;
+    bits[word + 1] |= (uint)(two >> 32);
+}
+
 #if PERSPECTIVE
 #include "resample_perspective.h"
 /* The band rows [row_lo, row_hi] a voxel row feeds, through the slice's scale and tent. */
@@ -146,12 +185,14 @@ static int span_opaque(__global int *links, int present, int x, int end)
 #define RUN_HIDDEN(i, end) rows_opaque(skip, y_first, link_stride, row_lo, row_hi, (i), (end), \
                                        scale, t_i, reach, width)
 #else
-/* The band rows above and below a voxel row, one pixel right of its voxels. */
-#define FEED_PARAMS __global int *above, int has_above, __global int *below, int has_below, \
-                    int shift_i
+/* The opaque bits of the band rows above and below a voxel row, one pixel right of its
+ * voxels (a row outside the band counts as opaque). */
+#define FEED_PARAMS __global const uint *above, int has_above, __global const uint *below, \
+                    int has_below, int shift_i
 /* Voxels [i, end) feed pixels [i, end] of both rows, in voxel-index terms. */
-#define RUN_HIDDEN(i, end) (span_opaque(above, has_above, (i) + shift_i, (end) + shift_i + 1) \
-                            && span_opaque(below, has_below, (i) + shift_i, (end) + shift_i + 1))
+#define RUN_HIDDEN(i, end) \
+    ((!has_above || bits_all_set(above, (i) + shift_i, (end) + shift_i + 1)) \
+     && (!has_below || bits_all_set(below, (i) + shift_i, (end) + shift_i + 1)))
 #endif
 
 #if SOURCE == 1
@@ -270,7 +311,8 @@ static float4 correction_ratio4(__global const float *correction, float4 a)
 
 #if PIXEL_GROUP == 4
 static void composite_group(int i, __global const sample_t *d0, __global const sample_t *d1,
-                            float4 w, __global sample_t *pixels, __global int *links, int x,
+                            float4 w, __global sample_t *pixels, __global int *links,
+                            __global uint *bits, int x,
                             __global const float *correction, float max_ray_opacity)
 {
     const group_t v = w.x * VLOAD_GROUP(d0 + i) + w.y * VLOAD_GROUP(d0 + i + 1)
@@ -285,8 +327,10 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
 #if SKIP_OPAQUE
     /* All four links were 0; storing them unconditionally costs less than four branches
      * that mispredict wherever a surface turns opaque. */
-    const int4 next = (int4)(x + 1, x + 2, x + 3, x + 4);
-    vstore4(GROUP_ALPHA(acc) >= max_ray_opacity ? next : (int4)(0), 0, links + x);
+    const int4 opaque = GROUP_ALPHA(acc) >= max_ray_opacity;
+    vstore4(opaque & (int4)(x + 1, x + 2, x + 3, x + 4), 0, links + x);
+    set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
+                      | (uint)(opaque.w & 8));
 #endif
 }
 #endif
@@ -328,15 +372,21 @@ static void clear_span(__global sample_t *dense, int first, int end)
  * returns one past the last pixel index (voxel-index terms) it reached. */
 static int composite_span(int first, int last, int ni, __global const sample_t *d0,
                           __global const sample_t *d1, float4 w,
-                          __global sample_t *row, __global int *links, int shift_i,
+                          __global sample_t *row, __global int *links, __global uint *bits,
+                          int shift_i,
                           __global const float *correction, float max_ray_opacity)
 {
     int i = first;
     while (i <= last) {
         const int x = i + shift_i;
 #if SKIP_OPAQUE
-        if (links[x] != 0) {
-            i = next_open(links, x) - shift_i;
+        /* the pixels from x on that are not opaque, as bits */
+        const uint open = ~bits_from(bits, x);
+        if ((open & 1u) == 0) {
+            /* the next open pixel: within the 32 by the lowest bit set (no loop to mispredict),
+             * else by the links */
+            i = open != 0 ? i + (int)popcount((open & (0u - open)) - 1u)
+                          : next_open(links, x) - shift_i;
             continue;
         }
 #endif
@@ -346,11 +396,11 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
          * compositing a few more open pixels changes nothing but saves the scalar tail. */
         if (i + 3 <= ni) {
 #if SKIP_OPAQUE
-            const int4 open = vload4(0, links + x);
-            if ((open.y | open.z | open.w) == 0)
+            if ((open & 0xeu) == 0xeu)  /* the next three open too */
 #endif
             {
-                composite_group(i, d0, d1, w, row + x, links, x, correction, max_ray_opacity);
+                composite_group(i, d0, d1, w, row + x, links, bits, x, correction,
+                                max_ray_opacity);
                 i += 4;
                 continue;
             }
@@ -368,7 +418,9 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
         acc += gain * v;
         row[x] = acc;
 #if SKIP_OPAQUE
-        links[x] = ALPHA(acc) >= max_ray_opacity ? x + 1 : 0;  /* it was 0 */
+        const int opaque = ALPHA(acc) >= max_ray_opacity;
+        links[x] = opaque ? x + 1 : 0;  /* it was 0 */
+        set_bits(bits, x, (uint)opaque);
 #endif
     }
     return i;
@@ -398,7 +450,8 @@ __kernel void composite(
     __global sample_t *image,             /* (width + 2) * (height + 2) intermediate pixels:
                                              a zero border (the warp's padding) around the
                                              width * height composited */
-    __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque */
+    __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque,
+                                             then OPAQUE_WORDS(width) * height opaque bits */
     __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
                                              then PIXEL_GROUP samples of padding */
     __global int2 *scratch_spans          /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
@@ -453,10 +506,16 @@ __kernel void composite(
         for (int x = 0; x < pitch; ++x)
             row[x] = ZERO_SAMPLE;
     }
+    /* the rows' opaque bits, after every row's links */
+    __global uint *opaque_bits = (__global uint *)(skip + (size_t)height * (width + 1));
+    const int bit_words = OPAQUE_WORDS(width);
     for (int t = 0; t < rows; ++t) {
         __global int *links = skip + (size_t)(y_first + t) * (width + 1);
         for (int x = 0; x <= width; ++x)
             links[x] = 0;
+        __global uint *bits = opaque_bits + (size_t)(y_first + t) * bit_words;
+        for (int b = 0; b < bit_words; ++b)
+            bits[b] = 0;
     }
     {
         int p = 0;
@@ -499,13 +558,17 @@ __kernel void composite(
             if (j < 0 || j >= nj)
                 continue;
             const int has_above = t >= 1, has_below = t < rows;
-            __global int *above = skip + (size_t)(y_first + (has_above ? t - 1 : 0)) * (width + 1);
-            __global int *below = skip + (size_t)(y_first + (has_below ? t : 0)) * (width + 1);
+            const int above_row = y_first + (has_above ? t - 1 : 0);
+            const int below_row = y_first + (has_below ? t : 0);
 #if SOURCE == 0
             span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
-                                       above, has_above, below, has_below, shift_i);
+                                       opaque_bits + (size_t)above_row * bit_words, has_above,
+                                       opaque_bits + (size_t)below_row * bit_words, has_below,
+                                       shift_i);
 #else
+            __global int *above = skip + (size_t)above_row * (width + 1);
+            __global int *below = skip + (size_t)below_row * (width + 1);
             span_count[t] = decode_source_row(stretches, values, magnitude, classes,
                                               shade, k, j, dense + t * row_stride,
                                               spans + t * span_stride, above, has_above, below,
@@ -520,6 +583,7 @@ __kernel void composite(
 #endif
             __global sample_t *row = image + (size_t)(y_first + t + 1) * pitch + 1;
             __global int *links = skip + (size_t)(y_first + t) * (width + 1);
+            __global uint *bits = opaque_bits + (size_t)(y_first + t) * bit_words;
             __global const sample_t *d0 = dense + t * row_stride;
             __global const sample_t *d1 = d0 + row_stride;
 #if SKIP_RUNS
@@ -531,10 +595,11 @@ __kernel void composite(
                 const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
                 const int first = u.x > reached ? u.x : reached;
                 reached = composite_span(first, u.y < ni ? u.y : ni, ni, d0, d1, w, row, links,
-                                         shift_i, correction, max_ray_opacity);
+                                         bits, shift_i, correction, max_ray_opacity);
             }
 #else
-            composite_span(0, ni, ni, d0, d1, w, row, links, shift_i, correction, max_ray_opacity);
+            composite_span(0, ni, ni, d0, d1, w, row, links, bits, shift_i, correction,
+                           max_ray_opacity);
 #endif
         }
 

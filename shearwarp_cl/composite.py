@@ -55,6 +55,12 @@ class CompositeResult:
 INTERLEAVE_BANDS_CPU = True
 
 
+def opaque_words(width: int) -> int:
+    """32-bit words of opaque bits per intermediate row (``OPAQUE_WORDS`` of
+    ``kernels/composite_parallel.cl``: a bit per pixel and the sentinel, and a spare word)."""
+    return (width + 1) // 32 + 2
+
+
 class Compositor:
     """Composites frames from one :class:`~shearwarp_cl.rle.RunLengthVolume` on one device.
 
@@ -191,7 +197,9 @@ class Compositor:
         ni = self.ni
         buffers = (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
-            self._buffer("skip", (width + 1) * height * 4, "the skip links"),
+            # the links, then each row's opaque pixels as bits (kernels' OPAQUE_WORDS)
+            self._buffer("skip", ((width + 1) + opaque_words(width)) * height * 4,
+                         "the skip links"),
             self._buffer("scratch", items * (band_rows * (ni + 2) + self.pixel_group)
                          * pixel_bytes, "the compositing scratch rows"),
             self._buffer("spans", items * band_rows * (ni // 2 + 1) * 8,
