@@ -56,3 +56,18 @@ def frame_files(folder: Path):
 
 def temporaries(folder: Path):
     return sorted(p.name for p in Path(folder).rglob(".*.tmp-*"))
+
+
+def write_a_temporary_then_hang(chunk, write=True, device=None):
+    """A stand-in for ``render_chunk`` in a worker process: frame 0's chunk comes back at once
+    (one stand-in result); any other leaves the temporary file an interrupted atomic write
+    would leave for its first frame, then hangs until the worker is ended."""
+    import time
+
+    first = Path(chunk.frames[0].path)
+    if chunk.frames[0].frame == 0:
+        return [{"frame": 0}]
+    first.parent.mkdir(parents=True, exist_ok=True)
+    (first.parent / f".{first.name}.tmp-test1234{first.suffix}").write_bytes(b"")
+    while True:
+        time.sleep(1)

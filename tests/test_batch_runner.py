@@ -18,6 +18,7 @@ from shearwarp_cl.batch.manifest import file_sha256
 from shearwarp_cl.cli import main
 from shearwarp_cl.io import read_image
 
+import batch_util
 from batch_util import frame_files, orbit_render, temporaries, tiny_volume, write_job
 
 REPO = Path(__file__).resolve().parents[1]
@@ -278,3 +279,23 @@ def test_bad_run_options_and_an_output_folder_that_cannot_exist(tmp_path, capsys
     assert main(["batch", str(job), "--quiet"]) == 2
     err = capsys.readouterr().err
     assert "cannot create the output folder" in err and "Traceback" not in err
+
+
+def test_local_workers_ended_mid_write_leave_no_temporary(tmp_path, monkeypatch):
+    """A worker ended while writing (a signal between its temporary's creation and the
+    writer's own cleanup, or SIGKILL) leaves the temporary; the stopped run removes it."""
+    import shearwarp_cl.batch.runner as runner
+    from shearwarp_cl.batch.plan import chunks, make_plan
+
+    tiny_volume(tmp_path)
+    job = write_job(tmp_path / "job.toml", [orbit_render(frames=4, size=[24, 24])])
+    work = chunks(make_plan(load_job(job)), chunk_size=1, workers=2)
+    monkeypatch.setattr(runner, "render_chunk", batch_util.write_a_temporary_then_hang)
+    results = runner._local(work, None, False, 2)
+    assert next(results) == {"frame": 0}  # the first chunk came back
+    deadline = time.monotonic() + 60
+    while not temporaries(tmp_path) and time.monotonic() < deadline:
+        time.sleep(0.05)
+    assert temporaries(tmp_path), "no worker wrote its temporary"
+    results.close()  # the run stops: its workers end, then their temporaries go
+    assert temporaries(tmp_path) == []

@@ -105,16 +105,22 @@ def _local(work, device, gather, workers):
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_local_worker, initargs=(os.getpid(),))
     pending = set()
+    unfinished = {}     # future -> its chunk, until the chunk's results are back
     finished = False
     try:
         queue = collections.deque(work)
         # Keep each worker two chunks ahead, no more: a stop then abandons little.
         while queue or pending:
             while queue and len(pending) < 2 * workers:
-                pending.add(pool.submit(render_chunk, queue.popleft(), not gather, device))
+                chunk = queue.popleft()
+                future = pool.submit(render_chunk, chunk, not gather, device)
+                unfinished[future] = chunk
+                pending.add(future)
             done, pending = wait(pending, return_when=FIRST_COMPLETED)
             for future in done:
-                for result in future.result():
+                results = future.result()
+                del unfinished[future]
+                for result in results:
                     yield write_gathered(result) if gather else result
         finished = True
     finally:
@@ -131,6 +137,14 @@ def _local(work, device, gather, workers):
                     p.join(5)
                     if p.is_alive():
                         p.kill()
+                        p.join(5)
+            # A worker ended mid-write (the signal between its temporary file's creation and
+            # the writer's own cleanup, or SIGKILL) leaves the temporary: with the workers
+            # gone, remove those of every frame of the chunks not back.
+            for chunk in unfinished.values():
+                for task in chunk.frames:
+                    with contextlib.suppress(OSError):
+                        remove_stale_temporaries(Path(task.path))
         pool.shutdown(wait=True, cancel_futures=True)
 
 
