@@ -256,13 +256,6 @@ static int scanline(const scan_t *sc, const geometry_t *g, long *index, int *pos
     return k * sc->nj + j;
 }
 
-/* The run-counting kernel, in two builds of one text (kernels/preprocess_scan.h):
- * count_runs walks each work-item's scanline on its own; count_runs_lockstep makes a
- * work-group's work-items take each step along i together (a barrier per step), so one
- * cache line of neighbouring scanlines serves them all. That pays where the step along i is
- * a large power of two in memory: walking alone, every step then lands in the same few cache
- * sets and each line is fetched again from far away for every scanline. (The encoding pass
- * ran slower so, 1.1 -> 1.5 s at 512^3: its work on the stored voxels dominates there.) */
 /* Run lengths are bytes (shearwarp_cl/rle.py's MAX_RUN): a longer run is written as MAX_RUN, 0,
  * MAX_RUN, 0, ..., rest, the zero-length runs being of the other kind. */
 #define MAX_RUN 255
@@ -279,6 +272,13 @@ static int put_run(__global uchar *run_lengths, int run, int length)
     return run;
 }
 
+/* The run-counting kernel, in two builds of one text (kernels/preprocess_scan.h):
+ * count_runs walks each work-item's scanline on its own; count_runs_lockstep makes a
+ * work-group's work-items take each step along i together (a barrier per step), so one
+ * cache line of neighbouring scanlines serves them all. That pays where the step along i is
+ * a large power of two in memory: walking alone, every step then lands in the same few cache
+ * sets and each line is fetched again from far away for every scanline. (The encoding pass
+ * ran slower so, 1.1 -> 1.5 s at 512^3: its work on the stored voxels dominates there.) */
 #define LOCKSTEP 0
 #define SCAN_KERNEL(name) name
 #include "preprocess_scan.h"

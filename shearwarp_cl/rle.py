@@ -7,7 +7,7 @@ non-transparent voxels packed one after the other. Transparent voxels (opacity a
 ``min_voxel_opacity``) are not stored at all: the compositing kernel steps over a whole
 transparent run at once.
 
-The layout is VolPack's, byte for byte in size: run lengths are one byte each (a run longer
+The layout is VolPack's: run lengths are one byte each (a run longer
 than 255 is split by a zero-length run of the other kind: 300 transparent voxels are 255, 0,
 45), and only every :data:`SCANLINES_PER_OFFSET`-th scanline keeps the offsets of its first
 run and first stored voxel; a reader walks forward from there (each scanline's runs add up to
@@ -38,9 +38,9 @@ __all__ = ["MAX_RUN", "RunLengthVolume", "SCANLINES_PER_OFFSET", "encode_axis", 
 MAX_RUN = 255
 
 #: Scanlines per stored offset pair: every 16th scanline's first run and first stored voxel
-#: are kept. VolPack keeps them every 8 (its offsets per slice); 16 makes every encoding of
-#: the CT and MRI heads 0.1-1.8 % smaller than VolPack's of the same axis, for a walk over at
-#: most 15 scanlines' run lengths where a work-item starts its band in a slice.
+#: are kept. VolPack keeps them every 8 (its offsets per slice); 16 makes every gray encoding
+#: of the CT and MRI heads 0.1-1.8 % smaller than VolPack's of the same axis, for a walk over
+#: at most 15 scanlines' run lengths where a work-item starts its band in a slice.
 SCANLINES_PER_OFFSET = 16
 
 

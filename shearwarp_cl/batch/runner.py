@@ -104,19 +104,16 @@ def _local(work, device, gather, workers):
 
     pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
                                initializer=_init_local_worker, initargs=(os.getpid(),))
-    pending = set()
     unfinished = {}     # future -> its chunk, until the chunk's results are back
     finished = False
     try:
         queue = collections.deque(work)
         # Keep each worker two chunks ahead, no more: a stop then abandons little.
-        while queue or pending:
-            while queue and len(pending) < 2 * workers:
+        while queue or unfinished:
+            while queue and len(unfinished) < 2 * workers:
                 chunk = queue.popleft()
-                future = pool.submit(render_chunk, chunk, not gather, device)
-                unfinished[future] = chunk
-                pending.add(future)
-            done, pending = wait(pending, return_when=FIRST_COMPLETED)
+                unfinished[pool.submit(render_chunk, chunk, not gather, device)] = chunk
+            done, _ = wait(unfinished, return_when=FIRST_COMPLETED)
             for future in done:
                 results = future.result()
                 del unfinished[future]
@@ -124,7 +121,7 @@ def _local(work, device, gather, workers):
                     yield write_gathered(result) if gather else result
         finished = True
     finally:
-        for future in pending:
+        for future in unfinished:
             future.cancel()
         if not finished:
             # Stopped early (interrupt, error): end the workers now, not after their chunks.
