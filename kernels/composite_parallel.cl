@@ -51,6 +51,7 @@
 #endif
 
 #include "sample.h"
+#include "plain_builtins.h"
 
 #if CHANNELS == 1
 #define VLOAD_HALF vload_half2
@@ -87,14 +88,14 @@ typedef unorm8_t voxel_t;
 #if PIXEL_GROUP == 4
 #if CHANNELS == 1
 typedef float8 group_t;
-#define VLOAD_GROUP(p) vload8(0, (__global const float *)(p))
-#define VSTORE_GROUP(v, p) vstore8((v), 0, (__global float *)(p))
+#define VLOAD_GROUP(p) LOAD(float8, (p))
+#define VSTORE_GROUP(v, p) STORE(float8, (v), (p))
 #define GROUP_ALPHA(v) ((v).s1357)
 #define SPREAD(g) ((float8)((g).xx, (g).yy, (g).zz, (g).ww))
 #else
 typedef float16 group_t;
-#define VLOAD_GROUP(p) vload16(0, (__global const float *)(p))
-#define VSTORE_GROUP(v, p) vstore16((v), 0, (__global float *)(p))
+#define VLOAD_GROUP(p) LOAD(float16, (p))
+#define VSTORE_GROUP(v, p) STORE(float16, (v), (p))
 #define GROUP_ALPHA(v) ((v).s37bf)
 #define SPREAD(g) ((float16)((g).xxxx, (g).yyyy, (g).zzzz, (g).wwww))
 #endif
@@ -103,14 +104,12 @@ typedef float16 group_t;
 #if CHANNELS == 1
 /* Four gray voxel records as one float8 (c, a, c, a, ...). */
 #if VOXEL_FORMAT == 0
-#define DECODE_GROUP(voxels, index) vload8(0, (__global const float *)((voxels) + (index)))
+#define DECODE_GROUP(voxels, index) LOAD(float8, (voxels) + (index))
 #elif VOXEL_FORMAT == 1
 #define DECODE_GROUP(voxels, index) vload_half8(0, (voxels) + 2 * (index))
 #else
-/* Read as four ushorts (one 8-byte load; a vload8 of uchar became four 2-byte loads). */
 #define DECODE_GROUP(voxels, index) \
-    (convert_float8(as_uchar8(vload4(0, (__global const ushort *)((voxels) + (index))))) \
-     * (1.0f / 255.0f))
+    (convert_float8(LOAD(uchar8, (voxels) + (index))) * (1.0f / 255.0f))
 #endif
 #endif
 #endif
@@ -258,12 +257,12 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
                 const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
                 float8 s = DECODE_GROUP(voxels, index);
 #if SHADED
-                const int4 n = inside ? convert_int4(vload4(0, normals + index)) : (int4)(0);
+                const int4 n = inside ? convert_int4(LOAD(ushort4, normals + index)) : (int4)(0);
                 const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
                 s.even = s.even * ds.even + s.odd * ds.odd;
 #endif
                 const int8 keep = (int8)(inside.xx, inside.yy, inside.zz, inside.ww);
-                vstore8(keep ? s : (float8)(0.0f), 0, (__global float *)(dense + v + 1));
+                STORE(float8, keep ? s : (float8)(0.0f), dense + v + 1);
             }
 #endif
             for (; v < end; ++v) {
@@ -302,8 +301,10 @@ static float4 correction_ratio4(__global const float *correction, float4 a)
     const float4 t = a * (float)CORRECTION_SIZE;
     const int4 entry = convert_int4(t);
     /* each lane's two neighbouring entries in one load */
-    const float8 pairs = (float8)(vload2(0, correction + entry.x), vload2(0, correction + entry.y),
-                                  vload2(0, correction + entry.z), vload2(0, correction + entry.w));
+    const float8 pairs = (float8)(LOAD(float2, correction + entry.x),
+                                  LOAD(float2, correction + entry.y),
+                                  LOAD(float2, correction + entry.z),
+                                  LOAD(float2, correction + entry.w));
     const float4 lo = pairs.even, hi = pairs.odd;
     return lo + (t - convert_float4(entry)) * (hi - lo);
 }
@@ -328,7 +329,7 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
     /* All four links were 0; storing them unconditionally costs less than four branches
      * that mispredict wherever a surface turns opaque. */
     const int4 opaque = GROUP_ALPHA(acc) >= max_ray_opacity;
-    vstore4(opaque & (int4)(x + 1, x + 2, x + 3, x + 4), 0, links + x);
+    STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
     set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
                       | (uint)(opaque.w & 8));
 #endif
@@ -385,7 +386,7 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
         if ((open & 1u) == 0) {
             /* the next open pixel: within the 32 by the lowest bit set (no loop to mispredict),
              * else by the links */
-            i = open != 0 ? i + (int)popcount((open & (0u - open)) - 1u)
+            i = open != 0 ? i + LOWEST_BIT(open)
                           : next_open(links, x) - shift_i;
             continue;
         }

@@ -21,6 +21,7 @@
  */
 
 #include "frame.h"
+#include "plain_builtins.h"
 
 /* Entries a work-item fills: the lanes of the vectors below. */
 #define TABLE_LANES 8
@@ -77,9 +78,9 @@ __kernel void shade_table(
     const int n = get_global_id(0) * TABLE_LANES;
     if (n > codes)
         return;
-    const float8 ox = vload8(0, normals + n);
-    const float8 oy = vload8(0, normals + plane + n);
-    const float8 oz = vload8(0, normals + 2 * plane + n);
+    const float8 ox = LOAD(float8, normals + n);
+    const float8 oy = LOAD(float8, normals + plane + n);
+    const float8 oz = LOAD(float8, normals + 2 * plane + n);
     __global const float *m = frame->normal_to_eye;
     float8 ex = m[0] * ox + m[1] * oy + m[2] * oz;
     float8 ey = m[3] * ox + m[4] * oy + m[5] * oz;
@@ -104,7 +105,7 @@ __kernel void shade_table(
     const float16 entries = (float16)(D.s0, S.s0, D.s1, S.s1, D.s2, S.s2, D.s3, S.s3,
                                       D.s4, S.s4, D.s5, S.s5, D.s6, S.s6, D.s7, S.s7);
     if (n + TABLE_LANES <= codes + 1) {
-        vstore16(entries, 0, (__global float *)(shade + n));
+        STORE(float16, entries, shade + n);
     } else {  /* the last work-item: only the entries that exist */
         const float D_[8] = {D.s0, D.s1, D.s2, D.s3, D.s4, D.s5, D.s6, D.s7};
         const float S_[8] = {S.s0, S.s1, S.s2, S.s3, S.s4, S.s5, S.s6, S.s7};

@@ -22,18 +22,6 @@
  * scratch rows a frame may ask for), PATH_ALPHA_SIZE, PATH_Q_STEP and PATH_Q_ROWS.
  */
 
-/* floor and ceil for the coordinates of one frame (|v| < 2^31), in plain arithmetic. */
-static int ifloor(float v)
-{
-    const int i = (int)v;
-    return (float)i > v ? i - 1 : i;
-}
-
-static int iceil(float v)
-{
-    return -ifloor(-v);
-}
-
 /* alpha'/alpha for opacity a on a ray with squared path length q: bilinear in the table.
  * Its entry (row, e) pairs rows row and row + 1 at alpha e, so one float4 load brings the
  * four corners: (T[row][e], T[row + 1][e], T[row][e + 1], T[row + 1][e + 1]). */
@@ -48,7 +36,7 @@ static float path_correction_ratio(__global const float *table, float a, float q
     int row = (int)r;
     row = row < PATH_Q_ROWS - 2 ? row : PATH_Q_ROWS - 2;
     const float fq = r - (float)row;
-    const float4 c = vload4(0, table + 2 * (row * (PATH_ALPHA_SIZE + 1) + entry));
+    const float4 c = LOAD(float4, table + 2 * (row * (PATH_ALPHA_SIZE + 1) + entry));
     const float c0 = c.x + fa * (c.z - c.x);
     const float c1 = c.y + fa * (c.w - c.y);
     return c0 + fq * (c1 - c0);
@@ -67,8 +55,8 @@ static float4 path_correction_ratio4(__global const float *table, float4 a, floa
     row = row < PATH_Q_ROWS - 2 ? row : (int4)(PATH_Q_ROWS - 2);
     const float4 fq = r - convert_float4(row);
     const int4 at = 2 * (row * (PATH_ALPHA_SIZE + 1) + entry);
-    const float4 c0 = vload4(0, table + at.x), c1 = vload4(0, table + at.y);
-    const float4 c2 = vload4(0, table + at.z), c3 = vload4(0, table + at.w);
+    const float4 c0 = LOAD(float4, table + at.x), c1 = LOAD(float4, table + at.y);
+    const float4 c2 = LOAD(float4, table + at.z), c3 = LOAD(float4, table + at.w);
     const float4 lo = (float4)(c0.x, c1.x, c2.x, c3.x), hi = (float4)(c0.y, c1.y, c2.y, c3.y);
     const float4 lo1 = (float4)(c0.z, c1.z, c2.z, c3.z), hi1 = (float4)(c0.w, c1.w, c2.w, c3.w);
     const float4 r0 = lo + fa * (lo1 - lo);
@@ -218,7 +206,7 @@ static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
     VSTORE_GROUP(acc, row + x);
 #if SKIP_OPAQUE
     const int4 next = (int4)(x + 1, x + 2, x + 3, x + 4);
-    vstore4(GROUP_ALPHA(acc) >= max_ray_opacity ? next : (int4)(0), 0, links + x);
+    STORE(int4, GROUP_ALPHA(acc) >= max_ray_opacity ? next : (int4)(0), links + x);
 #endif
 }
 #endif
@@ -247,7 +235,7 @@ static int composite_span_bilinear(int x_first, int x_last, int ni, int width,
          * wherever an open pixel needs it -- so that changes nothing but saves the tail. */
         if (x + 3 < width) {
 #if SKIP_OPAQUE
-            const int4 open = vload4(0, links + x);
+            const int4 open = LOAD(int4, links + x);
             if ((open.y | open.z | open.w) == 0)
 #endif
             {

@@ -28,6 +28,7 @@
 #include "frame.h"
 
 #include "sample.h"
+#include "plain_builtins.h"
 
 #if UINT8
 typedef uchar4 pixel_t;
@@ -55,13 +56,13 @@ typedef int lanes_i;
 #define TO_INT convert_int
 #define TO_FLOAT convert_float
 #define LANE_INDEX 0.0f
-#define STORE_LANES(value, array) ((array)[0] = (value))
+#define STORE_LANES(type, value, array) ((array)[0] = (value))
 #else
 typedef VEC(float, WARP_LANES) lanes_f;
 typedef VEC(int, WARP_LANES) lanes_i;
 #define TO_INT VEC(convert_int, WARP_LANES)
 #define TO_FLOAT VEC(convert_float, WARP_LANES)
-#define STORE_LANES(value, array) VEC(vstore, WARP_LANES)((value), 0, (array))
+#define STORE_LANES(type, value, array) STORE_PRIVATE(VEC(type, WARP_LANES), (value), (array))
 #if WARP_LANES == 4
 #define LANE_INDEX ((lanes_f)(0.0f, 1.0f, 2.0f, 3.0f))
 #elif WARP_LANES == 8
@@ -77,12 +78,12 @@ typedef VEC(int, WARP_LANES) lanes_i;
 /* Two horizontally neighbouring intermediate pixels in one load. */
 #if CHANNELS == 1
 typedef float4 pair_t;
-#define LOAD_PAIR(p) vload4(0, (__global const float *)(p))
+#define LOAD_PAIR(p) LOAD(float4, (p))
 #define LEFT(q) ((q).s01)
 #define RIGHT(q) ((q).s23)
 #else
 typedef float8 pair_t;
-#define LOAD_PAIR(p) vload8(0, (__global const float *)(p))
+#define LOAD_PAIR(p) LOAD(float8, (p))
 #define LEFT(q) ((q).s0123)
 #define RIGHT(q) ((q).s4567)
 #endif
@@ -114,9 +115,9 @@ static void warp_pixels(__global const sample_t *image, int width, int height, f
     const int pitch = width + 2;
     int first_tap[WARP_LANES];
     float wx[WARP_LANES], wy[WARP_LANES];
-    STORE_LANES(y0 * pitch + x0, first_tap);
-    STORE_LANES(x - (TO_FLOAT(x0) - 1.0f), wx);
-    STORE_LANES(y - (TO_FLOAT(y0) - 1.0f), wy);
+    STORE_LANES(int, y0 * pitch + x0, first_tap);
+    STORE_LANES(float, x - (TO_FLOAT(x0) - 1.0f), wx);
+    STORE_LANES(float, y - (TO_FLOAT(y0) - 1.0f), wy);
     for (int l = 0; l < count; ++l) {
         __global const sample_t *row0 = image + first_tap[l];
         const pair_t p0 = LOAD_PAIR(row0), p1 = LOAD_PAIR(row0 + pitch);
@@ -127,9 +128,22 @@ static void warp_pixels(__global const sample_t *image, int width, int height, f
     }
 }
 
+/* The pixels [first, last) of a row between the real bounds lo and hi, widened by a pixel on
+ * each side against rounding (warp_pixels still tests every pixel exactly), within the row.
+ * The bounds are held to the row's reach first, so that converting them cannot overflow. */
+static int2 pixel_span(float lo, float hi, int out_width)
+{
+    const float edge = (float)out_width + 2.0f;
+    lo = lo > -2.0f ? (lo < edge ? lo : edge) : -2.0f;
+    hi = hi > -2.0f ? (hi < edge ? hi : edge) : -2.0f;
+    int first = ifloor(lo) - 1, last = iceil(hi) + 1;
+    first = first < 0 ? 0 : (first > out_width ? out_width : first);
+    last = last < first ? first : (last > out_width ? out_width : last);
+    return (int2)(first, last);
+}
+
 /* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
- * intermediate image, widened by a pixel on each side against rounding (warp_pixel still tests
- * every pixel exactly). */
+ * intermediate image (plain comparisons: fmin and fmax are calls here, plain_builtins.h). */
 #if PERSPECTIVE
 /* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
  * intermediate image: each bound, x > -1 with q > 0 say, is linear in u once multiplied by q
@@ -146,17 +160,15 @@ static int2 covered_span(float8 inverse, float inverse_q2, int width, int height
     const float a[5] = {qa, xa + qa, (float)width * qa - xa, ya + qa, (float)height * qa - ya};
     const float b[5] = {qb, xb + qb, (float)width * qb - xb, yb + qb, (float)height * qb - yb};
     for (int c = 0; c < 5; ++c) {
+        const float t = -b[c] / a[c];
         if (a[c] > 0.0f)
-            lo = fmax(lo, -b[c] / a[c]);
+            lo = t > lo ? t : lo;
         else if (a[c] < 0.0f)
-            hi = fmin(hi, -b[c] / a[c]);
+            hi = t < hi ? t : hi;
         else if (!(b[c] > 0.0f))
             hi = lo;
     }
-    int first = (int)floor(fmax(lo, -2.0f)) - 1, last = (int)ceil(fmin(hi, (float)out_width + 2.0f)) + 1;
-    first = first < 0 ? 0 : (first > out_width ? out_width : first);
-    last = last < first ? first : (last > out_width ? out_width : last);
-    return (int2)(first, last);
+    return pixel_span(lo, hi, out_width);
 }
 #else
 static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
@@ -171,16 +183,14 @@ static int2 covered_span(float8 inverse, float inverse_q2, int width, int height
     for (int c = 0; c < 2; ++c) {
         if (a[c] != 0.0f) {
             const float t0 = (-1.0f - b[c]) / a[c], t1 = (extent[c] - b[c]) / a[c];
-            lo = fmax(lo, fmin(t0, t1));
-            hi = fmin(hi, fmax(t0, t1));
+            const float near = t0 < t1 ? t0 : t1, far = t0 < t1 ? t1 : t0;
+            lo = near > lo ? near : lo;
+            hi = far < hi ? far : hi;
         } else if (!(b[c] > -1.0f && b[c] < extent[c])) {
             hi = lo;
         }
     }
-    int first = (int)floor(lo) - 1, last = (int)ceil(hi) + 1;
-    first = first < 0 ? 0 : (first > out_width ? out_width : first);
-    last = last < first ? first : (last > out_width ? out_width : last);
-    return (int2)(first, last);
+    return pixel_span(lo, hi, out_width);
 }
 #endif
 
@@ -193,7 +203,7 @@ static void fill_pixels(__global pixel_t *row, int first, int end, pixel_t fill)
 #if UINT8
     const uint4 four = (uint4)(as_uint(fill));
     for (; u + 4 <= end; u += 4)
-        vstore4(four, 0, (__global uint *)(row + u));
+        STORE(uint4, four, row + u);
 #endif
     for (; u < end; ++u)
         row[u] = fill;

@@ -1,0 +1,57 @@
+/* The OpenCL builtins that PoCL 3.0 (the PyPI build) leaves out of line, written as the plain
+ * code they stand for.
+ *
+ * Each of vloadN / vstoreN, popcount, fmin / fmax and floor / ceil compiles to a call into a
+ * tiny function that pushes a frame pointer and, for 256-bit values, ends in vzeroupper; the
+ * caller keeps no vector register across the call. objdump of the cached composite.so found
+ * 51 such calls, 11 in every four-pixel group; without them the compositing kernel took
+ * 13-22 % less time (interleaved A/B, 512^2, this 2-vCPU machine), bit for bit the same image.
+ *
+ * A vector access through a pointer to a typedef whose alignment is lowered to its element's
+ * compiles to one unaligned move (vmovups), as immintrin.h's __m256_u does; clang's type-based
+ * alias analysis lets a vector access alias any scalar, so reading float storage as float8 is
+ * well defined.
+ *
+ *   LOAD(type, p)              a `type` (float8, int4, ...) read from global address p
+ *   STORE(type, v, p)          v written to global address p
+ *   STORE_PRIVATE(type, v, p)  v written into a private array
+ *   LOWEST_BIT(x)              the index of the lowest set bit of x (x != 0)
+ *   ifloor(v), iceil(v)        floor and ceil as int, for |v| < 2^31
+ */
+
+#ifndef SHEARWARP_PLAIN_BUILTINS_H
+#define SHEARWARP_PLAIN_BUILTINS_H
+
+typedef float2 float2_u __attribute__((aligned(4)));
+typedef float4 float4_u __attribute__((aligned(4)));
+typedef float8 float8_u __attribute__((aligned(4)));
+typedef float16 float16_u __attribute__((aligned(4)));
+typedef int4 int4_u __attribute__((aligned(4)));
+typedef int8 int8_u __attribute__((aligned(4)));
+typedef int16 int16_u __attribute__((aligned(4)));
+typedef uint4 uint4_u __attribute__((aligned(4)));
+typedef ushort4 ushort4_u __attribute__((aligned(2)));
+typedef uchar8 uchar8_u __attribute__((aligned(1)));
+
+#define LOAD(type, p) LOAD_(type, p)
+#define STORE(type, v, p) STORE_(type, v, p)
+#define STORE_PRIVATE(type, v, p) STORE_PRIVATE_(type, v, p)
+/* (one level more, so that a type given as a macro, VEC(float, 8) say, expands first) */
+#define LOAD_(type, p) (*(__global const type##_u *)(p))
+#define STORE_(type, v, p) (*(__global type##_u *)(p) = (v))
+#define STORE_PRIVATE_(type, v, p) (*(__private type##_u *)(p) = (v))
+
+#define LOWEST_BIT(x) __builtin_ctz(x)
+
+static int ifloor(float v)
+{
+    const int i = (int)v;
+    return (float)i > v ? i - 1 : i;
+}
+
+static int iceil(float v)
+{
+    return -ifloor(-v);
+}
+
+#endif

@@ -1,0 +1,49 @@
+"""The kernels a frame runs use none of the OpenCL builtins that PoCL 3.0 compiles to
+out-of-line calls (kernels/plain_builtins.h says why and what they use instead)."""
+
+import re
+from pathlib import Path
+
+import pytest
+
+KERNELS = Path(__file__).resolve().parents[1] / "kernels"
+
+#: The kernels of a frame: compositing (every source and projection), the shade table, the warp.
+FRAME_KERNELS = ["composite_parallel.cl", "frame_tables.cl", "warp.cl"]
+
+#: Builtins seen as calls in the cached kernels (objdump). vload_half* stays: the float16
+#: storage option has no plain equivalent in OpenCL C 1.2.
+OUT_OF_LINE = re.compile(r"\b(vload\d+|vstore\d+|popcount|fmin|fmax|floor|ceil|sqrt|fma|mad|"
+                         r"mix|clamp|select|rint)\s*\(")
+
+
+def code_of(text: str) -> str:
+    """``text`` without its comments."""
+    return re.sub(r"/\*.*?\*/|//[^\n]*", " ", text, flags=re.S)
+
+
+def sources_of(name: str, seen=None) -> dict:
+    """Kernel source ``name`` and every header it includes (transitively), as name: code."""
+    seen = {} if seen is None else seen
+    if name in seen:
+        return seen
+    seen[name] = code_of((KERNELS / name).read_text())
+    for header in re.findall(r'#include\s+"([^"]+)"', seen[name]):
+        sources_of(header, seen)
+    return seen
+
+
+@pytest.mark.parametrize("kernel", FRAME_KERNELS)
+def test_frame_kernels_use_no_out_of_line_builtins(kernel):
+    sources = sources_of(kernel)
+    assert "plain_builtins.h" in sources, f"{kernel} should include plain_builtins.h"
+    found = {f"{name}: {match.group(1)}" for name, code in sources.items()
+             if name != "plain_builtins.h" for match in OUT_OF_LINE.finditer(code)}
+    assert not found, (f"{kernel} reaches builtins that PoCL leaves out of line: "
+                       f"{sorted(found)}; use plain_builtins.h's LOAD / STORE / ifloor instead")
+
+
+def test_the_check_finds_a_builtin_and_skips_comments():
+    assert OUT_OF_LINE.search(code_of("x = vload8(0, p); /* vstore4(a) */"))
+    assert not OUT_OF_LINE.search(code_of("/* vload8(0, p) */ y = 1; // floor(x)"))
+    assert not OUT_OF_LINE.search(code_of("i = ifloor(v); LOAD(float8, p);"))
