@@ -16,6 +16,7 @@
  *   STORE(type, v, p)          v written to global address p
  *   STORE_PRIVATE(type, v, p)  v written into a private array
  *   LOWEST_BIT(x)              the index of the lowest set bit of x (x != 0)
+ *   SQRT(x), RINT_SMALL(x)     sqrt of a float; rint of floats in [0, 2^23)
  *   ifloor(v), iceil(v)        floor and ceil as int, for |v| < 2^31
  */
 
@@ -31,6 +32,8 @@ typedef int8 int8_u __attribute__((aligned(4)));
 typedef int16 int16_u __attribute__((aligned(4)));
 typedef uint4 uint4_u __attribute__((aligned(4)));
 typedef ushort4 ushort4_u __attribute__((aligned(2)));
+typedef uchar2 uchar2_u __attribute__((aligned(1)));
+typedef uchar4 uchar4_u __attribute__((aligned(1)));
 typedef uchar8 uchar8_u __attribute__((aligned(1)));
 
 #define LOAD(type, p) LOAD_(type, p)
@@ -42,6 +45,14 @@ typedef uchar8 uchar8_u __attribute__((aligned(1)));
 #define STORE_PRIVATE_(type, v, p) (*(__private type##_u *)(p) = (v))
 
 #define LOWEST_BIT(x) __builtin_ctz(x)
+
+/* The square root as the instruction (correctly rounded, as NumPy's float32 sqrt is). */
+#define SQRT(x) __builtin_sqrtf(x)
+
+/* x rounded to the nearest integer, ties to even (rint), for 0 <= x < 2^23 of any float
+ * vector type: adding 2^23 leaves no fraction bits, so the sum is rounded in the current
+ * (nearest-even) mode and the subtraction is exact. Needs FP_CONTRACT OFF. */
+#define RINT_SMALL(x) (((x) + 8388608.0f) - 8388608.0f)
 
 static int ifloor(float v)
 {

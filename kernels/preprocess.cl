@@ -29,6 +29,8 @@
 
 #pragma OPENCL FP_CONTRACT OFF
 
+#include "plain_builtins.h"
+
 #ifdef cl_khr_fp64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 typedef double real_t;
@@ -36,7 +38,7 @@ typedef double real_t;
 typedef float real_t;
 #endif
 
-#define LOAD(d, index) ((float)(d)[index])
+#define VALUE(d, index) ((float)(d)[index])
 
 /* The volume's geometry, passed by value to every kernel. */
 typedef struct {
@@ -58,7 +60,7 @@ static float difference(__global const DTYPE *data, long index, int p, int axis,
     const long lo = p > 0 ? index - s : index;
     const long hi = p < last ? index + s : index;
     const float h = (p > 0 && p < last) ? g->h2[axis] : g->h[axis];
-    return (LOAD(data, hi) - LOAD(data, lo)) / h;
+    return (VALUE(data, hi) - VALUE(data, lo)) / h;
 }
 
 static float3 gradient(__global const DTYPE *data, long index, int x, int y, int z,
@@ -93,7 +95,7 @@ static float voxel_alpha(__global const DTYPE *data, long index, const transfer_
     if (tf->gradient_count > 0) {
         const int base = 3 * (tf->opacity_count + CHANNELS * tf->color_count);
         const int n = tf->gradient_count;
-        const float m = sqrt((grad.x * grad.x + grad.y * grad.y) + grad.z * grad.z);
+        const float m = SQRT((grad.x * grad.x + grad.y * grad.y) + grad.z * grad.z);
         alpha = (float)((real_t)alpha * interp_points((real_t)m, tf->points + base, n));
     }
     return alpha;
@@ -347,9 +349,9 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
             voxel_t c = v < (voxel_t)(0.0f) ? (voxel_t)(0.0f) : v;
             c = c > (voxel_t)(1.0f) ? (voxel_t)(1.0f) : c;
 #if CHANNELS == 1
-            vstore2(convert_uchar2(rint(c * 255.0f)), out, voxels);
+            STORE(uchar2, convert_uchar2(RINT_SMALL(c * 255.0f)), voxels + 2 * out);
 #else
-            vstore4(convert_uchar4(rint(c * 255.0f)), out, voxels);
+            STORE(uchar4, convert_uchar4(RINT_SMALL(c * 255.0f)), voxels + 4 * out);
 #endif
         }
         if (shaded) {
@@ -403,6 +405,6 @@ __kernel void gradient_magnitude_dense(__global const DTYPE *data, const geometr
     const long base = (long)row * g.n[0];
     for (int x = 0; x < g.n[0]; x++) {
         const float3 d = gradient(data, base + x, x, y, z, &g);
-        magnitude[base + x] = sqrt((d.x * d.x + d.y * d.y) + d.z * d.z);
+        magnitude[base + x] = SQRT((d.x * d.x + d.y * d.y) + d.z * d.z);
     }
 }

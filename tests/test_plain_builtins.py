@@ -1,5 +1,6 @@
-"""The kernels a frame runs use none of the OpenCL builtins that PoCL 3.0 compiles to
-out-of-line calls (kernels/plain_builtins.h says why and what they use instead)."""
+"""The kernels of a frame and of preprocessing use none of the OpenCL builtins that PoCL 3.0
+compiles to out-of-line calls (kernels/plain_builtins.h says why and what they use instead).
+The reference ray caster (raycast.cl) is not held to it."""
 
 import re
 from pathlib import Path
@@ -8,11 +9,12 @@ import pytest
 
 KERNELS = Path(__file__).resolve().parents[1] / "kernels"
 
-#: The kernels of a frame: compositing (every source and projection), the shade table, the warp.
-FRAME_KERNELS = ["composite_parallel.cl", "frame_tables.cl", "warp.cl"]
+#: The kernels of a frame -- compositing (every source and projection), the shade table, the
+#: warp -- and the preprocessing kernels (gradients, classification, encoding).
+CHECKED_KERNELS = ["composite_parallel.cl", "frame_tables.cl", "warp.cl", "preprocess.cl"]
 
-#: Builtins seen as calls in the cached kernels (objdump). vload_half* stays: the float16
-#: storage option has no plain equivalent in OpenCL C 1.2.
+#: Builtins seen as calls in the cached kernels (objdump). vload_half* / vstore_half* stay:
+#: the float16 storage option has no plain equivalent in OpenCL C 1.2.
 OUT_OF_LINE = re.compile(r"\b(vload\d+|vstore\d+|popcount|fmin|fmax|floor|ceil|sqrt|fma|mad|"
                          r"mix|clamp|select|rint)\s*\(")
 
@@ -33,14 +35,14 @@ def sources_of(name: str, seen=None) -> dict:
     return seen
 
 
-@pytest.mark.parametrize("kernel", FRAME_KERNELS)
-def test_frame_kernels_use_no_out_of_line_builtins(kernel):
+@pytest.mark.parametrize("kernel", CHECKED_KERNELS)
+def test_kernels_use_no_out_of_line_builtins(kernel):
     sources = sources_of(kernel)
     assert "plain_builtins.h" in sources, f"{kernel} should include plain_builtins.h"
     found = {f"{name}: {match.group(1)}" for name, code in sources.items()
              if name != "plain_builtins.h" for match in OUT_OF_LINE.finditer(code)}
     assert not found, (f"{kernel} reaches builtins that PoCL leaves out of line: "
-                       f"{sorted(found)}; use plain_builtins.h's LOAD / STORE / ifloor instead")
+                       f"{sorted(found)}; use plain_builtins.h's LOAD / STORE / ifloor / SQRT instead")
 
 
 def test_the_check_finds_a_builtin_and_skips_comments():
