@@ -3,6 +3,7 @@
     .venv/bin/python bench/frame_time.py [--frames 20] [--repeats 3] [--json OUT.json] [--quick]
                                          [--variants] [--cases NAME ...] [--sizes 512 1024]
                                          [--colors gray rgb] [--dtype uint8|float32]
+                                         [--layout volpack|RGBA]
 
 Cases: ``ct_head.nrrd`` (int16 HU, presets "ct-bone" / "ct-bone-color"),
 ``mri_head_colin27.nii.gz`` (uint8, "mri-skin" / "mri-skin-color") and ``demo_head_256``, the
@@ -10,8 +11,10 @@ package's demo head phantom generated at 256^3 (int16 HU, ``shearwarp_cl.volume.
 "ct-bone" / "ct-bone-color"; VolPack reads the same array, as uint16 codes).  Each at 512^2 and
 1024^2, gray and RGB (the presets' colour twins), at the views azimuth 30 / elevation 20 and
 azimuth 45 / elevation 0; shaded (default ``Shading()``), min_voxel_opacity 0.05,
-max_ray_opacity 0.95; 8-bit output on both sides (ours ``render(..., dtype="uint8")``:
-premultiplied RGBA bytes; VolPack's VP_LUMINANCE / VP_RGB byte images).  The real data is
+max_ray_opacity 0.95; 8-bit output on both sides, in the same layout: VolPack's
+VP_LUMINANCE / VP_RGB byte images against ours ``render(..., dtype="uint8", mode="L")`` for
+a gray frame and ``mode="RGB"`` for colour (``--layout RGBA``: ours as premultiplied RGBA,
+four bytes a pixel, as results before the output modes were measured).  The real data is
 looked up in ``<repo>/../shared/data``; a case whose file is missing is skipped with the reason.
 
 What is measured
@@ -162,15 +165,35 @@ def supports_dtype(renderer) -> bool:
     return "dtype" in inspect.signature(renderer.render).parameters
 
 
-def output_array(size, dtype: str) -> np.ndarray:
+#: Our output layouts: "volpack", VolPack's own (mode L for a gray frame, RGB for colour:
+#: the bytes a pixel of its VP_LUMINANCE / VP_RGB images); "RGBA", premultiplied RGBA.
+LAYOUTS = ("volpack", "RGBA")
+#: The layout of this run (``--layout``; the workers are given it too).
+layout = "volpack"
+
+
+def output_mode(renderer) -> str:
+    """The ``mode`` this run renders ``renderer``'s frames in (RGBA where the checkout's
+    Renderer has no output modes)."""
+    if layout == "RGBA" or "mode" not in inspect.signature(renderer.render).parameters:
+        return "RGBA"
+    return "L" if renderer.transfer_function.channels == 1 else "RGB"
+
+
+def output_array(size, dtype: str, renderer) -> np.ndarray:
+    """The array a sweep of ``renderer`` renders into, in this run's layout."""
     width, height = size
-    return np.empty((height, width, 4), dtype=np.uint8 if dtype == "uint8" else np.float32)
+    values = {"RGBA": 4, "RGB": 3, "L": 1}[output_mode(renderer)]
+    shape = (height, width) if values == 1 else (height, width, values)
+    return np.empty(shape, dtype=np.uint8 if dtype == "uint8" else np.float32)
 
 
 def render_into(renderer, camera, size, out, dtype: str):
+    mode = output_mode(renderer)
+    modes = {} if mode == "RGBA" else {"mode": mode}
     if dtype == "float32":
-        return renderer.render(camera, size, out=out)
-    return renderer.render(camera, size, out=out, dtype=dtype)
+        return renderer.render(camera, size, out=out, **modes)
+    return renderer.render(camera, size, out=out, dtype=dtype, **modes)
 
 
 # --------------------------------------------------------------------------------------------
@@ -190,7 +213,7 @@ def _cold_renderer(make, cam0, size, views, frames, dtype):
     ts = time.perf_counter()
     r.encoding(axis0)
     encode_wall = time.perf_counter() - ts
-    out = output_array(size, dtype)
+    out = output_array(size, dtype, r)
     ts = time.perf_counter()
     render_into(r, cam0, size, out, dtype)
     first_render_wall = time.perf_counter() - ts
@@ -236,7 +259,7 @@ def _warm_renderer(make, cam0, size, dtype):
         r.encoding(a)
         enc_wall["xyz"[a]] = time.perf_counter() - ts
     ts = time.perf_counter()
-    render_into(r, cam0, size, output_array(size, dtype), dtype)
+    render_into(r, cam0, size, output_array(size, dtype, r), dtype)
     warm = {
         "classify_wall_s": classify_wall,
         "encode_wall_s": enc_wall,
@@ -282,7 +305,7 @@ def run_worker(source: str, preset_name: str, views, frames: int, size, dtype: s
     """Preprocessing of one (volume, preset) measured in a fresh Python process."""
     cmd = [sys.executable, str(Path(__file__).resolve()), "--_worker", source, preset_name,
            "--frames", str(frames), "--_views", json.dumps(views), "--_size", str(size[0]),
-           str(size[1]), "--dtype", dtype]
+           str(size[1]), "--dtype", dtype, "--layout", layout]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=600, cwd=str(REPO))
     if r.returncode != 0:
         raise RuntimeError(f"preprocessing worker failed (exit {r.returncode}):\n{r.stderr[-3000:]}")
@@ -297,7 +320,7 @@ def prepare_axes(renderer, cameras, size, dtype) -> str:
     """Render one untimed frame of each principal axis the sweep uses; return the axis name of
     every frame."""
     axes, seen = [], set()
-    out = output_array(size, dtype)
+    out = output_array(size, dtype, renderer)
     for cam in cameras:
         axis = renderer.factorize(cam, size)[0].axis
         axes.append("xyz"[axis])
@@ -314,7 +337,7 @@ TIMING_KEYS = ("frame_ms", "composite_ms", "warp_ms", "host_ms", "tables_ms", "o
 def sweep_ours(renderer, cameras, size, dtype) -> dict:
     """One sweep: an untimed warm-up frame, then every camera, into one reused array."""
     gc.collect()
-    out = output_array(size, dtype)
+    out = output_array(size, dtype, renderer)
     render_into(renderer, cameras[0], size, out, dtype)
     warmup_ms = renderer.timings["frame_ms"]
     rows = []
@@ -625,6 +648,12 @@ def print_frames(results):
           "(target <= 0.5).")
 
 
+def _layout_words(name: str) -> str:
+    if name == "volpack":
+        return "VolPack's layout on both sides: L for gray, RGB for colour"
+    return "ours premultiplied RGBA, VolPack's L for gray and RGB for colour"
+
+
 def markdown_summary(results) -> str:
     """The README's table: one row per (case, colour, size, view)."""
     from benchlib import md_table
@@ -646,7 +675,8 @@ def markdown_summary(results) -> str:
     rec = results["run"]
     head = (f"Frame time, ours against VolPack 1.0 (`bench/frame_time.py`, commit {rec['git_commit']}, "
             f"{rec['date_utc']}; {results['environment'].get('device')}; output "
-            f"{results['conditions']['output_dtype']})\n\n")
+            f"{results['conditions']['output_dtype']}, "
+            f"{_layout_words(results['conditions'].get('output_layout', 'RGBA'))})\n\n")
     return (head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
                              "composite / warp / host", "overhead", "VolPack, ms", "ours / VolPack"],
                             rows)
@@ -701,6 +731,9 @@ def parse_args(argv):
     ap.add_argument("--colors", nargs="+", default=None, choices=COLORS)
     ap.add_argument("--dtype", choices=("uint8", "float32"), default="uint8",
                     help="our output (default uint8, as VolPack's byte images)")
+    ap.add_argument("--layout", choices=LAYOUTS, default="volpack",
+                    help="our pixel layout: 'volpack' (default), VolPack's own -- L for gray, "
+                         "RGB for colour; 'RGBA', premultiplied RGBA")
     ap.add_argument("--no-volpack", action="store_true", help="skip the VolPack comparison")
     ap.add_argument("--_worker", nargs=2, metavar=("SOURCE", "PRESET"), help=argparse.SUPPRESS)
     ap.add_argument("--_views", default=None, help=argparse.SUPPRESS)
@@ -753,6 +786,7 @@ def conditions(plan) -> dict:
     """What every row shares, for the JSON."""
     return {
         "sizes": [list(s) for s in plan.sizes], "colors": plan.colors, "output_dtype": plan.dtype,
+        "output_layout": layout,
         "shading": "Shading() defaults (ambient 0.15, diffuse 0.75, specular 0.3, shininess 20, one "
         "directional light)", "min_voxel_opacity": MIN_VOXEL_OPACITY, "max_ray_opacity": MAX_RAY_OPACITY,
         "frames": plan.frames, "warmup_frames": 1, "step_deg": STEP_DEG, "repeats": plan.repeats,
@@ -762,7 +796,9 @@ def conditions(plan) -> dict:
 
 
 def main(argv=None) -> int:
+    global layout
     args = parse_args(argv)
+    layout = args.layout
     if args._worker:
         views = [tuple(v) for v in json.loads(args._views)] if args._views else VIEWS
         size = tuple(args._size) if args._size else SIZES[0]

@@ -205,7 +205,7 @@ def target(source: str, preset_name: str, view, size, frames: int, dtype: str) -
     renderer = ft.make_renderer(volume, preset(preset_name))
     cameras = ft._sweep_cameras(view[0], view[1], frames)
     axes = ft.prepare_axes(renderer, cameras, size, dtype)
-    out = ft.output_array(size, dtype)
+    out = ft.output_array(size, dtype, renderer)
     ft.render_into(renderer, cameras[0], size, out, dtype)       # warm-up, as the sweeps do
     markers.cg_zero()
     for cam in cameras:
@@ -236,7 +236,7 @@ def count_ours(case, preset_name, view, size, frames, dtype, workdir: Path, pocl
         env["POCL_MAX_PTHREAD_COUNT"] = str(pocl_threads)
     cmd = callgrind_command(workdir / "ours.callgrind") + [
         sys.executable, str(Path(__file__).resolve()), "--_target", case.source, preset_name,
-        json.dumps(list(view)), str(size[0]), str(size[1]), str(frames), dtype]
+        json.dumps(list(view)), str(size[0]), str(size[1]), str(frames), dtype, ft.layout]
     r = subprocess.run(cmd, capture_output=True, text=True, timeout=3600, cwd=str(REPO), env=env)
     if r.returncode != 0:
         raise RuntimeError(f"our renderer under callgrind failed (exit {r.returncode}):\n{r.stderr[-3000:]}")
@@ -285,8 +285,11 @@ def per_voxel(side: dict) -> dict:
 def markdown(results) -> str:
     rec = results["run"]
     lines = [f"Instructions per frame (callgrind `Ir`; `bench/instructions.py`, commit "
-             f"{rec['git_commit']}, {rec['date_utc']}). Composited voxels = stored voxels of the "
-             "slices (opacity > min_voxel_opacity), counted alike on both sides.\n"]
+             f"{rec['git_commit']}, {rec['date_utc']}; output "
+             f"{results['conditions'].get('output_dtype', 'uint8')}, "
+             f"{ft._layout_words(results['conditions'].get('output_layout', 'RGBA'))}). "
+             "Composited voxels = stored voxels of the slices (opacity > min_voxel_opacity), "
+             "counted alike on both sides.\n"]
     rows = []
     for s in results["scenes"]:
         label = f"{s['case']} {s['preset']} {s['size'][0]}² az {s['view'][0]:g} el {s['view'][1]:g}"
@@ -346,13 +349,15 @@ def parse_args(argv):
                     metavar=("AZ", "EL"), help="first view of the sweep (default 30 20)")
     ap.add_argument("--frames", type=int, default=5, help="counted frames (default 5)")
     ap.add_argument("--dtype", choices=("uint8", "float32"), default="uint8")
+    ap.add_argument("--layout", choices=ft.LAYOUTS, default="volpack",
+                    help="our pixel layout (bench/frame_time.py's --layout; default VolPack's)")
     ap.add_argument("--quick", action="store_true", help="64^3 demo phantom, 128^2, 2 frames")
     ap.add_argument("--out", default=None, help=f"results folder (default {RESULTS}; --quick: a temp dir)")
     ap.add_argument("--no-volpack", action="store_true")
     ap.add_argument("--pocl-threads", type=int, default=1,
                     help="PoCL worker threads under valgrind (default 1; 0: PoCL's default). The "
                          "kernels' counts do not depend on it; spinning workers make valgrind slow")
-    ap.add_argument("--_target", nargs=7, default=None, help=argparse.SUPPRESS)
+    ap.add_argument("--_target", nargs=8, default=None, help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     if args.frames < 1:
         ap.error("--frames must be at least 1")
@@ -384,8 +389,9 @@ def measure_scene(case, color, size, view, frames, dtype, use_volpack, log, pocl
 
 def main(argv=None) -> int:
     args = parse_args(argv)
+    ft.layout = args.layout
     if args._target:
-        source, preset_name, view, w, h, frames, dtype = args._target
+        source, preset_name, view, w, h, frames, dtype, ft.layout = args._target
         print(json.dumps(target(source, preset_name, json.loads(view), (int(w), int(h)),
                                 int(frames), dtype)))
         return 0
@@ -413,6 +419,7 @@ def main(argv=None) -> int:
     results = {"run": run_record(), "conditions": {
         "min_voxel_opacity": ft.MIN_VOXEL_OPACITY, "max_ray_opacity": ft.MAX_RAY_OPACITY,
         "shading": "Shading() defaults", "step_deg": ft.STEP_DEG, "output_dtype": plan.dtype,
+        "output_layout": ft.layout,
         "valgrind": subprocess.run(["valgrind", "--version"], capture_output=True, text=True).stdout.strip()},
         "scenes": []}
     for case in cases:

@@ -30,6 +30,7 @@ typedef float16 float16_u __attribute__((aligned(4)));
 typedef int4 int4_u __attribute__((aligned(4)));
 typedef int8 int8_u __attribute__((aligned(4)));
 typedef int16 int16_u __attribute__((aligned(4)));
+typedef uint uint_u __attribute__((aligned(1)));
 typedef uint4 uint4_u __attribute__((aligned(4)));
 typedef ushort4 ushort4_u __attribute__((aligned(2)));
 typedef uchar2 uchar2_u __attribute__((aligned(1)));

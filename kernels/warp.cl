@@ -4,8 +4,12 @@
  * result over the background. Output is premultiplied RGBA.
  *
  *   CHANNELS   1 (intermediate pixels are (c, a)) or 3 ((r, g, b, a))
- *   UINT8      0: float32 RGBA out; 1: 8-bit RGBA out, each premultiplied value rounded to
- *              the nearest of 0..255 here, so the frame is never stored as float
+ *   UINT8      0: float32 out; 1: 8-bit out, each premultiplied value rounded to the nearest
+ *              of 0..255 here, so the frame is never stored as float
+ *   OUT_CHANNELS  the output pixel's values, as PIL's image modes: 4 RGBA (default), 3 RGB,
+ *              2 LA (luminance, alpha), 1 L; without alpha a pixel is the premultiplied colour
+ *              over the background, as VolPack's VP_RGB / VP_LUMINANCE images are. L and LA
+ *              take the red value: the host asks for them only where the frame is gray.
  *   ROW_LOOP   1: a work-item warps a whole output row, spending the sampling work only on
  *              the stretch of the row that the intermediate image covers (CPUs, where
  *              per-work-item overhead dominates a per-pixel launch); 0: one pixel each (GPUs)
@@ -30,10 +34,16 @@
 #include "sample.h"
 #include "plain_builtins.h"
 
+#ifndef OUT_CHANNELS
+#define OUT_CHANNELS 4
+#endif
+
 #if UINT8
-typedef uchar4 pixel_t;
+typedef uchar value_t;
+typedef uchar2 value2_t;
+typedef uchar4 value4_t;
 /* Round to nearest, saturating (plain arithmetic: convert_*_sat may become a call). */
-static pixel_t to_pixel(float4 c)
+static uchar4 to_values(float4 c)
 {
     float4 x = c * 255.0f + 0.5f;
     x = x < 0.0f ? 0.0f : x;
@@ -41,8 +51,53 @@ static pixel_t to_pixel(float4 c)
     return convert_uchar4(x);
 }
 #else
-typedef float4 pixel_t;
-#define to_pixel(c) (c)
+typedef float value_t;
+typedef float2 value2_t;
+typedef float4 value4_t;
+#define to_values(c) (c)
+#endif
+
+/* put_pixel(row, u, count, c): pixel u of an output row of `count` pixels, from premultiplied
+ * RGBA c over the background, as OUT_CHANNELS values. */
+#if OUT_CHANNELS == 3
+typedef struct { value_t r, g, b; } pixel_t;  /* 3 or 12 bytes: a vector3 would take 4 or 16 */
+#if UINT8
+#define STORED_AS uint  /* the four values as one word */
+#define AS_STORED as_uint
+#else
+#define STORED_AS float4
+#define AS_STORED
+#endif
+/* All four values in one store (three by values measured 22 % slower, 8-bit 1024^2), the
+ * fourth landing on the next pixel's first, which that pixel's own store then overwrites:
+ * with ROW_LOOP a row's pixels are written left to right by one work-item. The row's last
+ * pixel, whose fourth value would land on the next row, goes by values; so does every pixel
+ * without ROW_LOOP, where neighbours are other work-items. */
+static void put_pixel(__global pixel_t *row, int u, int count, float4 c)
+{
+    const value4_t v = to_values(c);
+    if (ROW_LOOP && u + 1 < count) {
+        STORE(STORED_AS, AS_STORED(v), row + u);
+    } else {
+        row[u].r = v.x;
+        row[u].g = v.y;
+        row[u].b = v.z;
+    }
+}
+#else
+#if OUT_CHANNELS == 4
+typedef value4_t pixel_t;
+#define to_pixel(c) to_values(c)
+#elif OUT_CHANNELS == 2
+typedef value2_t pixel_t;
+#define to_pixel(c) (to_values(c).xw)
+#elif OUT_CHANNELS == 1
+typedef value_t pixel_t;
+#define to_pixel(c) (to_values(c).x)
+#else
+#error "OUT_CHANNELS must be 1, 2, 3 or 4"
+#endif
+#define put_pixel(row, u, count, c) ((row)[u] = to_pixel(c))
 #endif
 
 #ifndef WARP_LANES
@@ -94,7 +149,7 @@ typedef float8 pair_t;
  * no per-tap bounds tests, and the body is branch-free for the vectoriser. */
 static void warp_pixels(__global const sample_t *image, int width, int height, float8 inverse,
                         float inverse_q2, float4 background, int u, int v, int count,
-                        __global pixel_t *row)
+                        __global pixel_t *row, int out_width)
 {
     const lanes_f uf = (float)u + LANE_INDEX;
     lanes_f x = inverse.s0 * uf + inverse.s1 * (float)v + inverse.s2;
@@ -124,7 +179,7 @@ static void warp_pixels(__global const sample_t *image, int width, int height, f
         const float fx = wx[l], fy = wy[l];
         const float4 colour = sample_rgba((1.0f - fy) * ((1.0f - fx) * LEFT(p0) + fx * RIGHT(p0))
                                           + fy * ((1.0f - fx) * LEFT(p1) + fx * RIGHT(p1)));
-        row[u + l] = to_pixel(colour + (1.0f - colour.w) * background);
+        put_pixel(row, u + l, out_width, colour + (1.0f - colour.w) * background);
     }
 }
 
@@ -195,18 +250,31 @@ static int2 covered_span(float8 inverse, float inverse_q2, int width, int height
 #endif
 
 #if ROW_LOOP
-/* row[first .. end) = fill; 8-bit pixels four at a time (one 16-byte store: the compiler
- * kept the plain loop at a 4-byte store a pixel). */
-static void fill_pixels(__global pixel_t *row, int first, int end, pixel_t fill)
+/* row[first .. end) = the background; 8-bit RGBA and RGB pixels four at a time (one 16-byte
+ * or three 4-byte stores: the compiler kept the plain loop at a store a pixel). */
+static void fill_pixels(__global pixel_t *row, int first, int end, float4 background,
+                        int out_width)
 {
     int u = first;
-#if UINT8
-    const uint4 four = (uint4)(as_uint(fill));
+#if UINT8 && OUT_CHANNELS == 4
+    const uint4 four = (uint4)(as_uint(to_pixel(background)));
     for (; u + 4 <= end; u += 4)
         STORE(uint4, four, row + u);
+#elif UINT8 && OUT_CHANNELS == 3
+    /* four pixels as the words rgbr, gbrg, brgb */
+    const uchar4 c = to_values(background);
+    const uint3 words = (uint3)(as_uint((uchar4)(c.x, c.y, c.z, c.x)),
+                                as_uint((uchar4)(c.y, c.z, c.x, c.y)),
+                                as_uint((uchar4)(c.z, c.x, c.y, c.z)));
+    for (; u + 4 <= end; u += 4) {
+        __global uchar *at = (__global uchar *)(row + u);
+        STORE(uint, words.x, at);
+        STORE(uint, words.y, at + 4);
+        STORE(uint, words.z, at + 8);
+    }
 #endif
     for (; u < end; ++u)
-        row[u] = fill;
+        put_pixel(row, u, out_width, background);
 }
 #endif
 
@@ -235,18 +303,17 @@ __kernel void warp(
         return;
     __global pixel_t *row = out + (size_t)v * out_width;
     const int2 span = covered_span(inverse, inverse_q2, width, height, v, out_width);
-    const pixel_t fill = to_pixel(background);
-    fill_pixels(row, 0, span.x, fill);
+    fill_pixels(row, 0, span.x, background, out_width);
     for (int u = span.x; u < span.y; u += WARP_LANES)
         warp_pixels(image, width, height, inverse, inverse_q2, background, u, v,
-                    span.y - u < WARP_LANES ? span.y - u : WARP_LANES, row);
-    fill_pixels(row, span.y, out_width, fill);
+                    span.y - u < WARP_LANES ? span.y - u : WARP_LANES, row, out_width);
+    fill_pixels(row, span.y, out_width, background, out_width);
 #else
     const int u = get_global_id(0);
     const int v = get_global_id(1);
     if (u >= out_width || v >= out_height)
         return;
     warp_pixels(image, width, height, inverse, inverse_q2, background, u, v, 1,
-                out + (size_t)v * out_width);
+                out + (size_t)v * out_width, out_width);
 #endif
 }

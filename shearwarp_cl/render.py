@@ -30,7 +30,8 @@ from .tables import DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
 from .frame import FrameRecords
-from .warp import Warper, check_out_array, inverse_warp, validate_background, validate_dtype
+from .warp import (Warper, check_out_array, inverse_warp, validate_background, validate_dtype,
+                   validate_mode)
 
 __all__ = ["Renderer", "METHODS", "CLASSIFICATIONS"]
 
@@ -302,14 +303,20 @@ class Renderer:
                              "classification='rle' (the default) for a perspective camera, or fov=0")
         return view, size
 
-    def render(self, camera: Camera, size=(512, 512), out=None, dtype="float32") -> np.ndarray:
-        """Render one frame: ``[H, W, 4]`` premultiplied RGBA.
+    def render(self, camera: Camera, size=(512, 512), out=None, dtype="float32",
+               mode="RGBA") -> np.ndarray:
+        """Render one frame: ``[H, W, 4]`` premultiplied RGBA (by default).
 
         ``dtype`` "float32" (the default) gives values in [0, 1]; "uint8" gives each value
         rounded to the nearest of 0..255 by the warp kernel itself (within 0.5 LSB of the
-        float32 frame, a quarter of the bytes). ``out``, a C-contiguous ``[H, W, 4]`` array of
-        that dtype, receives the frame instead of a new array (saves allocating and faulting
-        in fresh pages every frame of a sweep).
+        float32 frame, a quarter of the bytes). ``mode`` is the pixel layout, as PIL names
+        image modes (:data:`shearwarp_cl.warp.OUTPUT_MODES`): "RGBA" (the default), "RGB"
+        (the premultiplied colour over the background, no alpha: ``[H, W, 3]``), and for a gray
+        transfer function "LA" (``[H, W, 2]``) or "L" (``[H, W]``); each value is the one the
+        RGBA frame holds, bit for bit, and fewer values a pixel mean less for the warp to
+        write. ``out``, a C-contiguous array of that dtype and shape, receives the frame
+        instead of a new array (saves allocating and faulting in fresh pages every frame of
+        a sweep).
 
         ``self.timings`` then holds (a read-only mapping, read off the profiling events when
         first looked at) this frame's ``composite_ms``, ``tables_ms`` (0 when unshaded, or
@@ -333,11 +340,12 @@ class Renderer:
         else:
             view, size = self.factorize(camera, size)
             matrix = view.matrix
+        values = validate_mode(mode, self.transfer_function.channels)
         if out is not None:
-            check_out_array(out, size, dtype)
+            check_out_array(out, size, dtype, values)
         if self.method == "raycast":
-            if dtype != np.float32:
-                raise InputError("method='raycast' renders float32 only; convert with "
+            if dtype != np.float32 or mode != "RGBA":
+                raise InputError("method='raycast' renders float32 RGBA only; convert with "
                                  "shearwarp_cl.io.to_uint8 or use method='shear-warp'")
             if self._raycaster is None:
                 self._raycaster = RayCaster(
@@ -362,11 +370,11 @@ class Renderer:
         frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
                                     inverse_warp=inverse_warp(warp), out_size=size)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
-        key = (dtype.name, compositor.channels, view.perspective)
+        key = (dtype.name, compositor.channels, view.perspective, mode)
         warper = self._warpers.get(key)
         if warper is None:
             warper = self._warpers[key] = Warper(self.runtime, compositor.channels, dtype,
-                                                 perspective=view.perspective)
+                                                 perspective=view.perspective, mode=mode)
         image, warp_event = warper.warp(result, warp, size, self.background, out=out,
                                         frame=frame)
         self._records.used(warp_event)

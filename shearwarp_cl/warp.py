@@ -11,8 +11,9 @@ import numpy as np
 from .errors import InputError
 from .frame import FrameRecords
 
-__all__ = ["Warper", "OUTPUT_DTYPES", "check_out_array", "inverse_affine", "inverse_warp",
-           "validate_background", "validate_dtype"]
+__all__ = ["Warper", "OUTPUT_DTYPES", "OUTPUT_MODES", "check_out_array", "inverse_affine",
+           "inverse_warp", "output_shape", "validate_background", "validate_dtype",
+           "validate_mode"]
 
 #: Output pixel types: float32 premultiplied RGBA in [0, 1], or 8-bit premultiplied RGBA
 #: (each value rounded to the nearest of 0..255 by the warp kernel itself).
@@ -20,6 +21,13 @@ OUTPUT_DTYPES = ("float32", "uint8")
 
 
 _OUTPUT_DTYPES = {name: np.dtype(name) for name in OUTPUT_DTYPES}
+
+#: Output pixel layouts, named as PIL's image modes, and their values a pixel: premultiplied
+#: RGBA; RGB, the premultiplied colour over the background (VolPack's VP_RGB); LA, luminance
+#: and alpha, and L, luminance alone (VP_LUMINANCE), for frames whose transfer function is
+#: gray. Fewer bytes a pixel for the warp to write: 8-bit 1024^2, CT head, L costs the warp
+#: kernel 17 % less than RGBA; RGB and LA about the same as RGBA.
+OUTPUT_MODES = {"RGBA": 4, "RGB": 3, "LA": 2, "L": 1}
 
 
 def validate_dtype(dtype) -> np.dtype:
@@ -34,6 +42,20 @@ def validate_dtype(dtype) -> np.dtype:
         raise InputError(f"dtype={dtype!r} is not an output type; use 'float32' (the default) "
                          "or 'uint8' (8-bit premultiplied RGBA)")
     return chosen
+
+
+def validate_mode(mode, channels: int) -> int:
+    """The values a pixel of output ``mode`` holds (:data:`OUTPUT_MODES`), for a frame of
+    ``channels`` colour channels (1 gray, 3 RGB): L and LA need a gray frame."""
+    values = OUTPUT_MODES.get(mode) if isinstance(mode, str) else None
+    if values is None:
+        raise InputError(f"mode={mode!r} is not an output mode; use one of "
+                         f"{', '.join(repr(m) for m in OUTPUT_MODES)} ('RGBA', the default: "
+                         "premultiplied colour and alpha)")
+    if values <= 2 and channels != 1:
+        raise InputError(f"mode={mode!r} is for gray frames, and this transfer function has "
+                         "colour; use 'RGBA' or 'RGB', or a gray transfer function")
+    return values
 
 
 def inverse_affine(warp) -> np.ndarray:
@@ -78,17 +100,28 @@ def validate_background(background) -> np.ndarray:
     return values.astype(np.float32)
 
 
-def check_out_array(out, size, dtype=np.float32) -> None:
-    """Check an array a frame of ``size`` ``(W, H)`` and ``dtype`` is to be written into."""
+def output_shape(size, values: int = 4) -> tuple:
+    """The array shape of a frame of ``size`` ``(W, H)``: ``(H, W)`` for one value a pixel
+    (mode L, as PIL and OpenImageIO read a one-channel image), else ``(H, W, values)``."""
     width, height = size
+    return (height, width) if values == 1 else (height, width, values)
+
+
+def check_out_array(out, size, dtype=np.float32, values: int = 4) -> None:
+    """Check an array a frame of ``size`` ``(W, H)``, ``dtype`` and ``values`` a pixel is to be
+    written into."""
     dtype = np.dtype(dtype)
-    if not (isinstance(out, np.ndarray) and out.dtype == dtype and out.shape == (height, width, 4)
-            and out.flags.c_contiguous and out.flags.writeable):
-        shape = getattr(out, "shape", None)
-        kind = getattr(out, "dtype", type(out).__name__)
-        raise InputError(f"out must be a writable C-contiguous {dtype.name} array of shape "
-                         f"({height}, {width}, 4), not {kind} {shape}; "
-                         f"np.empty((H, W, 4), np.{dtype.name}) makes one")
+    shape = output_shape(size, values)
+    if isinstance(out, np.ndarray) and out.dtype == dtype and out.shape == shape:
+        if out.flags.c_contiguous and out.flags.writeable:
+            return
+        raise InputError(f"out, a {dtype.name} array of shape {shape}, must be C-contiguous and "
+                         "writable (the warp writes it in place); np.empty(out.shape, out.dtype) "
+                         "makes one")
+    given = getattr(out, "shape", None)
+    kind = getattr(out, "dtype", type(out).__name__)
+    raise InputError(f"out must be a writable C-contiguous {dtype.name} array of shape "
+                     f"{shape}, not {kind} {given}; np.empty({shape}, np.{dtype.name}) makes one")
 
 
 #: Output pixels a row-loop step of the warp kernel on CPUs (``WARP_LANES`` of
@@ -104,14 +137,18 @@ class Warper:
 
     ``lanes`` is the pixels a row-loop step on a CPU (one of :data:`WARP_LANE_CHOICES`;
     default :data:`WARP_LANES_CPU`, 1 the scalar loop); GPUs warp one pixel a work-item.
+    ``mode`` is the output pixel layout (:data:`OUTPUT_MODES`).
     """
 
-    def __init__(self, runtime, channels: int, dtype="float32", perspective=False, lanes=None):
+    def __init__(self, runtime, channels: int, dtype="float32", perspective=False, lanes=None,
+                 mode="RGBA"):
         import pyopencl as cl
 
         self.runtime = runtime
         self.channels = channels
         self.dtype = validate_dtype(dtype)
+        self.mode = mode
+        self.values = validate_mode(mode, channels)
         self.row_loop = runtime.is_cpu
         self.perspective = bool(perspective)
         if lanes is None:
@@ -124,6 +161,8 @@ class Warper:
             defines["WARP_LANES"] = self.lanes
         if self.perspective:  # the parallel program keeps its exact build options
             defines["PERSPECTIVE"] = 1
+        if self.values != 4:  # and so does RGBA
+            defines["OUT_CHANNELS"] = self.values
         program = runtime.program("warp.cl", **defines)
         # Own kernel object, so arguments that do not change between frames stay set.
         self._kernel = cl.Kernel(program, "warp")
@@ -154,8 +193,9 @@ class Warper:
     def warp(self, intermediate, warp_matrix, size, background, wait_for=None, out=None,
              frame=None):
         """Warp ``intermediate`` (a CompositeResult) with ``warp_matrix`` (2x3 affine, or the
-        3x3 homography of a perspective view for a perspective warper) to a ``[H, W, 4]`` image of ``size``
-        ``(W, H)`` and this warper's dtype, after ``wait_for`` events (the queue is in order,
+        3x3 homography of a perspective view for a perspective warper) to an image of ``size``
+        ``(W, H)`` in this warper's dtype and mode (``[H, W, 4]`` for RGBA; :func:`output_shape`),
+        after ``wait_for`` events (the queue is in order,
         so none are needed for work enqueued before); returns ``(image, event)``. ``out``, when
         given, is the array to fill (validated by the caller). ``frame`` is the frame's record
         (:class:`~shearwarp_cl.frame.FrameRecords`) holding ``size``, the intermediate size and
@@ -165,8 +205,10 @@ class Warper:
         import pyopencl as cl
 
         width, height = size
-        self.runtime.check_allocation(width * height * 4 * self.dtype.itemsize, "the output image")
-        image = np.empty((height, width, 4), dtype=self.dtype) if out is None else out
+        self.runtime.check_allocation(width * height * self.values * self.dtype.itemsize,
+                                      "the output image")
+        image = (np.empty(output_shape(size, self.values), dtype=self.dtype) if out is None
+                 else out)
         buffer = self._output_buffer(image)
         own = frame is None
         if own:

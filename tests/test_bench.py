@@ -193,6 +193,21 @@ def test_bound_uses_the_bandwidth_of_the_cores():
     assert scaling.bound_ms(frame, bw, 2) == pytest.approx(1.0)
 
 
+@pytest.mark.parametrize("layout, gray, rgb", [("volpack", (24, 32), (24, 32, 3)),
+                                               ("RGBA", (24, 32, 4), (24, 32, 4))])
+def test_frame_time_renders_in_the_layout_asked_for(demo, monkeypatch, layout, gray, rgb):
+    """--layout volpack: VolPack's bytes a pixel (L for gray, RGB for colour); RGBA: four."""
+    from shearwarp_cl import Camera, preset
+
+    monkeypatch.setattr(frame_time, "layout", layout)
+    for name, shape in (("ct-bone", gray), ("ct-bone-color", rgb)):
+        renderer = frame_time.make_renderer(demo, preset(name))
+        out = frame_time.output_array((32, 24), "uint8", renderer)
+        assert out.shape == shape and out.dtype == np.uint8
+        assert frame_time.render_into(renderer, Camera.orbit(30, 20), (32, 24), out, "uint8") is out
+        assert out.max() > 0
+
+
 def test_axes_runs():
     assert frame_time._axes_runs("zzzxxz") == "z3 x2 z1"
     assert frame_time._axes_runs("") == ""

@@ -138,6 +138,36 @@ def test_bad_dtype_and_out_are_refused(demo):
                         dtype="uint8")
 
 
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+@pytest.mark.parametrize("fov", [0, 40], ids=["parallel", "perspective"])
+def test_output_modes_are_the_rgba_frame_s_values(demo, tf, fov):
+    """mode="RGB" / "LA" / "L": the values of the RGBA frame, bit for bit, in [H, W, 3],
+    [H, W, 2] and [H, W] arrays (L and LA for gray frames only), into ``out`` as well."""
+    renderer = Renderer(demo, tf, background=(0.2, 0.4, 0.6, 0.5))
+    camera, size = Camera.orbit(30, 20, fov=fov), (71, 64)
+    modes = {"RGB": [0, 1, 2]} if tf is RGB else {"RGB": [0, 1, 2], "LA": [0, 3], "L": 0}
+    for dtype in ("uint8", "float32"):
+        rgba = renderer.render(camera, size, dtype=dtype)
+        for mode, values in modes.items():
+            image = renderer.render(camera, size, dtype=dtype, mode=mode)
+            expected = rgba[..., values]
+            assert image.shape == expected.shape and image.dtype == rgba.dtype
+            np.testing.assert_array_equal(image, expected)
+            out = np.zeros(expected.shape, expected.dtype)
+            assert renderer.render(camera, size, out=out, dtype=dtype, mode=mode) is out
+            np.testing.assert_array_equal(out, expected)
+    if tf is RGB:
+        with pytest.raises(InputError, match="gray frames"):
+            renderer.render(camera, size, mode="L")
+    with pytest.raises(InputError, match=r"shape \(64, 71, 3\)"):
+        renderer.render(camera, size, out=np.zeros((64, 71, 4), np.float32), mode="RGB")
+    with pytest.raises(InputError, match="not an output mode"):
+        renderer.render(camera, size, mode="rgb")
+    with pytest.raises(InputError, match="must be C-contiguous"):
+        renderer.render(camera, size, out=np.zeros((71, 64, 3), np.float32).transpose(1, 0, 2),
+                        mode="RGB")
+
+
 def test_frame_overhead_is_reported(demo):
     renderer = Renderer(demo, GRAY)
     renderer.render(Camera.orbit(30, 20), (64, 48))

@@ -8,11 +8,11 @@ from skimage.transform import AffineTransform, warp
 from shearwarp_cl.composite import CompositeResult
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.golden import warp_image
-from shearwarp_cl.warp import Warper, inverse_affine, validate_background
+from shearwarp_cl.warp import OUTPUT_MODES, Warper, inverse_affine, validate_background, validate_mode
 
 
 def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0), lanes=None,
-                dtype="float32"):
+                dtype="float32", mode="RGBA"):
     height, width, channels = intermediate.shape
     # The intermediate image as the compositing stage leaves it: inside a zero border.
     padded = np.zeros((height + 2, width + 2, channels), np.float32)
@@ -20,9 +20,22 @@ def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0), la
     buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                        hostbuf=padded)
     result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1, event=None)
-    warper = Warper(runtime, channels - 1, dtype, lanes=lanes)
+    warper = Warper(runtime, channels - 1, dtype, lanes=lanes, mode=mode)
     image, event = warper.warp(result, matrix, size, validate_background(background))
     return image
+
+
+class AsGpu:
+    """A runtime that says it is no CPU: the warper then builds its one-pixel-a-work-item
+    kernel (ROW_LOOP 0, the GPU path), which runs on the CPU all the same."""
+
+    is_cpu = False
+
+    def __init__(self, runtime):
+        self._runtime = runtime
+
+    def __getattr__(self, name):
+        return getattr(self._runtime, name)
 
 
 def skimage_reference(intermediate, matrix, size):
@@ -95,3 +108,41 @@ def test_warp_lanes_change_nothing(runtime, rng, channels, dtype, lanes):
 def test_bad_lanes(runtime, lanes):
     with pytest.raises(InputError, match="lanes"):
         Warper(runtime, 1, lanes=lanes)
+
+
+#: The RGBA values each output mode keeps.
+MODE_VALUES = {"RGBA": [0, 1, 2, 3], "RGB": [0, 1, 2], "LA": [0, 3], "L": 0}
+
+
+@pytest.mark.parametrize("channels", [2, 4])
+@pytest.mark.parametrize("dtype", ["uint8", "float32"])
+@pytest.mark.parametrize("path", ["row loop", "scalar row loop", "one pixel a work-item"])
+def test_output_modes_hold_the_rgba_values(runtime, rng, channels, dtype, path):
+    """Every mode holds exactly the values of the RGBA frame it leaves out from, background
+    stretches and row ends included (an odd width, so no row is a whole number of steps)."""
+    intermediate = rng.random((37, 53, channels)).astype(np.float32)
+    intermediate[..., :-1] *= intermediate[..., -1:]
+    target = AsGpu(runtime) if path == "one pixel a work-item" else runtime
+    lanes = 1 if path == "scalar row loop" else None
+    modes = [m for m in OUTPUT_MODES if channels == 2 or OUTPUT_MODES[m] > 2]
+    for matrix in MATRICES[1:]:
+        rgba = device_warp(target, intermediate, matrix, (101, 87), (0.1, 0.2, 0.3, 0.9),
+                           lanes=lanes, dtype=dtype)
+        for mode in modes:
+            got = device_warp(target, intermediate, matrix, (101, 87), (0.1, 0.2, 0.3, 0.9),
+                              lanes=lanes, dtype=dtype, mode=mode)
+            assert got.dtype == np.dtype(dtype)
+            np.testing.assert_array_equal(got, rgba[..., MODE_VALUES[mode]], err_msg=mode)
+
+
+@pytest.mark.parametrize("mode", ["rgba", "RGBX", 4, None])
+def test_bad_mode(mode):
+    with pytest.raises(InputError, match="not an output mode"):
+        validate_mode(mode, 1)
+
+
+@pytest.mark.parametrize("mode", ["L", "LA"])
+def test_luminance_modes_need_a_gray_frame(mode):
+    assert validate_mode(mode, 1) == OUTPUT_MODES[mode]
+    with pytest.raises(InputError, match="gray frames"):
+        validate_mode(mode, 3)
