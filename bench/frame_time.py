@@ -180,16 +180,18 @@ def output_mode(renderer) -> str:
     return "L" if renderer.transfer_function.channels == 1 else "RGB"
 
 
-def output_array(size, dtype: str, renderer) -> np.ndarray:
-    """The array a sweep of ``renderer`` renders into, in this run's layout."""
+def output_array(size, dtype: str, renderer=None) -> np.ndarray:
+    """The array a sweep of ``renderer`` renders into, in this run's layout (RGBA without a
+    renderer)."""
     width, height = size
-    values = {"RGBA": 4, "RGB": 3, "L": 1}[output_mode(renderer)]
+    values = {"RGBA": 4, "RGB": 3, "L": 1}["RGBA" if renderer is None else output_mode(renderer)]
     shape = (height, width) if values == 1 else (height, width, values)
     return np.empty(shape, dtype=np.uint8 if dtype == "uint8" else np.float32)
 
 
 def render_into(renderer, camera, size, out, dtype: str):
-    mode = output_mode(renderer)
+    """Render into ``out`` in the mode its shape says (:func:`output_array` made it)."""
+    mode = "L" if out.ndim == 2 else {4: "RGBA", 3: "RGB"}[out.shape[-1]]
     modes = {} if mode == "RGBA" else {"mode": mode}
     if dtype == "float32":
         return renderer.render(camera, size, out=out, **modes)

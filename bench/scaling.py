@@ -55,6 +55,10 @@ from benchlib import (REPO, RESULTS, environment, md_table, proc_status_kb, run_
                       synthetic_volume, write_json, write_text)
 import frame_time as ft  # noqa: E402
 
+# Premultiplied RGBA frames, as this study has always measured: its bandwidth bound
+# (frame_bytes) counts four values an output pixel.
+ft.layout = "RGBA"
+
 PRESET = "ct-bone"
 VOLUMES = [64, 128, 256, 384, 512]
 IMAGES = [256, 512, 1024, 2048]
