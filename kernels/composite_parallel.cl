@@ -176,13 +176,24 @@ static void set_bits(__global uint *bits, int x, uint lanes)
     bits[word + 1] |= (uint)(two >> 32);
 }
 
+/* The next open pixel after x of a row whose pixel x is opaque: within 32 by the lowest bit
+ * not set (no loop to mispredict), else by the links. (An open pixel is told by its link,
+ * one load: testing its bit first cost the CT head's perspective compositing 12 %.) Bit x
+ * is left out, so the answer is past x even were the bit and the link ever to disagree. */
+static int next_open_from(__global int *links, __global const uint *bits, int x)
+{
+    const uint open = ~bits_from(bits, x) & ~1u;
+    return open != 0 ? x + LOWEST_BIT(open) : next_open(links, x);
+}
+
 #if PERSPECTIVE
 #include "resample_perspective.h"
-/* The band rows [row_lo, row_hi] a voxel row feeds, through the slice's scale and tent. */
-#define FEED_PARAMS __global int *skip, int y_first, int link_stride, int row_lo, int row_hi, \
-                    float scale, float t_i, float reach, int width
-#define RUN_HIDDEN(i, end) rows_opaque(skip, y_first, link_stride, row_lo, row_hi, (i), (end), \
-                                       scale, t_i, reach, width)
+/* The band rows [row_lo, row_hi] a voxel row feeds, through the slice's scale and tent, and
+ * the opaque bits of all rows (bit_words a row). */
+#define FEED_PARAMS __global const uint *opaque_bits, int y_first, int bit_words, int row_lo, \
+                    int row_hi, float scale, float t_i, float reach, int width
+#define RUN_HIDDEN(i, end) rows_opaque(opaque_bits, y_first, bit_words, row_lo, row_hi, (i), \
+                                       (end), scale, t_i, reach, width)
 #else
 /* The opaque bits of the band rows above and below a voxel row, one pixel right of its
  * voxels (a row outside the band counts as opaque). */
@@ -381,13 +392,8 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
     while (i <= last) {
         const int x = i + shift_i;
 #if SKIP_OPAQUE
-        /* the pixels from x on that are not opaque, as bits */
-        const uint open = ~bits_from(bits, x);
-        if ((open & 1u) == 0) {
-            /* the next open pixel: within the 32 by the lowest bit set (no loop to mispredict),
-             * else by the links */
-            i = open != 0 ? i + LOWEST_BIT(open)
-                          : next_open(links, x) - shift_i;
+        if (links[x] != 0) {
+            i = next_open_from(links, bits, x) - shift_i;
             continue;
         }
 #endif
@@ -397,7 +403,8 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
          * compositing a few more open pixels changes nothing but saves the scalar tail. */
         if (i + 3 <= ni) {
 #if SKIP_OPAQUE
-            if ((open & 0xeu) == 0xeu)  /* the next three open too */
+            const int4 open = LOAD(int4, links + x);
+            if ((open.y | open.z | open.w) == 0)  /* the next three open too */
 #endif
             {
                 composite_group(i, d0, d1, w, row + x, links, bits, x, correction,

@@ -20,6 +20,9 @@ static void composite_band_perspective(
     __global const float4 *slices = FRAME_SLICES(frame);
     const int row_stride = ni + 2, span_stride = ni / 2 + 1;
     const int pitch = width + 2, link_stride = width + 1;
+    /* the rows' opaque bits, after every row's links (composite_parallel.cl's OPAQUE_WORDS) */
+    const int bit_words = OPAQUE_WORDS(width);
+    __global uint *opaque_bits = (__global uint *)(skip + (size_t)frame->height * link_stride);
 
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
@@ -47,7 +50,7 @@ static void composite_band_perspective(
             row_hi = row_hi < rows - 1 ? row_hi : rows - 1;
             span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
-                                       skip, y_first, link_stride, row_lo, row_hi,
+                                       opaque_bits, y_first, bit_words, row_lo, row_hi,
                                        scale, t_i, reach, width);
         }
 
@@ -81,6 +84,7 @@ static void composite_band_perspective(
 #endif
             __global sample_t *row = image + (size_t)(y + 1) * pitch + 1;
             __global int *links = skip + (size_t)y * link_stride;
+            __global uint *bits = opaque_bits + (size_t)y * bit_words;
             __global const sample_t *dense_first = dense + t0 * row_stride;
             const float dy = (float)y - eye_y;
             const float dy2 = dy * dy;
@@ -92,12 +96,13 @@ static void composite_band_perspective(
 #define COMPOSITE_SPAN(x0, x1) \
             (bilinear ? composite_span_bilinear((x0), (x1), ni, width, d0, d1, w0, w1, \
                                                 inverse_scale, t_i, eye_x, dy2, inverse_d2, \
-                                                row, links, path_table, max_ray_opacity) \
+                                                row, links, bits, path_table, \
+                                                max_ray_opacity) \
                       : composite_span_perspective((x0), (x1), ni, dense_first, row_stride, \
                                                    taps, wy + a, inverse_scale, \
                                                    t_i, reach, inverse_reach, eye_x, dy2, \
-                                                   inverse_d2, row, links, path_table, \
-                                                   max_ray_opacity))
+                                                   inverse_d2, row, links, bits, \
+                                                   path_table, max_ray_opacity))
 /* The pixels a union of runs [u.x, u.y) feeds -- those within reach of its voxels -- from
  * the first not yet reached on. */
 #define COMPOSITE_UNION(u)                                                                    \

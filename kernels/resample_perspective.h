@@ -79,7 +79,13 @@ static float4 path_correction_ratio4(__global const float *table, float4 a, floa
         LINK_PIXEL(x, ALPHA(acc_));                                                           \
     } while (0)
 #if SKIP_OPAQUE
-#define LINK_PIXEL(x, a) (links[x] = (a) >= max_ray_opacity ? (x) + 1 : 0)  /* it was 0 */
+/* the link and the bit of a pixel that has turned opaque (both were 0) */
+#define LINK_PIXEL(x, a)                                                                      \
+    do {                                                                                      \
+        const int opaque_ = (a) >= max_ray_opacity;                                           \
+        links[x] = opaque_ ? (x) + 1 : 0;                                                     \
+        set_bits(bits, (x), (uint)opaque_);                                                   \
+    } while (0)
 #else
 #define LINK_PIXEL(x, a) ((void)0)
 #endif
@@ -108,21 +114,25 @@ static int tent_taps(float c, float reach, float inverse_reach, float *weights, 
 }
 
 /* Whether every pixel that voxels [i, end) of voxel row j feed is opaque in the band rows
- * [row_lo, row_hi] (band-relative, inclusive; none: opaque). */
-static int rows_opaque(__global int *skip, int y_first, int link_stride, int row_lo, int row_hi,
-                       int i, int end, float scale, float t_i, float reach, int width)
+ * [row_lo, row_hi] (band-relative, inclusive; none, or no pixel fed: opaque), by the rows'
+ * opaque bits (composite_parallel.cl's bits_all_set; following the skip links instead was a
+ * third of the MRI head's perspective compositing instructions and most of its mispredicted
+ * branches, callgrind). */
+static int rows_opaque(__global const uint *opaque_bits, int y_first, int bit_words, int row_lo,
+                       int row_hi, int i, int end, float scale, float t_i, float reach, int width)
 {
     int x0 = ifloor(scale * ((float)i - reach) + t_i);
     int x1 = iceil(scale * ((float)(end - 1) + reach) + t_i) + 1;
     x0 = x0 < 0 ? 0 : x0;
     x1 = x1 > width ? width : x1;
-    for (int r = row_lo; r <= row_hi; ++r) {
-        __global int *links = skip + (size_t)(y_first + r) * link_stride;
-        if (!(links[x0] != 0 && next_open(links, x0) >= x1))
+    if (x1 <= x0)
+        return 1;
+    for (int r = row_lo; r <= row_hi; ++r)
+        if (!bits_all_set(opaque_bits + (size_t)(y_first + r) * bit_words, x0, x1))
             return 0;
-    }
     return 1;
 }
+
 
 /* Composite pixels [x_first, x_last] of one band row with the tent taps (weights wy) of `rows`
  * consecutive voxel rows, dense_first the first one's scratch row; returns one past the last
@@ -133,15 +143,15 @@ static int composite_span_perspective(int x_first, int x_last, int ni,
                                       float inverse_scale, float t_i, float reach,
                                       float inverse_reach, float eye_x, float dy2,
                                       float inverse_d2, __global sample_t *row,
-                                      __global int *links, __global const float *path_table,
-                                      float max_ray_opacity)
+                                      __global int *links, __global uint *bits,
+                                      __global const float *path_table, float max_ray_opacity)
 {
     float wx[MAX_TAPS];
     int x = x_first;
     while (x <= x_last) {
 #if SKIP_OPAQUE
         if (links[x] != 0) {
-            x = next_open(links, x);
+            x = next_open_from(links, bits, x);
             continue;
         }
 #endif
@@ -181,8 +191,8 @@ static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
                                      __global const sample_t *d1, float w0, float w1,
                                      float inverse_scale, float t_i, float eye_x, float dy2,
                                      float inverse_d2, __global sample_t *row,
-                                     __global int *links, __global const float *path_table,
-                                     float max_ray_opacity)
+                                     __global int *links, __global uint *bits,
+                                     __global const float *path_table, float max_ray_opacity)
 {
     const float4 xs = (float4)((float)x, (float)(x + 1), (float)(x + 2), (float)(x + 3));
     float4 xc = (xs - t_i) * inverse_scale;
@@ -205,8 +215,10 @@ static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
     acc += SPREAD(gain) * v;
     VSTORE_GROUP(acc, row + x);
 #if SKIP_OPAQUE
-    const int4 next = (int4)(x + 1, x + 2, x + 3, x + 4);
-    STORE(int4, GROUP_ALPHA(acc) >= max_ray_opacity ? next : (int4)(0), links + x);
+    const int4 opaque = GROUP_ALPHA(acc) >= max_ray_opacity;
+    STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
+    set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
+                      | (uint)(opaque.w & 8));
 #endif
 }
 #endif
@@ -219,13 +231,14 @@ static int composite_span_bilinear(int x_first, int x_last, int ni, int width,
                                    float w0, float w1, float inverse_scale, float t_i,
                                    float eye_x, float dy2, float inverse_d2,
                                    __global sample_t *row, __global int *links,
-                                   __global const float *path_table, float max_ray_opacity)
+                                   __global uint *bits, __global const float *path_table,
+                                   float max_ray_opacity)
 {
     int x = x_first;
     while (x <= x_last) {
 #if SKIP_OPAQUE
         if (links[x] != 0) {
-            x = next_open(links, x);
+            x = next_open_from(links, bits, x);
             continue;
         }
 #endif
@@ -240,7 +253,8 @@ static int composite_span_bilinear(int x_first, int x_last, int ni, int width,
 #endif
             {
                 composite_group_bilinear(x, ni, d0, d1, w0, w1, inverse_scale, t_i, eye_x, dy2,
-                                         inverse_d2, row, links, path_table, max_ray_opacity);
+                                         inverse_d2, row, links, bits, path_table,
+                                         max_ray_opacity);
                 x += 4;
                 continue;
             }

@@ -91,20 +91,21 @@ def test_runs_longer_than_a_byte_match_golden(view, shading):
     assert np.count_nonzero(renderer.encoding(2).run_lengths == 255) > 100
 
 
+@pytest.mark.parametrize("fov", [0, 30], ids=["parallel", "perspective"])
 @pytest.mark.parametrize("width", [30, 31, 32, 33, 63, 64, 95])
-def test_opaque_bits_at_word_boundaries(width):
+def test_opaque_bits_at_word_boundaries(width, fov):
     """The kernel keeps the opaque pixels of a row as 32-bit words: intermediate rows about one
     to three words wide, mostly opaque, skipping against not skipping, bit for bit."""
     rng = np.random.default_rng(width)
     data = rng.integers(0, 256, size=(12, 9, width)).astype(np.uint8)
     tf = TransferFunction([(0, 0.0), (100, 0.15), (255, 0.9)])
-    camera = Camera.orbit(12, 6)
+    camera = Camera.orbit(12, 6, fov=fov)
     renderers = [Renderer(Volume(data), tf, skip_opaque=opaque, max_ray_opacity=0.9)
                  for opaque in (True, False)]
     images = [r.render(camera, (width + 8, 24)) for r in renderers]
     np.testing.assert_array_equal(images[0], images[1])
     view, _ = renderers[0].factorize(camera, (width + 8, 24))
-    assert view.axis == 2 and abs(view.intermediate_size[0] - width) <= 4
+    assert view.axis == 2 and abs(view.intermediate_size[0] - width) <= (4 if fov == 0 else 12)
     alpha = images[0][..., 3]
     assert (alpha >= 0.89).sum() > 0.5 * (alpha > 0).sum()  # most rays end early
 
