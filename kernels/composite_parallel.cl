@@ -129,15 +129,6 @@ static int next_open(__global int *links, int x)
     return next;
 }
 
-/* Whether every pixel of [x, end) in a row is opaque (rows outside the band count as opaque:
- * nothing of this work-item composites into them). */
-static int span_opaque(__global int *links, int present, int x, int end)
-{
-    if (!present)
-        return 1;
-    return links[x] != 0 && next_open(links, x) >= end;
-}
-
 /* The opaque pixels of a row as bits too (parallel views): the rows' bit rows follow all
  * their links in the skip buffer, OPAQUE_WORDS(width) words a row (shearwarp_cl/composite.py's
  * opaque_words), bit x of a row for pixel x. Whether a run's pixels are all opaque is then a
@@ -575,11 +566,12 @@ __kernel void composite(
                                        opaque_bits + (size_t)below_row * bit_words, has_below,
                                        shift_i);
 #else
-            __global int *above = skip + (size_t)above_row * (width + 1);
-            __global int *below = skip + (size_t)below_row * (width + 1);
             span_count[t] = decode_source_row(stretches, values, magnitude, classes,
                                               shade, k, j, dense + t * row_stride,
-                                              spans + t * span_stride, above, has_above, below,
+                                              spans + t * span_stride,
+                                              opaque_bits + (size_t)above_row * bit_words,
+                                              has_above,
+                                              opaque_bits + (size_t)below_row * bit_words,
                                               has_below, shift_i);
 #endif
         }

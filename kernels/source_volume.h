@@ -1,6 +1,6 @@
 /* SOURCE=1 of kernels/composite_parallel.cl: voxels classified on the fly from the raw volume
  * (fast classification, Lacroute & Levoy '94 section 5) instead of decoded from a run-length
- * encoding. Included by the template after span_opaque.
+ * encoding. Included by the template after bits_all_set.
  *
  * The raw volume stays on the device in its own type, [z][y][x] as the user gave it, and is
  * read with the principal axis's strides (no per-axis copy); shaded, each value sits beside
@@ -120,15 +120,16 @@ static sample_t classify_voxel(__global const source_voxel_t *values,
 
 /* Classify and shade the octree's stretches of voxel scanline (k, j) into its dense row (voxel
  * i at dense[i + 1]); record them in `spans` and return their count. As the RLE decode_row, a
- * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque.
+ * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque
+ * (by their opaque bits: composite_parallel.cl's bits_all_set).
  * The spans recorded are the runs of visible voxels inside the stretches. */
 static int decode_source_row(__global const int *stretches,
                              __global const source_voxel_t *values,
                              __global const float *magnitude,
                              __global const float *classes, __global const float2 *shade,
                              int k, int j, __global sample_t *dense, __global int2 *spans,
-                             __global int *above, int has_above, __global int *below,
-                             int has_below, int shift_i)
+                             __global const uint *above, int has_above,
+                             __global const uint *below, int has_below, int shift_i)
 {
     const classes_t c = read_classes(classes);
     const long stride_i = stretches[0];
@@ -149,7 +150,8 @@ static int decode_source_row(__global const int *stretches,
              * scanline's visible runs: tested a chunk at a time, voxels [first, end) feed pixels
              * [first, end] of both rows (voxel-index terms). Their dense samples stay zero. */
             const int x0 = first + shift_i, x1 = end + shift_i + 1;
-            if (span_opaque(above, has_above, x0, x1) && span_opaque(below, has_below, x0, x1)) {
+            if ((!has_above || bits_all_set(above, x0, x1))
+                && (!has_below || bits_all_set(below, x0, x1))) {
                 if (open >= 0)
                     spans[count++] = (int2)(open, first);
                 open = -1;
