@@ -184,15 +184,23 @@ def output_array(size, dtype: str, renderer=None) -> np.ndarray:
     """The array a sweep of ``renderer`` renders into, in this run's layout (RGBA without a
     renderer)."""
     width, height = size
-    values = {"RGBA": 4, "RGB": 3, "L": 1}["RGBA" if renderer is None else output_mode(renderer)]
-    shape = (height, width) if values == 1 else (height, width, values)
+    mode = "RGBA" if renderer is None else output_mode(renderer)
+    shape = (height, width, 4)
+    if mode != "RGBA":  # a checkout with output modes
+        from shearwarp_cl.warp import OUTPUT_MODES, output_shape
+
+        shape = output_shape(size, OUTPUT_MODES[mode])
     return np.empty(shape, dtype=np.uint8 if dtype == "uint8" else np.float32)
 
 
 def render_into(renderer, camera, size, out, dtype: str):
     """Render into ``out`` in the mode its shape says (:func:`output_array` made it)."""
-    mode = "L" if out.ndim == 2 else {4: "RGBA", 3: "RGB"}[out.shape[-1]]
-    modes = {} if mode == "RGBA" else {"mode": mode}
+    modes = {}
+    if out.shape[2:] != (4,):
+        from shearwarp_cl.warp import OUTPUT_MODES
+
+        values = out.shape[2] if out.ndim == 3 else 1
+        modes["mode"] = next(m for m, v in OUTPUT_MODES.items() if v == values)
     if dtype == "float32":
         return renderer.render(camera, size, out=out, **modes)
     return renderer.render(camera, size, out=out, dtype=dtype, **modes)

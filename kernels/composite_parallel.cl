@@ -129,7 +129,7 @@ static int next_open(__global int *links, int x)
     return next;
 }
 
-/* The opaque pixels of a row as bits too (parallel views): the rows' bit rows follow all
+/* The opaque pixels of a row as bits too: the rows' bit rows follow all
  * their links in the skip buffer, OPAQUE_WORDS(width) words a row (shearwarp_cl/composite.py's
  * opaque_words), bit x of a row for pixel x. Whether a run's pixels are all opaque is then a
  * mask test on two words, and the next open pixel within 32 a count of bits. Following the
@@ -167,6 +167,33 @@ static void set_bits(__global uint *bits, int x, uint lanes)
     bits[word + 1] |= (uint)(two >> 32);
 }
 
+/* The link and the bit of pixel x, which was open, after compositing: set where it has turned
+ * opaque. */
+static void mark_opaque(__global int *links, __global uint *bits, int x, int opaque)
+{
+    links[x] = opaque ? x + 1 : 0;
+    set_bits(bits, x, (uint)opaque);
+}
+
+/* The same for the four open pixels x .. x + 3 (lanes of `opaque` all ones where opaque).
+ * Storing the links unconditionally costs less than four branches that mispredict wherever a
+ * surface turns opaque. */
+static void mark_opaque4(__global int *links, __global uint *bits, int x, int4 opaque)
+{
+    STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
+    set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
+                      | (uint)(opaque.w & 8));
+}
+
+/* Whether pixels [x, end) are all opaque in both band rows of the opaque bits `above` and
+ * `below` (a row outside the band counts as opaque). */
+static int rows_opaque_around(__global const uint *above, int has_above,
+                              __global const uint *below, int has_below, int x, int end)
+{
+    return (!has_above || bits_all_set(above, x, end))
+           && (!has_below || bits_all_set(below, x, end));
+}
+
 /* The next open pixel after x of a row whose pixel x is opaque: within 32 by the lowest bit
  * not set (no loop to mispredict), else by the links. (An open pixel is told by its link,
  * one load: testing its bit first cost the CT head's perspective compositing 12 %.) Bit x
@@ -192,8 +219,7 @@ static int next_open_from(__global int *links, __global const uint *bits, int x)
                     int has_below, int shift_i
 /* Voxels [i, end) feed pixels [i, end] of both rows, in voxel-index terms. */
 #define RUN_HIDDEN(i, end) \
-    ((!has_above || bits_all_set(above, (i) + shift_i, (end) + shift_i + 1)) \
-     && (!has_below || bits_all_set(below, (i) + shift_i, (end) + shift_i + 1)))
+    rows_opaque_around(above, has_above, below, has_below, (i) + shift_i, (end) + shift_i + 1)
 #endif
 
 #if SOURCE == 1
@@ -328,12 +354,7 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
     acc += SPREAD(gain) * v;
     VSTORE_GROUP(acc, pixels);
 #if SKIP_OPAQUE
-    /* All four links were 0; storing them unconditionally costs less than four branches
-     * that mispredict wherever a surface turns opaque. */
-    const int4 opaque = GROUP_ALPHA(acc) >= max_ray_opacity;
-    STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
-    set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
-                      | (uint)(opaque.w & 8));
+    mark_opaque4(links, bits, x, GROUP_ALPHA(acc) >= max_ray_opacity);
 #endif
 }
 #endif
@@ -417,9 +438,7 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
         acc += gain * v;
         row[x] = acc;
 #if SKIP_OPAQUE
-        const int opaque = ALPHA(acc) >= max_ray_opacity;
-        links[x] = opaque ? x + 1 : 0;  /* it was 0 */
-        set_bits(bits, x, (uint)opaque);
+        mark_opaque(links, bits, x, ALPHA(acc) >= max_ray_opacity);
 #endif
     }
     return i;
@@ -530,8 +549,8 @@ __kernel void composite(
 
 #if PERSPECTIVE
     composite_band_perspective(run_lengths, scan_offsets, voxels, normals, shade,
-                               frame, image, skip, dense, spans, span_count, path_table,
-                               y_first, rows);
+                               frame, image, skip, opaque_bits, bit_words, dense, spans,
+                               span_count, path_table, y_first, rows);
 #else
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;

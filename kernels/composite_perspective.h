@@ -8,6 +8,7 @@ static void composite_band_perspective(
     __global const voxel_t *voxels,
     __global const ushort *normals, __global const float2 *shade,
     __global const frame_t *frame, __global sample_t *image, __global int *skip,
+    __global uint *opaque_bits, int bit_words,  /* the rows' opaque bits, bit_words a row */
     __global sample_t *dense, __global int2 *spans, int *span_count,
     __global const float *path_table, int y_first, int rows)
 {
@@ -20,9 +21,6 @@ static void composite_band_perspective(
     __global const float4 *slices = FRAME_SLICES(frame);
     const int row_stride = ni + 2, span_stride = ni / 2 + 1;
     const int pitch = width + 2, link_stride = width + 1;
-    /* the rows' opaque bits, after every row's links (composite_parallel.cl's OPAQUE_WORDS) */
-    const int bit_words = OPAQUE_WORDS(width);
-    __global uint *opaque_bits = (__global uint *)(skip + (size_t)frame->height * link_stride);
 
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;

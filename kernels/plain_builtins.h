@@ -23,19 +23,14 @@
 #ifndef SHEARWARP_PLAIN_BUILTINS_H
 #define SHEARWARP_PLAIN_BUILTINS_H
 
-typedef float2 float2_u __attribute__((aligned(4)));
-typedef float4 float4_u __attribute__((aligned(4)));
-typedef float8 float8_u __attribute__((aligned(4)));
-typedef float16 float16_u __attribute__((aligned(4)));
-typedef int4 int4_u __attribute__((aligned(4)));
-typedef int8 int8_u __attribute__((aligned(4)));
-typedef int16 int16_u __attribute__((aligned(4)));
-typedef uint uint_u __attribute__((aligned(1)));
-typedef uint4 uint4_u __attribute__((aligned(4)));
-typedef ushort4 ushort4_u __attribute__((aligned(2)));
-typedef uchar2 uchar2_u __attribute__((aligned(1)));
-typedef uchar4 uchar4_u __attribute__((aligned(1)));
-typedef uchar8 uchar8_u __attribute__((aligned(1)));
+/* type##_u: `type` at the alignment of its element (any multiple of it is fine) */
+#define UNALIGNED(type, element_bytes) typedef type type##_u __attribute__((aligned(element_bytes)))
+UNALIGNED(float2, 4); UNALIGNED(float4, 4); UNALIGNED(float8, 4); UNALIGNED(float16, 4);
+UNALIGNED(int4, 4); UNALIGNED(int8, 4); UNALIGNED(int16, 4);
+UNALIGNED(uint, 1); UNALIGNED(uint4, 4);  /* uint: a word of four bytes at any address */
+UNALIGNED(ushort4, 2);
+UNALIGNED(uchar2, 1); UNALIGNED(uchar4, 1); UNALIGNED(uchar8, 1);
+#undef UNALIGNED
 
 #define LOAD(type, p) LOAD_(type, p)
 #define STORE(type, v, p) STORE_(type, v, p)

@@ -79,13 +79,7 @@ static float4 path_correction_ratio4(__global const float *table, float4 a, floa
         LINK_PIXEL(x, ALPHA(acc_));                                                           \
     } while (0)
 #if SKIP_OPAQUE
-/* the link and the bit of a pixel that has turned opaque (both were 0) */
-#define LINK_PIXEL(x, a)                                                                      \
-    do {                                                                                      \
-        const int opaque_ = (a) >= max_ray_opacity;                                           \
-        links[x] = opaque_ ? (x) + 1 : 0;                                                     \
-        set_bits(bits, (x), (uint)opaque_);                                                   \
-    } while (0)
+#define LINK_PIXEL(x, a) mark_opaque(links, bits, (x), (a) >= max_ray_opacity)
 #else
 #define LINK_PIXEL(x, a) ((void)0)
 #endif
@@ -132,7 +126,6 @@ static int rows_opaque(__global const uint *opaque_bits, int y_first, int bit_wo
             return 0;
     return 1;
 }
-
 
 /* Composite pixels [x_first, x_last] of one band row with the tent taps (weights wy) of `rows`
  * consecutive voxel rows, dense_first the first one's scratch row; returns one past the last
@@ -215,10 +208,7 @@ static void composite_group_bilinear(int x, int ni, __global const sample_t *d0,
     acc += SPREAD(gain) * v;
     VSTORE_GROUP(acc, row + x);
 #if SKIP_OPAQUE
-    const int4 opaque = GROUP_ALPHA(acc) >= max_ray_opacity;
-    STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
-    set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
-                      | (uint)(opaque.w & 8));
+    mark_opaque4(links, bits, x, GROUP_ALPHA(acc) >= max_ray_opacity);
 #endif
 }
 #endif

@@ -1,6 +1,6 @@
 /* SOURCE=1 of kernels/composite_parallel.cl: voxels classified on the fly from the raw volume
  * (fast classification, Lacroute & Levoy '94 section 5) instead of decoded from a run-length
- * encoding. Included by the template after bits_all_set.
+ * encoding. Included by the template after rows_opaque_around.
  *
  * The raw volume stays on the device in its own type, [z][y][x] as the user gave it, and is
  * read with the principal axis's strides (no per-axis copy); shaded, each value sits beside
@@ -121,7 +121,7 @@ static sample_t classify_voxel(__global const source_voxel_t *values,
 /* Classify and shade the octree's stretches of voxel scanline (k, j) into its dense row (voxel
  * i at dense[i + 1]); record them in `spans` and return their count. As the RLE decode_row, a
  * stretch is skipped when every pixel it feeds in the band rows `above` and `below` is opaque
- * (by their opaque bits: composite_parallel.cl's bits_all_set).
+ * (by their opaque bits).
  * The spans recorded are the runs of visible voxels inside the stretches. */
 static int decode_source_row(__global const int *stretches,
                              __global const source_voxel_t *values,
@@ -150,8 +150,7 @@ static int decode_source_row(__global const int *stretches,
              * scanline's visible runs: tested a chunk at a time, voxels [first, end) feed pixels
              * [first, end] of both rows (voxel-index terms). Their dense samples stay zero. */
             const int x0 = first + shift_i, x1 = end + shift_i + 1;
-            if ((!has_above || bits_all_set(above, x0, x1))
-                && (!has_below || bits_all_set(below, x0, x1))) {
+            if (rows_opaque_around(above, has_above, below, has_below, x0, x1)) {
                 if (open >= 0)
                     spans[count++] = (int2)(open, first);
                 open = -1;

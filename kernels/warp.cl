@@ -200,10 +200,8 @@ static int2 pixel_span(float lo, float hi, int out_width)
 /* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
  * intermediate image (plain comparisons: fmin and fmax are calls here, plain_builtins.h). */
 #if PERSPECTIVE
-/* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
- * intermediate image: each bound, x > -1 with q > 0 say, is linear in u once multiplied by q
- * (x q > -q), so the row's covered stretch is the intersection of five half-lines. Widened by
- * a pixel each side against rounding; warp_pixel still tests every pixel exactly. */
+/* Projective: each bound, x > -1 with q > 0 say, is linear in u once multiplied by q
+ * (x q > -q), so the row's covered stretch is the intersection of five half-lines. */
 static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
                          int out_width)
 {
