@@ -29,7 +29,7 @@ UNALIGNED(float2, 4); UNALIGNED(float4, 4); UNALIGNED(float8, 4); UNALIGNED(floa
 UNALIGNED(int4, 4); UNALIGNED(int8, 4); UNALIGNED(int16, 4);
 UNALIGNED(uint, 1); UNALIGNED(uint4, 4);  /* uint: a word of four bytes at any address */
 UNALIGNED(ushort4, 2);
-UNALIGNED(uchar2, 1); UNALIGNED(uchar4, 1); UNALIGNED(uchar8, 1);
+UNALIGNED(uchar2, 1); UNALIGNED(uchar4, 1); UNALIGNED(uchar8, 1); UNALIGNED(uchar16, 1);
 #undef UNALIGNED
 
 #define LOAD(type, p) LOAD_(type, p)

@@ -115,8 +115,10 @@ typedef int lanes_i;
 #else
 typedef VEC(float, WARP_LANES) lanes_f;
 typedef VEC(int, WARP_LANES) lanes_i;
-#define TO_INT VEC(convert_int, WARP_LANES)
-#define TO_FLOAT VEC(convert_float, WARP_LANES)
+/* The compiler's own conversions: PoCL's convert_int16 / convert_float16 are calls, and a
+ * 16-lane program that made them lost its kernel when PoCL loaded it back from its cache. */
+#define TO_INT(v) __builtin_convertvector((v), lanes_i)
+#define TO_FLOAT(v) __builtin_convertvector((v), lanes_f)
 #define STORE_LANES(type, value, array) STORE_PRIVATE(VEC(type, WARP_LANES), (value), (array))
 #if WARP_LANES == 4
 #define LANE_INDEX ((lanes_f)(0.0f, 1.0f, 2.0f, 3.0f))
@@ -141,6 +143,81 @@ typedef float8 pair_t;
 #define LOAD_PAIR(p) LOAD(float8, (p))
 #define LEFT(q) ((q).s0123)
 #define RIGHT(q) ((q).s4567)
+#endif
+
+/* LANE_TAPS (gray frames, WARP_LANES 8): a full step's taps are gathered into lane vectors
+ * and blended, composited and rounded lane-parallel, the luminance stored as one vector. Per
+ * pixel, the per-tap path spends float4 arithmetic of which (c, a) uses half, and its weights,
+ * conversion and store once each. Each pixel's two neighbour pairs are loaded as before and
+ * transposed by shuffles (as _MM_TRANSPOSE4_PS does), two pixels to a 256-bit register; built
+ * lane by lane instead, the gather took a shuffle per value and saved only 17 % of the warp's
+ * instructions (CT head, 1024^2 L). The operations are the per-tap path's, in its order, so
+ * either gives the same bits. */
+#if CHANNELS == 1 && WARP_LANES == 8 && !defined(LANE_TAPS)
+#define LANE_TAPS 1
+#endif
+#ifndef LANE_TAPS
+#define LANE_TAPS 0
+#endif
+#if LANE_TAPS && WARP_LANES != 8
+#error "LANE_TAPS needs WARP_LANES 8"
+#endif
+#if LANE_TAPS
+#if UINT8
+#define LANES_V VEC(uchar, WARP_LANES)
+#define TO_VALUES_LANES(c) VEC(convert_uchar, WARP_LANES)(lanes_clamped((c) * 255.0f + 0.5f))
+static lanes_f lanes_clamped(lanes_f x)
+{
+    x = x < 0.0f ? 0.0f : x;
+    return x > 255.0f ? 255.0f : x;
+}
+#else
+#define LANES_V VEC(float, WARP_LANES)
+#define TO_VALUES_LANES(c) (c)
+#endif
+
+/* The pairs (c, a, c', a') at image + first.sN for the 8 lanes, as four lane vectors. */
+static void transposed_pairs(__global const sample_t *image, int8 first, float8 *c, float8 *a,
+                             float8 *c_right, float8 *a_right)
+{
+    /* lanes n and n + 4 in the two halves of q_n */
+    const float8 q0 = (float8)(LOAD(float4, image + first.s0), LOAD(float4, image + first.s4));
+    const float8 q1 = (float8)(LOAD(float4, image + first.s1), LOAD(float4, image + first.s5));
+    const float8 q2 = (float8)(LOAD(float4, image + first.s2), LOAD(float4, image + first.s6));
+    const float8 q3 = (float8)(LOAD(float4, image + first.s3), LOAD(float4, image + first.s7));
+    /* within each half: (x0, x1, y0, y1) and (z0, z1, w0, w1), then the four lanes' x, y ... */
+    const float8 lo01 = __builtin_shufflevector(q0, q1, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 lo23 = __builtin_shufflevector(q2, q3, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 hi01 = __builtin_shufflevector(q0, q1, 2, 10, 3, 11, 6, 14, 7, 15);
+    const float8 hi23 = __builtin_shufflevector(q2, q3, 2, 10, 3, 11, 6, 14, 7, 15);
+    *c = __builtin_shufflevector(lo01, lo23, 0, 1, 8, 9, 4, 5, 12, 13);
+    *a = __builtin_shufflevector(lo01, lo23, 2, 3, 10, 11, 6, 7, 14, 15);
+    *c_right = __builtin_shufflevector(hi01, hi23, 0, 1, 8, 9, 4, 5, 12, 13);
+    *a_right = __builtin_shufflevector(hi01, hi23, 2, 3, 10, 11, 6, 7, 14, 15);
+}
+
+static void warp_lanes_gray(__global const sample_t *image, int pitch, lanes_i first,
+                            lanes_f fx, lanes_f fy, float4 background, int u,
+                            __global pixel_t *row, int out_width)
+{
+    float8 c00, a00, c10, a10, c01, a01, c11, a11;
+    transposed_pairs(image, first, &c00, &a00, &c10, &a10);
+    transposed_pairs(image + pitch, first, &c01, &a01, &c11, &a11);
+    const lanes_f c = (1.0f - fy) * ((1.0f - fx) * c00 + fx * c10)
+                    + fy * ((1.0f - fx) * c01 + fx * c11);
+    const lanes_f a = (1.0f - fy) * ((1.0f - fx) * a00 + fx * a10)
+                    + fy * ((1.0f - fx) * a01 + fx * a11);
+    const lanes_f clear = 1.0f - a;
+#if OUT_CHANNELS == 1
+    STORE(LANES_V, TO_VALUES_LANES(c + clear * background.x), row + u);
+#else
+    const lanes_f r = c + clear * background.x, g = c + clear * background.y,
+                  b = c + clear * background.z, w = a + clear * background.w;
+#pragma unroll
+    for (int l = 0; l < WARP_LANES; ++l)
+        put_pixel(row, u + l, out_width, (float4)(r[l], g[l], b[l], w[l]));
+#endif
+}
 #endif
 
 /* Output pixels u .. u + count - 1 of row v (count <= WARP_LANES), written to row[u ..].
@@ -173,6 +250,13 @@ static void warp_pixels(__global const sample_t *image, int width, int height, f
     STORE_LANES(int, y0 * pitch + x0, first_tap);
     STORE_LANES(float, x - (TO_FLOAT(x0) - 1.0f), wx);
     STORE_LANES(float, y - (TO_FLOAT(y0) - 1.0f), wy);
+#if LANE_TAPS
+    if (count == WARP_LANES) {
+        warp_lanes_gray(image, pitch, y0 * pitch + x0, x - (TO_FLOAT(x0) - 1.0f),
+                        y - (TO_FLOAT(y0) - 1.0f), background, u, row, out_width);
+        return;
+    }
+#endif
     for (int l = 0; l < count; ++l) {
         __global const sample_t *row0 = image + first_tap[l];
         const pair_t p0 = LOAD_PAIR(row0), p1 = LOAD_PAIR(row0 + pitch);
@@ -248,8 +332,9 @@ static int2 covered_span(float8 inverse, float inverse_q2, int width, int height
 #endif
 
 #if ROW_LOOP
-/* row[first .. end) = the background; 8-bit RGBA and RGB pixels four at a time (one 16-byte
- * or three 4-byte stores: the compiler kept the plain loop at a store a pixel). */
+/* row[first .. end) = the background, 16 bytes a store where the pixel size allows (three
+ * 4-byte stores for four 8-bit RGB pixels): the compiler kept the plain loop at a store a
+ * pixel. */
 static void fill_pixels(__global pixel_t *row, int first, int end, float4 background,
                         int out_width)
 {
@@ -258,6 +343,19 @@ static void fill_pixels(__global pixel_t *row, int first, int end, float4 backgr
     const uint4 four = (uint4)(as_uint(to_pixel(background)));
     for (; u + 4 <= end; u += 4)
         STORE(uint4, four, row + u);
+#elif UINT8 && OUT_CHANNELS == 2
+    const uchar2 c = to_pixel(background);
+    const uchar16 eight = (uchar16)(c, c, c, c, c, c, c, c);
+    for (; u + 8 <= end; u += 8)
+        STORE(uchar16, eight, row + u);
+#elif UINT8 && OUT_CHANNELS == 1
+    const uchar16 sixteen = (uchar16)(to_pixel(background));
+    for (; u + 16 <= end; u += 16)
+        STORE(uchar16, sixteen, row + u);
+#elif !UINT8 && OUT_CHANNELS == 1
+    const float4 four = (float4)(to_pixel(background));
+    for (; u + 4 <= end; u += 4)
+        STORE(float4, four, row + u);
 #elif UINT8 && OUT_CHANNELS == 3
     /* four pixels as the words rgbr, gbrg, brgb */
     const uchar4 c = to_values(background);

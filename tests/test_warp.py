@@ -1,5 +1,9 @@
 """The warp kernel against scikit-image's warp with the same affine map."""
 
+import os
+import subprocess
+import sys
+
 import numpy as np
 import pyopencl as cl
 import pytest
@@ -8,7 +12,7 @@ from skimage.transform import AffineTransform, warp
 from shearwarp_cl.composite import CompositeResult
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.golden import warp_image
-from shearwarp_cl.warp import OUTPUT_MODES, Warper, inverse_affine, validate_background, validate_mode
+from shearwarp_cl.warp import OUTPUT_MODES, WARP_LANE_CHOICES, WARP_LANES_CPU, Warper, inverse_affine, validate_background, validate_mode
 
 
 def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0), lanes=None,
@@ -102,6 +106,21 @@ def test_warp_lanes_change_nothing(runtime, rng, channels, dtype, lanes):
         other = device_warp(runtime, intermediate, matrix, (101, 87), (0.1, 0.2, 0.3, 1.0),
                             lanes=lanes, dtype=dtype)
         np.testing.assert_array_equal(other, default)
+
+
+@pytest.mark.parametrize("lanes", [WARP_LANES_CPU, max(WARP_LANE_CHOICES)])
+def test_every_warp_step_builds_again_from_pocls_cache(tmp_path, lanes):
+    """Each lane count builds in a fresh process and again from PoCL's on-disk cache (a
+    16-lane program that called PoCL's convert_int16 had lost its kernel there: found on an
+    AMD EPYC through PoCL 3.0). Two processes sharing a fresh cache directory."""
+    script = ("from shearwarp_cl.device import get_runtime\n"
+              "from shearwarp_cl.warp import Warper\n"
+              f"Warper(get_runtime(), 1, 'uint8', lanes={lanes})\n")
+    env = {**os.environ, "POCL_CACHE_DIR": str(tmp_path)}
+    for attempt in ("compiled", "from the cache"):
+        done = subprocess.run([sys.executable, "-c", script], env=env, capture_output=True,
+                              text=True, timeout=300)
+        assert done.returncode == 0, f"{attempt}: {done.stderr[-2000:]}"
 
 
 @pytest.mark.parametrize("lanes", [0, 3, 32, "8"])
