@@ -101,8 +101,8 @@ typedef float16 group_t;
 #endif
 
 
+/* Four voxel records as one group_t: gray (c, a, c, a, ...), colour (r, g, b, a, r, ...). */
 #if CHANNELS == 1
-/* Four gray voxel records as one float8 (c, a, c, a, ...). */
 #if VOXEL_FORMAT == 0
 #define DECODE_GROUP(voxels, index) LOAD(float8, (voxels) + (index))
 #elif VOXEL_FORMAT == 1
@@ -110,6 +110,15 @@ typedef float16 group_t;
 #else
 #define DECODE_GROUP(voxels, index) \
     (convert_float8(LOAD(uchar8, (voxels) + (index))) * (1.0f / 255.0f))
+#endif
+#else
+#if VOXEL_FORMAT == 0
+#define DECODE_GROUP(voxels, index) LOAD(float16, (voxels) + (index))
+#elif VOXEL_FORMAT == 1
+#define DECODE_GROUP(voxels, index) vload_half16(0, (voxels) + 4 * (index))
+#else
+#define DECODE_GROUP(voxels, index) \
+    (convert_float16(LOAD(uchar16, (voxels) + (index))) * (1.0f / 255.0f))
 #endif
 #endif
 #endif
@@ -275,7 +284,7 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
 #endif
         {
             int v = i;
-#if PIXEL_GROUP == 4 && CHANNELS == 1
+#if PIXEL_GROUP == 4
             /* Whole groups of four, the last one masked: no scalar tail loop, whose trip count
              * mispredicts once a run. Its lanes past the run read the next records (the host
              * pads the arrays) and write zeros, where only transparent voxels, a later run
@@ -283,14 +292,28 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
             for (; v < end; v += 4) {
                 const int index = voxel + (v - i);
                 const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
-                float8 s = DECODE_GROUP(voxels, index);
+                group_t s = DECODE_GROUP(voxels, index);
 #if SHADED
                 const int4 n = inside ? convert_int4(LOAD(ushort4, normals + index)) : (int4)(0);
                 const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
+#if CHANNELS == 1
                 s.even = s.even * ds.even + s.odd * ds.odd;
+#else
+                /* shade_voxel's colour * D + opacity * S per voxel; opacity * 1 + opacity * 0
+                 * is the opacity again, exactly */
+                const float16 d = (float16)(ds.s000, 1.0f, ds.s222, 1.0f, ds.s444, 1.0f,
+                                            ds.s666, 1.0f);
+                const float16 sp = (float16)(ds.s111, 0.0f, ds.s333, 0.0f, ds.s555, 0.0f,
+                                             ds.s777, 0.0f);
+                s = s * d + s.s33337777bbbbffff * sp;
 #endif
+#endif
+#if CHANNELS == 1
                 const int8 keep = (int8)(inside.xx, inside.yy, inside.zz, inside.ww);
-                STORE(float8, keep ? s : (float8)(0.0f), dense + v + 1);
+#else
+                const int16 keep = (int16)(inside.xxxx, inside.yyyy, inside.zzzz, inside.wwww);
+#endif
+                VSTORE_GROUP(keep ? s : (group_t)(0.0f), dense + v + 1);
             }
 #endif
             for (; v < end; ++v) {

@@ -21,8 +21,9 @@
  *              neighbour pairs and blended. The scalar step (1) spent half its instructions
  *              on that per-pixel coordinate arithmetic; 8 lanes measured 34 % faster on gray
  *              512^2 frames and 44 % on RGB 1024^2 (CT head, this 2-vCPU AVX-512 machine),
- *              bit for bit the same image. Fetching the taps as lane vectors instead (a
- *              scalar load per lane and channel) lost on RGB.
+ *              bit for bit the same image. At 8, a full step's pairs are then transposed
+ *              into lane vectors and blended lane-parallel (LANE_TAPS, below); fetching
+ *              them a scalar load per lane and channel instead had lost on RGB.
  */
 
 #ifndef PERSPECTIVE
@@ -145,15 +146,15 @@ typedef float8 pair_t;
 #define RIGHT(q) ((q).s4567)
 #endif
 
-/* LANE_TAPS (gray frames, WARP_LANES 8): a full step's taps are gathered into lane vectors
- * and blended, composited and rounded lane-parallel, the luminance stored as one vector. Per
- * pixel, the per-tap path spends float4 arithmetic of which (c, a) uses half, and its weights,
- * conversion and store once each. Each pixel's two neighbour pairs are loaded as before and
- * transposed by shuffles (as _MM_TRANSPOSE4_PS does), two pixels to a 256-bit register; built
- * lane by lane instead, the gather took a shuffle per value and saved only 17 % of the warp's
- * instructions (CT head, 1024^2 L). The operations are the per-tap path's, in its order, so
- * either gives the same bits. */
-#if CHANNELS == 1 && WARP_LANES == 8 && !defined(LANE_TAPS)
+/* LANE_TAPS (WARP_LANES 8): a full step's taps are gathered into lane vectors and blended,
+ * composited and rounded lane-parallel, the values stored as whole vectors. Per pixel, the
+ * per-tap path spends float4 arithmetic (of which a gray (c, a) uses half), its weights, its
+ * rounding and a store. Each pixel's two neighbour pairs are loaded as before and transposed
+ * by shuffles (as _MM_TRANSPOSE4_PS and its 8x8 form do); built lane by lane instead, the
+ * gather took a shuffle per value and saved only 17 % of the gray warp's instructions (CT
+ * head, 1024^2 L) where the transposition saved 51 %. The operations are the per-tap path's,
+ * each channel's in one expression as there, so either gives the same bits. */
+#if WARP_LANES == 8 && !defined(LANE_TAPS)
 #define LANE_TAPS 1
 #endif
 #ifndef LANE_TAPS
@@ -163,61 +164,126 @@ typedef float8 pair_t;
 #error "LANE_TAPS needs WARP_LANES 8"
 #endif
 #if LANE_TAPS
+#define SHUFFLE __builtin_shufflevector
 #if UINT8
-#define LANES_V VEC(uchar, WARP_LANES)
-#define TO_VALUES_LANES(c) VEC(convert_uchar, WARP_LANES)(lanes_clamped((c) * 255.0f + 0.5f))
-static lanes_f lanes_clamped(lanes_f x)
+#define VALUES8 uchar8  /* eight values of the output */
+#define TO_VALUES_LANES(c) convert_uchar8(lanes_clamped((c) * 255.0f + 0.5f))
+static float8 lanes_clamped(float8 x)
 {
     x = x < 0.0f ? 0.0f : x;
     return x > 255.0f ? 255.0f : x;
 }
 #else
-#define LANES_V VEC(float, WARP_LANES)
+#define VALUES8 float8
 #define TO_VALUES_LANES(c) (c)
 #endif
 
-/* The pairs (c, a, c', a') at image + first.sN for the 8 lanes, as four lane vectors. */
-static void transposed_pairs(__global const sample_t *image, int8 first, float8 *c, float8 *a,
-                             float8 *c_right, float8 *a_right)
+#if CHANNELS == 1
+/* The gray pairs (c, a, c', a') at image + first.sN, N the lane, as four lane vectors t[0..3]:
+ * lanes n and n + 4 share a register, then 4x4 transposes in both halves. */
+static void transposed_pairs(__global const sample_t *image, int8 first, float8 t[4])
 {
-    /* lanes n and n + 4 in the two halves of q_n */
     const float8 q0 = (float8)(LOAD(float4, image + first.s0), LOAD(float4, image + first.s4));
     const float8 q1 = (float8)(LOAD(float4, image + first.s1), LOAD(float4, image + first.s5));
     const float8 q2 = (float8)(LOAD(float4, image + first.s2), LOAD(float4, image + first.s6));
     const float8 q3 = (float8)(LOAD(float4, image + first.s3), LOAD(float4, image + first.s7));
-    /* within each half: (x0, x1, y0, y1) and (z0, z1, w0, w1), then the four lanes' x, y ... */
-    const float8 lo01 = __builtin_shufflevector(q0, q1, 0, 8, 1, 9, 4, 12, 5, 13);
-    const float8 lo23 = __builtin_shufflevector(q2, q3, 0, 8, 1, 9, 4, 12, 5, 13);
-    const float8 hi01 = __builtin_shufflevector(q0, q1, 2, 10, 3, 11, 6, 14, 7, 15);
-    const float8 hi23 = __builtin_shufflevector(q2, q3, 2, 10, 3, 11, 6, 14, 7, 15);
-    *c = __builtin_shufflevector(lo01, lo23, 0, 1, 8, 9, 4, 5, 12, 13);
-    *a = __builtin_shufflevector(lo01, lo23, 2, 3, 10, 11, 6, 7, 14, 15);
-    *c_right = __builtin_shufflevector(hi01, hi23, 0, 1, 8, 9, 4, 5, 12, 13);
-    *a_right = __builtin_shufflevector(hi01, hi23, 2, 3, 10, 11, 6, 7, 14, 15);
+    const float8 lo01 = SHUFFLE(q0, q1, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 lo23 = SHUFFLE(q2, q3, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 hi01 = SHUFFLE(q0, q1, 2, 10, 3, 11, 6, 14, 7, 15);
+    const float8 hi23 = SHUFFLE(q2, q3, 2, 10, 3, 11, 6, 14, 7, 15);
+    t[0] = SHUFFLE(lo01, lo23, 0, 1, 8, 9, 4, 5, 12, 13);
+    t[1] = SHUFFLE(lo01, lo23, 2, 3, 10, 11, 6, 7, 14, 15);
+    t[2] = SHUFFLE(hi01, hi23, 0, 1, 8, 9, 4, 5, 12, 13);
+    t[3] = SHUFFLE(hi01, hi23, 2, 3, 10, 11, 6, 7, 14, 15);
 }
-
-static void warp_lanes_gray(__global const sample_t *image, int pitch, lanes_i first,
-                            lanes_f fx, lanes_f fy, float4 background, int u,
-                            __global pixel_t *row, int out_width)
-{
-    float8 c00, a00, c10, a10, c01, a01, c11, a11;
-    transposed_pairs(image, first, &c00, &a00, &c10, &a10);
-    transposed_pairs(image + pitch, first, &c01, &a01, &c11, &a11);
-    const lanes_f c = (1.0f - fy) * ((1.0f - fx) * c00 + fx * c10)
-                    + fy * ((1.0f - fx) * c01 + fx * c11);
-    const lanes_f a = (1.0f - fy) * ((1.0f - fx) * a00 + fx * a10)
-                    + fy * ((1.0f - fx) * a01 + fx * a11);
-    const lanes_f clear = 1.0f - a;
-#if OUT_CHANNELS == 1
-    STORE(LANES_V, TO_VALUES_LANES(c + clear * background.x), row + u);
 #else
-    const lanes_f r = c + clear * background.x, g = c + clear * background.y,
-                  b = c + clear * background.z, w = a + clear * background.w;
+/* The colour pairs (r, g, b, a, r', g', b', a') at image + first.sN as eight lane vectors
+ * t[0..7]: the 8x8 transpose, in three rounds of shuffles. */
+static void transposed_pairs(__global const sample_t *image, int8 first, float8 t[8])
+{
+    const float8 p0 = LOAD(float8, image + first.s0), p1 = LOAD(float8, image + first.s1);
+    const float8 p2 = LOAD(float8, image + first.s2), p3 = LOAD(float8, image + first.s3);
+    const float8 p4 = LOAD(float8, image + first.s4), p5 = LOAD(float8, image + first.s5);
+    const float8 p6 = LOAD(float8, image + first.s6), p7 = LOAD(float8, image + first.s7);
+    /* pairs of lanes interleaved, then fours: lanes 0-3 (or 4-7) of values (v | v + 4) */
+    const float8 e01 = SHUFFLE(p0, p1, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 o01 = SHUFFLE(p0, p1, 2, 10, 3, 11, 6, 14, 7, 15);
+    const float8 e23 = SHUFFLE(p2, p3, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 o23 = SHUFFLE(p2, p3, 2, 10, 3, 11, 6, 14, 7, 15);
+    const float8 e45 = SHUFFLE(p4, p5, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 o45 = SHUFFLE(p4, p5, 2, 10, 3, 11, 6, 14, 7, 15);
+    const float8 e67 = SHUFFLE(p6, p7, 0, 8, 1, 9, 4, 12, 5, 13);
+    const float8 o67 = SHUFFLE(p6, p7, 2, 10, 3, 11, 6, 14, 7, 15);
+    const float8 v0_lo = SHUFFLE(e01, e23, 0, 1, 8, 9, 4, 5, 12, 13);     /* 0 | 4 */
+    const float8 v1_lo = SHUFFLE(e01, e23, 2, 3, 10, 11, 6, 7, 14, 15);   /* 1 | 5 */
+    const float8 v2_lo = SHUFFLE(o01, o23, 0, 1, 8, 9, 4, 5, 12, 13);     /* 2 | 6 */
+    const float8 v3_lo = SHUFFLE(o01, o23, 2, 3, 10, 11, 6, 7, 14, 15);   /* 3 | 7 */
+    const float8 v0_hi = SHUFFLE(e45, e67, 0, 1, 8, 9, 4, 5, 12, 13);
+    const float8 v1_hi = SHUFFLE(e45, e67, 2, 3, 10, 11, 6, 7, 14, 15);
+    const float8 v2_hi = SHUFFLE(o45, o67, 0, 1, 8, 9, 4, 5, 12, 13);
+    const float8 v3_hi = SHUFFLE(o45, o67, 2, 3, 10, 11, 6, 7, 14, 15);
+    t[0] = SHUFFLE(v0_lo, v0_hi, 0, 1, 2, 3, 8, 9, 10, 11);
+    t[4] = SHUFFLE(v0_lo, v0_hi, 4, 5, 6, 7, 12, 13, 14, 15);
+    t[1] = SHUFFLE(v1_lo, v1_hi, 0, 1, 2, 3, 8, 9, 10, 11);
+    t[5] = SHUFFLE(v1_lo, v1_hi, 4, 5, 6, 7, 12, 13, 14, 15);
+    t[2] = SHUFFLE(v2_lo, v2_hi, 0, 1, 2, 3, 8, 9, 10, 11);
+    t[6] = SHUFFLE(v2_lo, v2_hi, 4, 5, 6, 7, 12, 13, 14, 15);
+    t[3] = SHUFFLE(v3_lo, v3_hi, 0, 1, 2, 3, 8, 9, 10, 11);
+    t[7] = SHUFFLE(v3_lo, v3_hi, 4, 5, 6, 7, 12, 13, 14, 15);
+}
+#endif
+
+/* Bilinear in lane vectors: `top` and `bottom` hold each sample value's left neighbour at
+ * [v] and right at [v + SAMPLE_VALUES]. */
+#define SAMPLE_VALUES (CHANNELS + 1)
+#define BLEND(v) ((1.0f - fy) * ((1.0f - fx) * top[v] + fx * top[(v) + SAMPLE_VALUES]) \
+                  + fy * ((1.0f - fx) * bottom[v] + fx * bottom[(v) + SAMPLE_VALUES]))
+
+static void warp_lanes(__global const sample_t *image, int pitch, int8 first, float8 fx,
+                       float8 fy, float4 background, int u, __global pixel_t *row,
+                       int out_width)
+{
+    float8 top[2 * SAMPLE_VALUES], bottom[2 * SAMPLE_VALUES];
+    transposed_pairs(image, first, top);
+    transposed_pairs(image + pitch, first, bottom);
+#if CHANNELS == 1
+    const float8 c = BLEND(0), a = BLEND(1);
+    const float8 clear = 1.0f - a;
+#if OUT_CHANNELS == 1
+    STORE(VALUES8, TO_VALUES_LANES(c + clear * background.x), row + u);
+    return;
+#endif
+    const float8 r = c + clear * background.x, g = c + clear * background.y,
+                 b = c + clear * background.z;
+#else
+    const float8 a = BLEND(3);
+    const float8 clear = 1.0f - a;
+    const float8 r = BLEND(0) + clear * background.x, g = BLEND(1) + clear * background.y,
+                 b = BLEND(2) + clear * background.z;
+#endif
+    const float8 w = a + clear * background.w;
+#if UINT8 && (OUT_CHANNELS == 3 || OUT_CHANNELS == 4)
+    /* the values interleaved by shuffles: 24 or 32 bytes in two stores, ending where the
+     * step's last pixel ends */
+    const uchar16 rg = (uchar16)(TO_VALUES_LANES(r), TO_VALUES_LANES(g));
+    __global uchar *at = (__global uchar *)(row + u);
+#if OUT_CHANNELS == 3
+    const uchar16 bb = (uchar16)(TO_VALUES_LANES(b), TO_VALUES_LANES(b));
+    STORE(uchar16, SHUFFLE(rg, bb, 0, 8, 16, 1, 9, 17, 2, 10, 18, 3, 11, 19, 4, 12, 20, 5), at);
+    STORE(uchar8, SHUFFLE(rg, bb, 13, 21, 6, 14, 22, 7, 15, 23), at + 16);
+#else
+    const uchar16 ba = (uchar16)(TO_VALUES_LANES(b), TO_VALUES_LANES(w));
+    STORE(uchar16, SHUFFLE(rg, ba, 0, 8, 16, 24, 1, 9, 17, 25, 2, 10, 18, 26, 3, 11, 19, 27), at);
+    STORE(uchar16, SHUFFLE(rg, ba, 4, 12, 20, 28, 5, 13, 21, 29, 6, 14, 22, 30, 7, 15, 23, 31),
+          at + 16);
+#endif
+#else
 #pragma unroll
-    for (int l = 0; l < WARP_LANES; ++l)
+    for (int l = 0; l < 8; ++l)
         put_pixel(row, u + l, out_width, (float4)(r[l], g[l], b[l], w[l]));
 #endif
 }
+#undef BLEND
 #endif
 
 /* Output pixels u .. u + count - 1 of row v (count <= WARP_LANES), written to row[u ..].
@@ -252,7 +318,7 @@ static void warp_pixels(__global const sample_t *image, int width, int height, f
     STORE_LANES(float, y - (TO_FLOAT(y0) - 1.0f), wy);
 #if LANE_TAPS
     if (count == WARP_LANES) {
-        warp_lanes_gray(image, pitch, y0 * pitch + x0, x - (TO_FLOAT(x0) - 1.0f),
+        warp_lanes(image, pitch, y0 * pitch + x0, x - (TO_FLOAT(x0) - 1.0f),
                         y - (TO_FLOAT(y0) - 1.0f), background, u, row, out_width);
         return;
     }

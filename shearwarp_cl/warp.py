@@ -127,7 +127,9 @@ def check_out_array(out, size, dtype=np.float32, values: int = 4) -> None:
 #: Output pixels a row-loop step of the warp kernel on CPUs (``WARP_LANES`` of
 #: ``kernels/warp.cl``): 8 against the scalar loop, warp kernel alone, CT head, interleaved,
 #: 2-vCPU AVX-512 machine: gray 512^2 0.76 -> 0.51 ms, RGB 1024^2 4.6 -> 2.6 ms, same image
-#: bit for bit; 16 lanes measured slower than 8 (0.56 / 3.3 ms), 4 in between.
+#: bit for bit; 16 lanes measured slower than 8 (0.56 / 3.3 ms), 4 in between. At 8 the
+#: kernel also transposes a step's taps into lane vectors (its ``LANE_TAPS``), which halved
+#: the gray warp's instructions (CT head 1024^2 L: 20.99 -> 10.31 M a frame).
 WARP_LANES_CPU = 8
 WARP_LANE_CHOICES = (1, 4, 8, 16)
 
