@@ -168,21 +168,38 @@ class Warper:
         program = runtime.program("warp.cl", **defines)
         # Own kernel object, so arguments that do not change between frames stay set.
         self._kernel = cl.Kernel(program, "warp")
-        self._target = None       # (array, buffer) of the last frame's output
+        self._target = None       # (array, buffer, in place) of the last frame's output
         self._bound = {}          # argument index -> what is set there
         self._records = None      # frame records of its own, when the caller passes none
 
-    def _output_buffer(self, image):
-        """A USE_HOST_PTR buffer over ``image``: the kernel writes straight into its memory
-        (zero-copy on CPU devices; one transfer back on the final map elsewhere). Reused
-        while the caller renders into the same array."""
+    def _output_buffer(self, image, reused: bool):
+        """``(buffer, in_place)``: a USE_HOST_PTR buffer over ``image``, through which the
+        kernel writes straight into its memory on CPU devices (one transfer back on the final
+        map elsewhere), reused while the caller renders into the same array; ``in_place`` when
+        the device was seen to write into ``image`` itself (:meth:`_writes_in_place`), asked
+        only of a ``reused`` array."""
         import pyopencl as cl
 
         if self._target is None or self._target[0] is not image:
             buffer = cl.Buffer(self.runtime.context,
                                cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=image)
-            self._target = (image, buffer)
-        return self._target[1]
+            in_place = reused and self.runtime.is_cpu and self._writes_in_place(buffer, image)
+            self._target = (image, buffer, in_place)
+        return self._target[1], self._target[2]
+
+    def _writes_in_place(self, buffer, image) -> bool:
+        """Whether writes to ``buffer`` land in ``image``'s own memory: one byte filled on the
+        device, then read on the host without a map. Where they do, a frame waits on its warp's
+        event alone. The blocking map cost PoCL about 100 us even when it copied nothing (two
+        hand-overs between the host thread and a worker thread); an event already complete is
+        1 us. OpenCL lets a USE_HOST_PTR buffer live in device memory instead; then every frame
+        keeps the map."""
+        import pyopencl as cl
+
+        first = image.reshape(-1).view(np.uint8)[:1]  # the frame overwrites it anyway
+        mark = np.array([~int(first[0]) & 0xFF], np.uint8)
+        cl.enqueue_fill_buffer(self.runtime.queue, buffer, mark, 0, 1).wait()
+        return bool(first[0] == mark[0])
 
     def _set(self, index, value, key=None):
         """Set argument ``index`` unless it already holds ``key`` (default: ``value``)."""
@@ -202,7 +219,8 @@ class Warper:
         given, is the array to fill (validated by the caller). ``frame`` is the frame's record
         (:class:`~shearwarp_cl.frame.FrameRecords`) holding ``size``, the intermediate size and
         the inverse of ``warp_matrix``; without it the warper writes one of its own. The only
-        wait of a frame is the final map, which makes the host copy current.
+        wait of a frame is the final one: on the warp's event where the device writes ``out``
+        in place, else a map, which makes the host copy current.
         """
         import pyopencl as cl
 
@@ -211,7 +229,7 @@ class Warper:
                                       "the output image")
         image = (np.empty(output_shape(size, self.values), dtype=self.dtype) if out is None
                  else out)
-        buffer = self._output_buffer(image)
+        buffer, in_place = self._output_buffer(image, reused=out is not None)
         own = frame is None
         if own:
             if self._records is None:
@@ -230,9 +248,13 @@ class Warper:
                                            wait_for=wait_for)
         if own:
             self._records.used(event)
-        mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, buffer, cl.map_flags.READ, 0,
-                                          image.shape, image.dtype, wait_for=[event], is_blocking=True)
-        mapped.base.release()
+        if in_place:
+            event.wait()
+        else:
+            mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, buffer, cl.map_flags.READ, 0,
+                                              image.shape, image.dtype, wait_for=[event],
+                                              is_blocking=True)
+            mapped.base.release()
         if out is None:
             self._target = None  # a fresh array each frame: do not keep it alive
         return image, event

@@ -165,3 +165,75 @@ def test_luminance_modes_need_a_gray_frame(mode):
     assert validate_mode(mode, 1) == OUTPUT_MODES[mode]
     with pytest.raises(InputError, match="gray frames"):
         validate_mode(mode, 3)
+
+
+def _counting_maps(monkeypatch):
+    """Count the warp's blocking maps (pyopencl.enqueue_map_buffer calls)."""
+    calls = []
+    real = cl.enqueue_map_buffer
+
+    def counted(*args, **kwargs):
+        calls.append(1)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(cl, "enqueue_map_buffer", counted)
+    return calls
+
+
+def _frames_into(runtime, intermediate, out, dtype):
+    """Warp with two matrices into ``out`` in turn, and into fresh arrays; returns both lists."""
+    height, width, channels = intermediate.shape
+    padded = np.zeros((height + 2, width + 2, channels), np.float32)
+    padded[1:-1, 1:-1] = intermediate
+    buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                       hostbuf=padded)
+    result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1,
+                             event=None)
+    warper = Warper(runtime, channels - 1, dtype)
+    background = validate_background((0.1, 0.2, 0.3, 1.0))
+    into, fresh = [], []
+    for matrix in MATRICES[1:3] * 2:
+        into.append(warper.warp(result, matrix, (101, 87), background, out=out)[0].copy())
+        fresh.append(warper.warp(result, matrix, (101, 87), background)[0])
+    return into, fresh
+
+
+@pytest.mark.parametrize("dtype", ["uint8", "float32"])
+def test_a_reused_out_is_written_in_place_without_a_map(runtime, rng, monkeypatch, dtype):
+    """On a CPU device that writes a USE_HOST_PTR buffer into the array itself, frames into
+    the caller's reused ``out`` wait on the warp's event alone (no map), and hold what a
+    fresh array gets through the map."""
+    intermediate = rng.random((37, 53, 2)).astype(np.float32)
+    intermediate[..., :-1] *= intermediate[..., -1:]
+    maps = _counting_maps(monkeypatch)
+    out = np.empty((87, 101, 4), np.dtype(dtype))
+    into, fresh = _frames_into(runtime, intermediate, out, dtype)
+    assert len(maps) == len(fresh)  # only the fresh arrays were mapped
+    for a, b in zip(into, fresh):
+        np.testing.assert_array_equal(a, b)
+
+
+class _NothingWritten:
+    """A fill's event for a fill that wrote nothing the host can see."""
+
+    def wait(self):
+        pass
+
+
+@pytest.mark.parametrize("device", ["keeps its own copy", "no CPU"])
+def test_other_devices_keep_the_map(runtime, rng, monkeypatch, device):
+    """Where the probe byte does not reach the array (a device holding a copy of its own,
+    faked by a fill that writes nothing), and on devices that are no CPU, every frame is
+    mapped, and holds the same values."""
+    intermediate = rng.random((37, 53, 2)).astype(np.float32)
+    intermediate[..., :-1] *= intermediate[..., -1:]
+    target = runtime
+    if device == "keeps its own copy":
+        monkeypatch.setattr(cl, "enqueue_fill_buffer", lambda *a, **k: _NothingWritten())
+    else:
+        target = AsGpu(runtime)
+    maps = _counting_maps(monkeypatch)
+    into, fresh = _frames_into(target, intermediate, np.empty((87, 101, 4), np.uint8), "uint8")
+    assert len(maps) == len(into) + len(fresh)
+    for a, b in zip(into, fresh):
+        np.testing.assert_array_equal(a, b)
