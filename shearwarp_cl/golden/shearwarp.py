@@ -91,7 +91,9 @@ def composite_slices_perspective(voxels, view, max_ray_opacity) -> tuple[np.ndar
         t_i, t_j = view.slice_translation(k)
         wx = tent_weights((xs - t_i) / s, ni, s, view.minify_below)   # [width, ni]
         wy = tent_weights((ys - t_j) / s, nj, s, view.minify_below)   # [height, nj]
-        sample = np.einsum("yj,jic,xi->yxc", wy, slices[k], wx)
+        # One contraction at a time (optimize): the plain three-operand einsum loops over
+        # y, x, j, i and c at once, and took the CT head's test 331 s of a 660 s suite.
+        sample = np.einsum("yj,jic,xi->yxc", wy, slices[k], wx, optimize=True)
         alpha = sample[..., -1]
         corrected = 1.0 - (1.0 - np.clip(alpha, 0.0, 1.0)) ** path
         ratio = np.divide(corrected, alpha, out=np.zeros_like(alpha), where=alpha > 0)
