@@ -178,15 +178,10 @@ static float8 lanes_clamped(float8 x)
 #define TO_VALUES_LANES(c) (c)
 #endif
 
-#if CHANNELS == 1
-/* The gray pairs (c, a, c', a') at image + first.sN, N the lane, as four lane vectors t[0..3]:
- * lanes n and n + 4 share a register, then 4x4 transposes in both halves. */
-static void transposed_pairs(__global const sample_t *image, int8 first, float8 t[4])
+/* The 4x4 transposes in both 128-bit halves of q0..q3: t[v] holds value v of q0..q3 in its
+ * low half and value v + 4 in its high half (pairs interleaved, then fours). */
+static void transposed_halves(float8 q0, float8 q1, float8 q2, float8 q3, float8 t[4])
 {
-    const float8 q0 = (float8)(LOAD(float4, image + first.s0), LOAD(float4, image + first.s4));
-    const float8 q1 = (float8)(LOAD(float4, image + first.s1), LOAD(float4, image + first.s5));
-    const float8 q2 = (float8)(LOAD(float4, image + first.s2), LOAD(float4, image + first.s6));
-    const float8 q3 = (float8)(LOAD(float4, image + first.s3), LOAD(float4, image + first.s7));
     const float8 lo01 = SHUFFLE(q0, q1, 0, 8, 1, 9, 4, 12, 5, 13);
     const float8 lo23 = SHUFFLE(q2, q3, 0, 8, 1, 9, 4, 12, 5, 13);
     const float8 hi01 = SHUFFLE(q0, q1, 2, 10, 3, 11, 6, 14, 7, 15);
@@ -196,40 +191,33 @@ static void transposed_pairs(__global const sample_t *image, int8 first, float8 
     t[2] = SHUFFLE(hi01, hi23, 0, 1, 8, 9, 4, 5, 12, 13);
     t[3] = SHUFFLE(hi01, hi23, 2, 3, 10, 11, 6, 7, 14, 15);
 }
+
+#if CHANNELS == 1
+/* The gray pairs (c, a, c', a') at image + first.sN, N the lane, as four lane vectors t[0..3]:
+ * lanes n and n + 4 share a register, so one round of half transposes gives them all. */
+static void transposed_pairs(__global const sample_t *image, int8 first, float8 t[4])
+{
+    transposed_halves(
+        (float8)(LOAD(float4, image + first.s0), LOAD(float4, image + first.s4)),
+        (float8)(LOAD(float4, image + first.s1), LOAD(float4, image + first.s5)),
+        (float8)(LOAD(float4, image + first.s2), LOAD(float4, image + first.s6)),
+        (float8)(LOAD(float4, image + first.s3), LOAD(float4, image + first.s7)), t);
+}
 #else
 /* The colour pairs (r, g, b, a, r', g', b', a') at image + first.sN as eight lane vectors
- * t[0..7]: the 8x8 transpose, in three rounds of shuffles. */
+ * t[0..7], the 8x8 transpose: half transposes of lanes 0-3 and of lanes 4-7, whose halves
+ * then pair up. */
 static void transposed_pairs(__global const sample_t *image, int8 first, float8 t[8])
 {
-    const float8 p0 = LOAD(float8, image + first.s0), p1 = LOAD(float8, image + first.s1);
-    const float8 p2 = LOAD(float8, image + first.s2), p3 = LOAD(float8, image + first.s3);
-    const float8 p4 = LOAD(float8, image + first.s4), p5 = LOAD(float8, image + first.s5);
-    const float8 p6 = LOAD(float8, image + first.s6), p7 = LOAD(float8, image + first.s7);
-    /* pairs of lanes interleaved, then fours: lanes 0-3 (or 4-7) of values (v | v + 4) */
-    const float8 e01 = SHUFFLE(p0, p1, 0, 8, 1, 9, 4, 12, 5, 13);
-    const float8 o01 = SHUFFLE(p0, p1, 2, 10, 3, 11, 6, 14, 7, 15);
-    const float8 e23 = SHUFFLE(p2, p3, 0, 8, 1, 9, 4, 12, 5, 13);
-    const float8 o23 = SHUFFLE(p2, p3, 2, 10, 3, 11, 6, 14, 7, 15);
-    const float8 e45 = SHUFFLE(p4, p5, 0, 8, 1, 9, 4, 12, 5, 13);
-    const float8 o45 = SHUFFLE(p4, p5, 2, 10, 3, 11, 6, 14, 7, 15);
-    const float8 e67 = SHUFFLE(p6, p7, 0, 8, 1, 9, 4, 12, 5, 13);
-    const float8 o67 = SHUFFLE(p6, p7, 2, 10, 3, 11, 6, 14, 7, 15);
-    const float8 v0_lo = SHUFFLE(e01, e23, 0, 1, 8, 9, 4, 5, 12, 13);     /* 0 | 4 */
-    const float8 v1_lo = SHUFFLE(e01, e23, 2, 3, 10, 11, 6, 7, 14, 15);   /* 1 | 5 */
-    const float8 v2_lo = SHUFFLE(o01, o23, 0, 1, 8, 9, 4, 5, 12, 13);     /* 2 | 6 */
-    const float8 v3_lo = SHUFFLE(o01, o23, 2, 3, 10, 11, 6, 7, 14, 15);   /* 3 | 7 */
-    const float8 v0_hi = SHUFFLE(e45, e67, 0, 1, 8, 9, 4, 5, 12, 13);
-    const float8 v1_hi = SHUFFLE(e45, e67, 2, 3, 10, 11, 6, 7, 14, 15);
-    const float8 v2_hi = SHUFFLE(o45, o67, 0, 1, 8, 9, 4, 5, 12, 13);
-    const float8 v3_hi = SHUFFLE(o45, o67, 2, 3, 10, 11, 6, 7, 14, 15);
-    t[0] = SHUFFLE(v0_lo, v0_hi, 0, 1, 2, 3, 8, 9, 10, 11);
-    t[4] = SHUFFLE(v0_lo, v0_hi, 4, 5, 6, 7, 12, 13, 14, 15);
-    t[1] = SHUFFLE(v1_lo, v1_hi, 0, 1, 2, 3, 8, 9, 10, 11);
-    t[5] = SHUFFLE(v1_lo, v1_hi, 4, 5, 6, 7, 12, 13, 14, 15);
-    t[2] = SHUFFLE(v2_lo, v2_hi, 0, 1, 2, 3, 8, 9, 10, 11);
-    t[6] = SHUFFLE(v2_lo, v2_hi, 4, 5, 6, 7, 12, 13, 14, 15);
-    t[3] = SHUFFLE(v3_lo, v3_hi, 0, 1, 2, 3, 8, 9, 10, 11);
-    t[7] = SHUFFLE(v3_lo, v3_hi, 4, 5, 6, 7, 12, 13, 14, 15);
+    float8 lo[4], hi[4];
+    transposed_halves(LOAD(float8, image + first.s0), LOAD(float8, image + first.s1),
+                      LOAD(float8, image + first.s2), LOAD(float8, image + first.s3), lo);
+    transposed_halves(LOAD(float8, image + first.s4), LOAD(float8, image + first.s5),
+                      LOAD(float8, image + first.s6), LOAD(float8, image + first.s7), hi);
+    for (int v = 0; v < 4; ++v) {
+        t[v] = SHUFFLE(lo[v], hi[v], 0, 1, 2, 3, 8, 9, 10, 11);
+        t[v + 4] = SHUFFLE(lo[v], hi[v], 4, 5, 6, 7, 12, 13, 14, 15);
+    }
 }
 #endif
 
@@ -239,29 +227,10 @@ static void transposed_pairs(__global const sample_t *image, int8 first, float8 
 #define BLEND(v) ((1.0f - fy) * ((1.0f - fx) * top[v] + fx * top[(v) + SAMPLE_VALUES]) \
                   + fy * ((1.0f - fx) * bottom[v] + fx * bottom[(v) + SAMPLE_VALUES]))
 
-static void warp_lanes(__global const sample_t *image, int pitch, int8 first, float8 fx,
-                       float8 fy, float4 background, int u, __global pixel_t *row,
-                       int out_width)
+/* Eight premultiplied RGBA pixels over the background, in lane vectors, stored from row[u]. */
+static void store_lanes(float8 r, float8 g, float8 b, float8 w, int u, __global pixel_t *row,
+                        int out_width)
 {
-    float8 top[2 * SAMPLE_VALUES], bottom[2 * SAMPLE_VALUES];
-    transposed_pairs(image, first, top);
-    transposed_pairs(image + pitch, first, bottom);
-#if CHANNELS == 1
-    const float8 c = BLEND(0), a = BLEND(1);
-    const float8 clear = 1.0f - a;
-#if OUT_CHANNELS == 1
-    STORE(VALUES8, TO_VALUES_LANES(c + clear * background.x), row + u);
-    return;
-#endif
-    const float8 r = c + clear * background.x, g = c + clear * background.y,
-                 b = c + clear * background.z;
-#else
-    const float8 a = BLEND(3);
-    const float8 clear = 1.0f - a;
-    const float8 r = BLEND(0) + clear * background.x, g = BLEND(1) + clear * background.y,
-                 b = BLEND(2) + clear * background.z;
-#endif
-    const float8 w = a + clear * background.w;
 #if UINT8 && (OUT_CHANNELS == 3 || OUT_CHANNELS == 4)
     /* the values interleaved by shuffles: 24 or 32 bytes in two stores, ending where the
      * step's last pixel ends */
@@ -281,6 +250,30 @@ static void warp_lanes(__global const sample_t *image, int pitch, int8 first, fl
 #pragma unroll
     for (int l = 0; l < 8; ++l)
         put_pixel(row, u + l, out_width, (float4)(r[l], g[l], b[l], w[l]));
+#endif
+}
+
+static void warp_lanes(__global const sample_t *image, int pitch, int8 first, float8 fx,
+                       float8 fy, float4 background, int u, __global pixel_t *row,
+                       int out_width)
+{
+    float8 top[2 * SAMPLE_VALUES], bottom[2 * SAMPLE_VALUES];
+    transposed_pairs(image, first, top);
+    transposed_pairs(image + pitch, first, bottom);
+#if CHANNELS == 1
+    const float8 c = BLEND(0), a = BLEND(1);
+    const float8 clear = 1.0f - a;
+#if OUT_CHANNELS == 1
+    STORE(VALUES8, TO_VALUES_LANES(c + clear * background.x), row + u);
+#else
+    store_lanes(c + clear * background.x, c + clear * background.y, c + clear * background.z,
+                a + clear * background.w, u, row, out_width);
+#endif
+#else
+    const float8 a = BLEND(3);
+    const float8 clear = 1.0f - a;
+    store_lanes(BLEND(0) + clear * background.x, BLEND(1) + clear * background.y,
+                BLEND(2) + clear * background.z, a + clear * background.w, u, row, out_width);
 #endif
 }
 #undef BLEND
@@ -311,18 +304,19 @@ static void warp_pixels(__global const sample_t *image, int width, int height, f
      * truncating x + 1 >= 0 is its floor. */
     const lanes_i x0 = TO_INT(x + 1.0f), y0 = TO_INT(y + 1.0f);
     const int pitch = width + 2;
-    int first_tap[WARP_LANES];
-    float wx[WARP_LANES], wy[WARP_LANES];
-    STORE_LANES(int, y0 * pitch + x0, first_tap);
-    STORE_LANES(float, x - (TO_FLOAT(x0) - 1.0f), wx);
-    STORE_LANES(float, y - (TO_FLOAT(y0) - 1.0f), wy);
+    const lanes_i first = y0 * pitch + x0;
+    const lanes_f fx_lanes = x - (TO_FLOAT(x0) - 1.0f), fy_lanes = y - (TO_FLOAT(y0) - 1.0f);
 #if LANE_TAPS
     if (count == WARP_LANES) {
-        warp_lanes(image, pitch, y0 * pitch + x0, x - (TO_FLOAT(x0) - 1.0f),
-                        y - (TO_FLOAT(y0) - 1.0f), background, u, row, out_width);
+        warp_lanes(image, pitch, first, fx_lanes, fy_lanes, background, u, row, out_width);
         return;
     }
 #endif
+    int first_tap[WARP_LANES];
+    float wx[WARP_LANES], wy[WARP_LANES];
+    STORE_LANES(int, first, first_tap);
+    STORE_LANES(float, fx_lanes, wx);
+    STORE_LANES(float, fy_lanes, wy);
     for (int l = 0; l < count; ++l) {
         __global const sample_t *row0 = image + first_tap[l];
         const pair_t p0 = LOAD_PAIR(row0), p1 = LOAD_PAIR(row0 + pitch);

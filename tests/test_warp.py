@@ -15,16 +15,21 @@ from shearwarp_cl.golden import warp_image
 from shearwarp_cl.warp import OUTPUT_MODES, WARP_LANE_CHOICES, WARP_LANES_CPU, Warper, inverse_affine, validate_background, validate_mode
 
 
-def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0), lanes=None,
-                dtype="float32", mode="RGBA"):
+def composite_result(runtime, intermediate):
+    """``intermediate`` ``[H, W, C + 1]`` on the device as the compositing stage leaves it:
+    inside a zero border."""
     height, width, channels = intermediate.shape
-    # The intermediate image as the compositing stage leaves it: inside a zero border.
     padded = np.zeros((height + 2, width + 2, channels), np.float32)
     padded[1:-1, 1:-1] = intermediate
     buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
                        hostbuf=padded)
-    result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1, event=None)
-    warper = Warper(runtime, channels - 1, dtype, lanes=lanes, mode=mode)
+    return CompositeResult(image=buffer, size=(width, height), channels=channels - 1, event=None)
+
+
+def device_warp(runtime, intermediate, matrix, size, background=(0, 0, 0, 0), lanes=None,
+                dtype="float32", mode="RGBA"):
+    result = composite_result(runtime, intermediate)
+    warper = Warper(runtime, result.channels, dtype, lanes=lanes, mode=mode)
     image, event = warper.warp(result, matrix, size, validate_background(background))
     return image
 
@@ -182,14 +187,8 @@ def _counting_maps(monkeypatch):
 
 def _frames_into(runtime, intermediate, out, dtype):
     """Warp with two matrices into ``out`` in turn, and into fresh arrays; returns both lists."""
-    height, width, channels = intermediate.shape
-    padded = np.zeros((height + 2, width + 2, channels), np.float32)
-    padded[1:-1, 1:-1] = intermediate
-    buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
-                       hostbuf=padded)
-    result = CompositeResult(image=buffer, size=(width, height), channels=channels - 1,
-                             event=None)
-    warper = Warper(runtime, channels - 1, dtype)
+    result = composite_result(runtime, intermediate)
+    warper = Warper(runtime, result.channels, dtype)
     background = validate_background((0.1, 0.2, 0.3, 1.0))
     into, fresh = [], []
     for matrix in MATRICES[1:3] * 2:
