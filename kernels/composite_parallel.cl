@@ -34,6 +34,9 @@
  *   PERSPECTIVE        0 (default): parallel; 1: each slice also scaled, resampled with a
  *                      tent that follows its scale and composited with each ray's own
  *                      opacity correction (kernels/resample_perspective.h), pixel by pixel
+ *   BAND_QUEUE         0: work-item g composites band g; 1 (CPUs): each work-item takes the
+ *                      next band from a counter in band_queue, so a thread that drew cheap
+ *                      bands takes more of them (launch exactly one work-item a band)
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -46,8 +49,8 @@
 #ifndef SOURCE
 #define SOURCE 0
 #endif
-#ifndef INTERLEAVE_BANDS
-#define INTERLEAVE_BANDS 0
+#ifndef BAND_QUEUE
+#define BAND_QUEUE 0
 #endif
 
 #include "sample.h"
@@ -471,6 +474,19 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 #include "composite_perspective.h"
 #endif
 
+/* A work-item done with its band: the last of the launch to finish empties the queue for the
+ * next frame (every other work-item has taken its band by then, and the next launch starts
+ * after this one ends). */
+static void leave_band_queue(volatile __global uint *band_queue)
+{
+#if BAND_QUEUE
+    if (atomic_inc(band_queue + 1) == (uint)get_global_size(0) - 1u) {
+        atomic_xchg(band_queue, 0u);
+        atomic_xchg(band_queue + 1, 0u);
+    }
+#endif
+}
+
 __kernel void composite(
 #if SOURCE == 0
     __global const uchar *run_lengths,    /* all scanlines' runs (scanline k * nj + j) */
@@ -495,7 +511,9 @@ __kernel void composite(
                                              then OPAQUE_WORDS(width) * height opaque bits */
     __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
                                              then PIXEL_GROUP samples of padding */
-    __global int2 *scratch_spans          /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
+    __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
+    volatile __global uint *band_queue    /* BAND_QUEUE: (bands taken, work-items finished),
+                                             zero between frames */
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -507,21 +525,20 @@ __kernel void composite(
     const float max_ray_opacity = frame->max_ray_opacity;
     __global const float4 *slices = FRAME_SLICES(frame);
     __global const float *correction = FRAME_CORRECTION(frame);  /* alpha'/alpha, alpha in [0, 1] */
-    const int item = get_global_id(0);
-#if INTERLEAVE_BANDS
-    /* The first half of the work-items take the even bands, the second half the odd ones.
-     * PoCL's CPU scheduler hands a few dozen work-groups out as two static halves (one per
-     * thread: half the remaining groups, at most 32, a grab); by band order the halves are
-     * the top and bottom of the image, whose work can differ several-fold, while two
-     * neighbouring bands cost nearly alike. */
-    const int bands = (height + ROWS - 1) / ROWS, evens = (bands + 1) / 2;
-    const int band = item < evens ? 2 * item : 2 * (item - evens) + 1;
+    const int item = get_global_id(0);  /* the scratch rows' owner */
+#if BAND_QUEUE
+    /* PoCL's CPU scheduler hands the work-groups (one work-item each) to its threads in
+     * static chunks, while the bands' work differs several-fold between the image's top,
+     * middle and bottom: a counter gives the next band to whichever thread is free. */
+    const int band = (int)atomic_inc(band_queue);
 #else
     const int band = item;
 #endif
     const int y_first = band * ROWS;
-    if (y_first >= height)
+    if (y_first >= height) {
+        leave_band_queue(band_queue);
         return;
+    }
     const int rows = y_first + ROWS < height ? ROWS : height - y_first;
     const int row_stride = ni + 2, span_stride = ni / 2 + 1;
 #if PERSPECTIVE
@@ -654,4 +671,5 @@ __kernel void composite(
         }
     }
 #endif
+    leave_band_queue(band_queue);
 }

@@ -27,7 +27,8 @@ __all__ = ["Compositor", "CompositeResult"]
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
 _ARG_SHADE, _ARG_FRAME = 4, 5
 _ARG_IMAGE = 6  # image, skip, scratch, scratch_spans
-_ARG_PATH_TABLE = 10  # perspective only: the (alpha, path length) correction table
+_ARG_BAND_QUEUE = 10
+_ARG_PATH_TABLE = 11  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -48,11 +49,14 @@ class CompositeResult:
     tables_event: object = None   # the shade table's kernel (None when unshaded)
 
 
-#: On CPUs, the first half of the compositing work-items take the even bands of scanlines
-#: and the second half the odd ones (``INTERLEAVE_BANDS`` of kernels/composite_parallel.cl):
-#: PoCL hands a frame's few dozen work-groups to its two threads as two static halves, so in
-#: band order one thread got the image's top and the other its bottom.
-INTERLEAVE_BANDS_CPU = True
+#: On CPUs, each compositing work-item takes the next band of scanlines from a counter on the
+#: device (``BAND_QUEUE`` of kernels/composite_parallel.cl) instead of the band of its index:
+#: PoCL hands a frame's few dozen work-groups to its threads in static chunks, so one thread
+#: could draw the costly middle of the image while the other idled. Interleaved A/B against
+#: the static split (even bands to one half of the work-items, odd to the other), 2-vCPU AMD
+#: EPYC VM, 512^2 shaded gray, 200 frames: compositing CT head -11 %, MRI head -15 %, 256^3
+#: phantom -13 %; 1024^2 colour CT head -21 %, MRI head -2 %.
+BAND_QUEUE_CPU = True
 
 
 def opaque_words(width: int) -> int:
@@ -124,8 +128,14 @@ class Compositor:
             CHANNELS=self.channels, SHADED=self.shaded, SKIP_RUNS=skip_runs,
             SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE, ROWS=self.rows,
             PIXEL_GROUP=self.pixel_group, **defines)
-        if runtime.is_cpu and INTERLEAVE_BANDS_CPU:
-            self._defines["INTERLEAVE_BANDS"] = 1
+        if runtime.is_cpu and BAND_QUEUE_CPU:
+            self._defines["BAND_QUEUE"] = 1
+        import pyopencl as cl
+
+        # (bands taken, work-items finished): zero, and left zero by every launch
+        self._band_queue = cl.Buffer(runtime.context,
+                                     cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
+                                     hostbuf=np.zeros(2, np.uint32))
         self._source_buffers = tuple(source_buffers)
         self._kernels: dict = {}  # perspective (bool) -> its kernel, built on first use
         self._kernel = self._kernel_for(False)
@@ -167,6 +177,7 @@ class Compositor:
         for index, buffer in enumerate(self._source_buffers):
             kernel.set_arg(index, buffer)
         kernel.set_arg(_ARG_SHADE, self.tables.shade)
+        kernel.set_arg(_ARG_BAND_QUEUE, self._band_queue)
         if perspective:
             # plus a pad: the last entry's four-float load reads two floats past it
             self._path_table = self.runtime.upload(
@@ -189,11 +200,17 @@ class Compositor:
             self._buffers[name] = buffer
         return buffer
 
+    def _launch_size(self, height) -> tuple:
+        """The global size of a frame's launch: a work-item a band of ``self.rows`` scanlines,
+        rounded up to whole work-groups."""
+        return self.runtime.launch_size((-(-height // self.rows),),
+                                        self.runtime.local_size("composite"))
+
     def _frame_buffers(self, width, height, kernel, band_rows):
         """The intermediate image, skip links and scratch for a frame, bound to ``kernel``;
         ``band_rows`` voxel rows of scratch per work-item."""
         pixel_bytes = 4 * (self.channels + 1)
-        items = -(-height // self.rows)
+        items = self._launch_size(height)[0]  # with the queue, any work-item may take a band
         ni = self.ni
         buffers = (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
@@ -233,10 +250,8 @@ class Compositor:
             frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
         tables_event = self.tables.build(frame, normal_to_eye=view.normal_to_eye)
         kernel.set_arg(_ARG_FRAME, frame)
-        local = self.runtime.local_size("composite")
-        event = cl.enqueue_nd_range_kernel(
-            self.runtime.queue, kernel,
-            self.runtime.launch_size((-(-height // self.rows),), local), local)
+        event = cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, self._launch_size(height),
+                                           self.runtime.local_size("composite"))
         if own:
             self._records.used(event)
         return CompositeResult(image=image, size=(width, height), channels=self.channels,

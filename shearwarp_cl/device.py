@@ -34,9 +34,15 @@ _RUNTIMES: dict = {}
 #: compositing instructions -1.3 % (CT head) and -1.2 % (MRI head), callgrind, 3 frames;
 #: interleaved, 8 rounds of 10 frames: CT gray -8 / +1 %, CT RGB -1 %, MRI gray -3 / -9 %,
 #: MRI RGB -6 %, perspective (fov 40) CT -8 %, MRI -3.5 %, the octree source CT -7 %, MRI -7 %.
+#: 32 against 16, once the bands went to the threads through a queue (BAND_QUEUE of
+#: kernels/composite_parallel.cl, so fewer, costlier bands no longer leave a thread idle),
+#: 2-vCPU AMD EPYC VM, 512^2 shaded, 100 interleaved frames: compositing CT gray -1 %, MRI gray
+#: -1 / -7 %, 256^3 phantom -4 %, CT RGB -2 %, MRI RGB -2 %, the octree source CT -2 %, MRI
+#: -0.5 %, perspective (fov 40, alternating processes) MRI within 2 %; 48 against 32: +1 to
+#: +7 % (the phantom -1 / +2 %); 96 against 48: CT head +9 to +14 %.
 #: That is on 2 compute units; a CPU with more than FEW_COMPUTE_UNITS keeps 8 (a 400-row
 #: intermediate image is then 50 bands, not 25, for its threads to share; not measured here).
-ROWS_PER_ITEM_CPU = 16
+ROWS_PER_ITEM_CPU = 32
 ROWS_PER_ITEM_MANY_CORES = 8
 FEW_COMPUTE_UNITS = 4
 

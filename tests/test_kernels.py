@@ -110,6 +110,27 @@ def test_opaque_bits_at_word_boundaries(width, fov):
     assert (alpha >= 0.89).sum() > 0.5 * (alpha > 0).sum()  # most rays end early
 
 
+def test_one_renderers_frames_of_changing_bands_each_match_golden(demo):
+    """Frames of one renderer one after another, their intermediate images of different heights
+    (so different band counts), parallel and perspective: each frame must find the compositing
+    kernel's band queue (kernels/composite_parallel.cl's BAND_QUEUE) empty, whatever the last
+    frame launched."""
+    renderer = Renderer(demo, GRAY, shading=Shading(), min_voxel_opacity=0.05,
+                        max_ray_opacity=0.95)
+    for (azimuth, elevation, fov), size in [((30, 20, 0), (64, 96)), ((35, 25, 0), (48, 40)),
+                                            ((40, 10, 30), (64, 64)), ((33, 22, 0), (80, 120)),
+                                            ((38, 18, 0), (40, 32))]:
+        camera = Camera.orbit(azimuth, elevation, fov=fov)
+        image = renderer.render(camera, size)
+        reference, ambiguous = golden.render(demo, GRAY, camera, size, shading=Shading(),
+                                             min_voxel_opacity=0.05, max_ray_opacity=0.95,
+                                             return_ambiguous=True)
+        assert reference[..., 3].max() > 0.2
+        assert ambiguous.mean() < 0.002
+        difference = np.abs(image - reference)[~ambiguous].max()
+        assert difference <= TOLERANCE, f"frame at {azimuth, elevation, fov}, {size}: {difference:.2e}"
+
+
 def test_intermediate_image_matches_golden_compositing(demo, runtime):
     """The compositing kernel alone, before the warp, against dense float64 compositing."""
     renderer = Renderer(demo, RGB, shading=None, min_voxel_opacity=0.05, max_ray_opacity=0.95,
