@@ -8,8 +8,8 @@
  *
  * Per slice the band needs ROWS + 1 voxel rows. Each is decoded and shaded once into a dense,
  * zero-padded row of the work-item's scratch (instead of once per intermediate row it feeds,
- * as a per-pixel run walk does), and only its stored runs that still feed a non-opaque pixel
- * are decoded. The pixel loop then reads four dense neighbours with no run cursors, over the
+ * as a per-pixel run walk does), and only the stretches of its stored runs that still feed a
+ * non-opaque pixel are decoded (in perspective, the runs). The pixel loop then reads four dense neighbours with no run cursors, over the
  * union of the two rows' decoded runs, and the decoded runs are zeroed again afterwards, so
  * the work per slice follows the stored voxels rather than the scanline length.
  *
@@ -19,8 +19,8 @@
  *   SKIP_RUNS          0/1: composite only where either voxel row has decoded voxels
  *                      (0: every pixel of the rows' span, the dense reference)
  *   SKIP_OPAQUE        0/1: step over opaque intermediate pixels (by their bits, or skip
- *                      links for long stretches), and decode no run whose pixels are all
- *                      opaque
+ *                      links for long stretches), and decode no voxel (in perspective, no
+ *                      run) whose pixels are all opaque
  *   CORRECTION_SIZE    intervals of the opacity-correction ratio table
  *   ROWS               intermediate scanlines per work-item
  *   PIXEL_GROUP        4: composite four neighbouring pixels as one vector where none is
@@ -266,10 +266,107 @@ static int2 seek_scanline(__global const uchar *run_lengths, __global const int2
     return cursor;
 }
 
+/* Decode and shade stored voxels [first, end) of a scanline (voxel v's record at
+ * record + (v - first)) into its dense row (voxel v at dense[v + 1]). */
+static void decode_stretch(__global const voxel_t *voxels, __global const ushort *normals,
+                           __global const float2 *shade, __global sample_t *dense, int record,
+                           int first, int end)
+{
+    int v = first;
+#if PIXEL_GROUP == 4
+    /* Whole groups of four, the last one masked: no scalar tail loop, whose trip count
+     * mispredicts once a stretch. Its lanes past the stretch read the next records (the host
+     * pads the arrays) and write zeros, where only voxels no open pixel needs, a later
+     * stretch of this row (decoded after) or the scratch row's padding can be. */
+    for (; v < end; v += 4) {
+        const int index = record + (v - first);
+        const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
+        group_t s = DECODE_GROUP(voxels, index);
+#if SHADED
+        const int4 n = inside ? convert_int4(LOAD(ushort4, normals + index)) : (int4)(0);
+        const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
+#if CHANNELS == 1
+        s.even = s.even * ds.even + s.odd * ds.odd;
+#else
+        /* shade_voxel's colour * D + opacity * S per voxel; opacity * 1 + opacity * 0
+         * is the opacity again, exactly */
+        const float16 d = (float16)(ds.s000, 1.0f, ds.s222, 1.0f, ds.s444, 1.0f,
+                                    ds.s666, 1.0f);
+        const float16 sp = (float16)(ds.s111, 0.0f, ds.s333, 0.0f, ds.s555, 0.0f,
+                                     ds.s777, 0.0f);
+        s = s * d + s.s33337777bbbbffff * sp;
+#endif
+#endif
+#if CHANNELS == 1
+        const int8 keep = (int8)(inside.xx, inside.yy, inside.zz, inside.ww);
+#else
+        const int16 keep = (int16)(inside.xxxx, inside.yyyy, inside.zzzz, inside.wwww);
+#endif
+        VSTORE_GROUP(keep ? s : (group_t)(0.0f), dense + v + 1);
+    }
+#endif
+    for (; v < end; ++v) {
+        sample_t s = DECODE_VOXEL(voxels, record + (v - first));
+#if SHADED
+        s = shade_voxel(s, shade[normals[record + (v - first)]]);
+#endif
+        dense[v + 1] = s;
+    }
+}
+
+#if SKIP_OPAQUE && !PERSPECTIVE
+/* Voxel i feeds pixels i and i + 1 (voxel-index terms) of the band rows above and below it.
+ * Bit l of the answer: whether voxel i + l feeds only opaque pixels. */
+static uint hidden_voxels(__global const uint *above, int has_above, __global const uint *below,
+                          int has_below, int shift_i, int i)
+{
+    const int x = i + shift_i, word = x >> 5, shift = x & 31;
+    uint hidden = 0xffffffffu;
+    if (has_above) {
+        const ulong two = (ulong)above[word] | ((ulong)above[word + 1] << 32);
+        hidden &= (uint)(two >> shift) & (uint)(two >> (shift + 1));
+    }
+    if (has_below) {
+        const ulong two = (ulong)below[word] | ((ulong)below[word + 1] << 32);
+        hidden &= (uint)(two >> shift) & (uint)(two >> (shift + 1));
+    }
+    return hidden;
+}
+
+/* The first voxel in [i, end) that feeds an open pixel (end, or past it, when none does). */
+static int first_needed(FEED_PARAMS, int i, int end)
+{
+    for (; i < end; i += 32) {
+        const uint needed = ~hidden_voxels(above, has_above, below, has_below, shift_i, i);
+        if (needed != 0)
+            return i + LOWEST_BIT(needed);
+    }
+    return end;
+}
+
+/* The end of the stretch of voxels from i (which feeds an open pixel) that all do, within
+ * [i, end). */
+static int needed_end(FEED_PARAMS, int i, int end)
+{
+    for (;; i += 32) {
+        const uint hidden = hidden_voxels(above, has_above, below, has_below, shift_i, i);
+        if (hidden != 0) {
+            const int stop = i + LOWEST_BIT(hidden);
+            return stop < end ? stop : end;
+        }
+        if (i + 32 >= end)
+            return end;
+    }
+}
+#endif
+
 /* Decode and shade the stored runs of the scanline at `cursor` into its dense row (voxel i at
- * dense[i + 1]), leaving the cursor at the next scanline; record the runs decoded in `spans`
- * and return their count. A run is skipped when every pixel it feeds, in the band rows it
- * feeds (FEED_PARAMS), is already opaque. */
+ * dense[i + 1]), leaving the cursor at the next scanline; record the stretches decoded in
+ * `spans` and return their count. Parallel views decode only the stretches of a run that
+ * feed an open pixel in the band rows the run feeds (FEED_PARAMS); perspective views skip a
+ * run when all the pixels it feeds are opaque. (Deciding run by run, the MRI head's decode
+ * handled three voxels for each pixel composited: most runs at a surface's silhouette feed
+ * both opaque and open pixels.) */
 static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
                       __global const voxel_t *voxels,
                       __global const ushort *normals, __global const float2 *shade,
@@ -280,54 +377,25 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
     int i = run_lengths[run++];  /* the leading transparent run */
     while (i < ni) {
         const int end = i + run_lengths[run++];
+#if SKIP_OPAQUE && !PERSPECTIVE
+        for (int a = first_needed(above, has_above, below, has_below, shift_i, i, end);
+             a < end;) {
+            const int b = needed_end(above, has_above, below, has_below, shift_i, a, end);
+            decode_stretch(voxels, normals, shade, dense, voxel + (a - i), a, b);
+            spans[count++] = (int2)(a, b);
+            a = first_needed(above, has_above, below, has_below, shift_i, b, end);
+        }
+#else
 #if SKIP_OPAQUE
         if (end > i && !RUN_HIDDEN(i, end))
 #else
         if (end > i)
 #endif
         {
-            int v = i;
-#if PIXEL_GROUP == 4
-            /* Whole groups of four, the last one masked: no scalar tail loop, whose trip count
-             * mispredicts once a run. Its lanes past the run read the next records (the host
-             * pads the arrays) and write zeros, where only transparent voxels, a later run
-             * of this row (decoded after) or the scratch row's padding can be. */
-            for (; v < end; v += 4) {
-                const int index = voxel + (v - i);
-                const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
-                group_t s = DECODE_GROUP(voxels, index);
-#if SHADED
-                const int4 n = inside ? convert_int4(LOAD(ushort4, normals + index)) : (int4)(0);
-                const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
-#if CHANNELS == 1
-                s.even = s.even * ds.even + s.odd * ds.odd;
-#else
-                /* shade_voxel's colour * D + opacity * S per voxel; opacity * 1 + opacity * 0
-                 * is the opacity again, exactly */
-                const float16 d = (float16)(ds.s000, 1.0f, ds.s222, 1.0f, ds.s444, 1.0f,
-                                            ds.s666, 1.0f);
-                const float16 sp = (float16)(ds.s111, 0.0f, ds.s333, 0.0f, ds.s555, 0.0f,
-                                             ds.s777, 0.0f);
-                s = s * d + s.s33337777bbbbffff * sp;
-#endif
-#endif
-#if CHANNELS == 1
-                const int8 keep = (int8)(inside.xx, inside.yy, inside.zz, inside.ww);
-#else
-                const int16 keep = (int16)(inside.xxxx, inside.yyyy, inside.zzzz, inside.wwww);
-#endif
-                VSTORE_GROUP(keep ? s : (group_t)(0.0f), dense + v + 1);
-            }
-#endif
-            for (; v < end; ++v) {
-                sample_t s = DECODE_VOXEL(voxels, voxel + (v - i));
-#if SHADED
-                s = shade_voxel(s, shade[normals[voxel + (v - i)]]);
-#endif
-                dense[v + 1] = s;
-            }
+            decode_stretch(voxels, normals, shade, dense, voxel, i, end);
             spans[count++] = (int2)(i, end);
         }
+#endif
         voxel += end - i;
         i = end + run_lengths[run++];
     }
