@@ -9,9 +9,10 @@
  * Per slice the band needs ROWS + 1 voxel rows. Each is decoded and shaded once into a dense,
  * zero-padded row of the work-item's scratch (instead of once per intermediate row it feeds,
  * as a per-pixel run walk does), and only the stretches of its stored runs that still feed a
- * non-opaque pixel are decoded (in perspective, the runs). The pixel loop then reads four dense neighbours with no run cursors, over the
- * union of the two rows' decoded runs, and the decoded runs are zeroed again afterwards, so
- * the work per slice follows the stored voxels rather than the scanline length.
+ * non-opaque pixel are decoded (in perspective, the runs). The pixel loop then reads four
+ * dense neighbours with no run cursors, over the union of the two rows' decoded runs, and the
+ * decoded runs are zeroed again afterwards, so the work per slice follows the stored voxels
+ * rather than the scanline length.
  *
  * Specialised at build time with -D rather than copied:
  *   CHANNELS           1 (gray: pixel and voxel are (c, a)) or 3 ((r, g, b, a))
@@ -152,12 +153,25 @@ static int next_open(__global int *links, int x)
  * 512^2, this 2-vCPU machine, one and two PoCL threads). */
 #define OPAQUE_WORDS(width) (((width) + 1) / 32 + 2)
 
-/* The 32 bits from bit x on (a spare word ends every row). */
-static uint bits_from(__global const uint *bits, int x)
+/* The bits from bit x on, 33 of them at least (a spare word ends every row). */
+static ulong bits_window(__global const uint *bits, int x)
 {
     const int word = x >> 5;
     const ulong two = (ulong)bits[word] | ((ulong)bits[word + 1] << 32);
-    return (uint)(two >> (x & 31));
+    return two >> (x & 31);
+}
+
+/* The 32 bits from bit x on. */
+static uint bits_from(__global const uint *bits, int x)
+{
+    return (uint)bits_window(bits, x);
+}
+
+/* Bit l: whether pixels x + l and x + l + 1 are both opaque. */
+static uint pairs_opaque_from(__global const uint *bits, int x)
+{
+    const ulong window = bits_window(bits, x);
+    return (uint)window & (uint)(window >> 1);
 }
 
 /* Whether pixels [x, end) (end > x) are all opaque. */
@@ -226,12 +240,10 @@ static int next_open_from(__global int *links, __global const uint *bits, int x)
                                        (end), scale, t_i, reach, width)
 #else
 /* The opaque bits of the band rows above and below a voxel row, one pixel right of its
- * voxels (a row outside the band counts as opaque). */
+ * voxels (a row outside the band counts as opaque); decode_row tests them voxel by voxel
+ * (hidden_voxels). */
 #define FEED_PARAMS __global const uint *above, int has_above, __global const uint *below, \
                     int has_below, int shift_i
-/* Voxels [i, end) feed pixels [i, end] of both rows, in voxel-index terms. */
-#define RUN_HIDDEN(i, end) \
-    rows_opaque_around(above, has_above, below, has_below, (i) + shift_i, (end) + shift_i + 1)
 #endif
 
 #if SOURCE == 1
@@ -317,20 +329,11 @@ static void decode_stretch(__global const voxel_t *voxels, __global const ushort
 #if SKIP_OPAQUE && !PERSPECTIVE
 /* Voxel i feeds pixels i and i + 1 (voxel-index terms) of the band rows above and below it.
  * Bit l of the answer: whether voxel i + l feeds only opaque pixels. */
-static uint hidden_voxels(__global const uint *above, int has_above, __global const uint *below,
-                          int has_below, int shift_i, int i)
+static uint hidden_voxels(FEED_PARAMS, int i)
 {
-    const int x = i + shift_i, word = x >> 5, shift = x & 31;
-    uint hidden = 0xffffffffu;
-    if (has_above) {
-        const ulong two = (ulong)above[word] | ((ulong)above[word + 1] << 32);
-        hidden &= (uint)(two >> shift) & (uint)(two >> (shift + 1));
-    }
-    if (has_below) {
-        const ulong two = (ulong)below[word] | ((ulong)below[word + 1] << 32);
-        hidden &= (uint)(two >> shift) & (uint)(two >> (shift + 1));
-    }
-    return hidden;
+    const int x = i + shift_i;
+    return (has_above ? pairs_opaque_from(above, x) : 0xffffffffu)
+           & (has_below ? pairs_opaque_from(below, x) : 0xffffffffu);
 }
 
 /* The first voxel in [i, end) that feeds an open pixel (end, or past it, when none does). */

@@ -132,7 +132,8 @@ class Compositor:
             self._defines["BAND_QUEUE"] = 1
         import pyopencl as cl
 
-        # (bands taken, work-items finished): zero, and left zero by every launch
+        # (bands taken, work-items finished): zero, and left zero by every launch; bound on
+        # every device, read only by BAND_QUEUE kernels
         self._band_queue = cl.Buffer(runtime.context,
                                      cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
                                      hostbuf=np.zeros(2, np.uint32))
@@ -200,17 +201,11 @@ class Compositor:
             self._buffers[name] = buffer
         return buffer
 
-    def _launch_size(self, height) -> tuple:
-        """The global size of a frame's launch: a work-item a band of ``self.rows`` scanlines,
-        rounded up to whole work-groups."""
-        return self.runtime.launch_size((-(-height // self.rows),),
-                                        self.runtime.local_size("composite"))
-
-    def _frame_buffers(self, width, height, kernel, band_rows):
+    def _frame_buffers(self, width, height, kernel, band_rows, items):
         """The intermediate image, skip links and scratch for a frame, bound to ``kernel``;
-        ``band_rows`` voxel rows of scratch per work-item."""
+        ``band_rows`` voxel rows of scratch for each of the launch's ``items`` work-items
+        (with the band queue, any work-item may take a band)."""
         pixel_bytes = 4 * (self.channels + 1)
-        items = self._launch_size(height)[0]  # with the queue, any work-item may take a band
         ni = self.ni
         buffers = (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
@@ -242,7 +237,10 @@ class Compositor:
         width, height = view.intermediate_size
         kernel = self._kernel_for(view.perspective)
         band_rows = dense_rows(view, self.rows) if view.perspective else self.rows + 1
-        image = self._frame_buffers(width, height, kernel, band_rows)
+        # a work-item a band of self.rows scanlines, rounded up to whole work-groups
+        local = self.runtime.local_size("composite")
+        launch = self.runtime.launch_size((-(-height // self.rows),), local)
+        image = self._frame_buffers(width, height, kernel, band_rows, launch[0])
         own = frame is None
         if own:
             if self._records is None:
@@ -250,8 +248,7 @@ class Compositor:
             frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
         tables_event = self.tables.build(frame, normal_to_eye=view.normal_to_eye)
         kernel.set_arg(_ARG_FRAME, frame)
-        event = cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, self._launch_size(height),
-                                           self.runtime.local_size("composite"))
+        event = cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, launch, local)
         if own:
             self._records.used(event)
         return CompositeResult(image=image, size=(width, height), channels=self.channels,
