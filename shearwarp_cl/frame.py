@@ -15,7 +15,7 @@ import math
 import numpy as np
 
 from .factor import ViewFactorization
-from .tables import CORRECTION_SIZE, correction_table
+from .tables import CORRECTION_SIZE, interpolated_correction_table
 
 __all__ = ["FRAME_DTYPE", "FrameRecords", "dense_rows"]
 
@@ -140,7 +140,7 @@ class FrameRecords:
         if path_length is not None:
             floats[_WORD["path_length"]] = path_length
             if record.path_length != path_length:  # a view that keeps its shear keeps the table
-                correction_table(path_length, out=record.correction[:-1])
+                interpolated_correction_table(path_length, out=record.correction[:-1])
                 record.path_length = path_length
         if not self.shared:
             cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)

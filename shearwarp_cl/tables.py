@@ -4,9 +4,10 @@ A frame needs two tables: the shade table (Phong per quantised normal, for the f
 the lights) and the opacity-correction table (``alpha'/alpha`` for the frame's path length per
 slice). The shade table (16385 entries at 14 bits) is computed by a small kernel
 (``kernels/frame_tables.cl``) into a buffer that stays on the device; the correction table
-(4097 entries) by :func:`correction_table` on the host into the frame record, which costs a
-tenth of PoCL's expm1/log1p. The float64 definitions are
-:func:`shearwarp_cl.shading.shade_table` and :func:`correction_table`.
+(4097 entries) on the host into the frame record, interpolated between tables precomputed per
+path length (:func:`interpolated_correction_table`; PoCL's expm1/log1p cost ten times the
+host's). The float64 definitions are :func:`shearwarp_cl.shading.shade_table` and
+:func:`correction_table`.
 """
 
 from __future__ import annotations
@@ -18,8 +19,9 @@ import numpy as np
 
 from .shading import VIEW_DIRECTION, Shading, normal_table
 
-__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table", "path_correction_table",
-           "paired_path_table", "PATH_ALPHA_SIZE", "PATH_Q_STEP", "PATH_Q_MAX"]
+__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table", "interpolated_correction_table",
+           "path_correction_table", "paired_path_table", "PATH_ALPHA_SIZE", "PATH_Q_STEP",
+           "PATH_Q_MAX"]
 
 #: Intervals of the opacity-correction table, which the kernel interpolates linearly: ``alpha'``
 #: errs by about 3e-6 at most for the steepest shear (path sqrt(3)).
@@ -51,6 +53,50 @@ def correction_table(path_length: float, size: int = CORRECTION_SIZE, out=None) 
     # p * log1p(-1) = -inf, and -expm1(-inf) = 1: the last entry is exact.
     ratio[1:] = -np.expm1(path_length * log1p) / alpha
     return ratio
+
+
+#: A frame's correction table is interpolated between tables precomputed every
+#: ``1 / PATH_ROWS_PER_UNIT`` of path length over the parallel views' range, 1 to sqrt(3)
+#: (cubic, across four neighbouring rows): the 4097 expm1 of :func:`correction_table` cost a
+#: frame 70-90 us of host time here, the interpolation a tenth of that. The ratio is smooth in
+#: the path length, so the interpolation errs by under 1e-8 (its float32 rounding, 1e-7, is
+#: the table's); frames of other path lengths (resampled volumes) compute their own.
+PATH_ROWS_PER_UNIT = 64
+_PATH_FIRST = 1.0 - 1.0 / PATH_ROWS_PER_UNIT   # one row below the range, for the stencil
+_PATH_ROWS = math.ceil((math.sqrt(3.0) - 1.0) * PATH_ROWS_PER_UNIT) + 3
+
+
+@functools.lru_cache(maxsize=2)
+def _path_rows(size: int) -> np.ndarray:
+    """:func:`correction_table` at path lengths ``_PATH_FIRST + r / PATH_ROWS_PER_UNIT``, in
+    float64, ``[_PATH_ROWS, size + 1]``."""
+    rows = np.empty((_PATH_ROWS, size + 1))
+    alpha, log1p = _log1p_table(size)
+    for r, row in enumerate(rows):
+        p = _PATH_FIRST + r / PATH_ROWS_PER_UNIT
+        row[0] = p
+        row[1:] = -np.expm1(p * log1p) / alpha
+    rows.flags.writeable = False
+    return rows
+
+
+def interpolated_correction_table(path_length: float, out: np.ndarray,
+                                  size: int = CORRECTION_SIZE) -> np.ndarray:
+    """:func:`correction_table` written into ``out`` (float32, ``size + 1``), by cubic
+    interpolation between precomputed path lengths (:data:`PATH_ROWS_PER_UNIT`) where
+    ``path_length`` lies within 1 to sqrt(3) (+ 1e-9), else computed as there."""
+    t = (path_length - _PATH_FIRST) * PATH_ROWS_PER_UNIT
+    r = int(t)  # the stencil's second row: rows r - 1 .. r + 2
+    if not 1.0 - 1e-9 <= path_length <= math.sqrt(3.0) + 1e-9 or r + 2 >= _PATH_ROWS:
+        return correction_table(path_length, size, out=out)
+    f = t - r
+    # Lagrange weights of rows r - 1, r, r + 1, r + 2 at fraction f past row r
+    weights = np.array([-f * (f - 1.0) * (f - 2.0) / 6.0, (f + 1.0) * (f - 1.0) * (f - 2.0) / 2.0,
+                        -(f + 1.0) * f * (f - 2.0) / 2.0, (f + 1.0) * f * (f - 1.0) / 6.0])
+    out[:] = weights @ _path_rows(size)[r - 1:r + 3]
+    out[0] = path_length  # exact, as correction_table's
+    out[-1] = 1.0
+    return out
 
 
 #: Perspective: every ray has its own path length p per slice, so its correction comes from a

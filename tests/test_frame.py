@@ -6,7 +6,7 @@ import pytest
 from shearwarp_cl import Camera
 from shearwarp_cl.factor import factorize_view
 from shearwarp_cl.frame import FrameRecords, dense_rows
-from shearwarp_cl.tables import correction_table
+from shearwarp_cl.tables import CORRECTION_SIZE, interpolated_correction_table
 from shearwarp_cl.warp import inverse_warp
 
 SHAPE = (40, 52, 64)
@@ -44,5 +44,7 @@ def test_record_fields(runtime, camera):
         shift, frac = view.slice_tables()
         np.testing.assert_array_equal(record.table[:, :2], shift)
         np.testing.assert_array_equal(record.table[:, 2:], frac)
-    np.testing.assert_array_equal(record.correction[:-1], correction_table(view.path_length))
+    want = interpolated_correction_table(view.path_length,
+                                         np.empty(CORRECTION_SIZE + 1, np.float32))
+    np.testing.assert_array_equal(record.correction[:-1], want)
     assert record.correction[-1] == 1.0

@@ -9,7 +9,8 @@ import pytest
 from shearwarp_cl import Shading
 from shearwarp_cl.frame import FrameRecords
 from shearwarp_cl.shading import Light, shade_table
-from shearwarp_cl.tables import CORRECTION_SIZE, DeviceTables, correction_table
+from shearwarp_cl.tables import (CORRECTION_SIZE, DeviceTables, correction_table,
+                                 interpolated_correction_table)
 
 def build(runtime, tables, normal_to_eye, path_length):
     """Build the tables for a frame record holding only what they read."""
@@ -62,7 +63,23 @@ def test_frame_record_correction_table_is_the_closed_form(runtime, path):
     exact = (1.0 - (1.0 - alpha) ** path) / alpha  # the plain formula: fine away from alpha = 0
     np.testing.assert_allclose(correction[1:], exact, rtol=2e-7 if path == 1.0 else 1e-6)
     assert correction[0] == np.float32(path) and correction[-1] == 1.0
-    np.testing.assert_array_equal(correction, correction_table(path))
+    # interpolated between precomputed path lengths: within an ulp of the closed form
+    np.testing.assert_allclose(correction, correction_table(path), rtol=0, atol=1.2e-7)
+
+
+def test_interpolated_correction_table_matches_the_closed_form_across_paths():
+    """Cubic interpolation between path lengths 1/64 apart (and the closed form outside 1 to
+    sqrt(3)): every entry within 1 ulp of correction_table, and within float32 rounding of
+    the float64 ratio, at path lengths on and between the precomputed ones."""
+    alpha = np.linspace(0.0, 1.0, CORRECTION_SIZE + 1)[1:]
+    out = np.empty(CORRECTION_SIZE + 1, np.float32)
+    paths = np.concatenate([np.linspace(1.0, math.sqrt(3.0), 397), [1.0 + 1 / 128, 0.5, 2.0]])
+    for path in paths:
+        interpolated_correction_table(float(path), out)
+        np.testing.assert_allclose(out, correction_table(float(path)), rtol=0, atol=1.2e-7)
+        exact = -np.expm1(path * np.log1p(-alpha)) / alpha
+        np.testing.assert_allclose(out[1:], exact, rtol=0, atol=7e-8 * path)
+        assert out[0] == np.float32(path) and out[-1] == 1.0
 
 
 def test_tables_follow_each_frame(runtime):
@@ -111,7 +128,8 @@ def test_frame_records_keep_each_frames_correction_table(runtime):
     records = FrameRecords(runtime)
     for path in (1.0, 1.5, 1.5, 1.3, 1.3, 1.0, math.sqrt(3.0)):
         records.write(normal_to_eye=np.eye(3), path_length=path)
-        np.testing.assert_array_equal(records._current.correction[:-1], correction_table(path))
+        want = interpolated_correction_table(path, np.empty(CORRECTION_SIZE + 1, np.float32))
+        np.testing.assert_array_equal(records._current.correction[:-1], want)
         assert records._current.correction[-1] == 1.0
 
 
