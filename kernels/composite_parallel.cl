@@ -207,8 +207,7 @@ static void mark_opaque(__global int *links, __global uint *bits, int x, int opa
 static void mark_opaque4(__global int *links, __global uint *bits, int x, int4 opaque)
 {
     STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
-    set_bits(bits, x, (uint)(opaque.x & 1) | (uint)(opaque.y & 2) | (uint)(opaque.z & 4)
-                      | (uint)(opaque.w & 8));
+    set_bits(bits, x, SIGN_BITS4(opaque));
 }
 
 /* Whether pixels [x, end) are all opaque in both band rows of the opaque bits `above` and

@@ -16,6 +16,8 @@
  *   STORE(type, v, p)          v written to global address p
  *   STORE_PRIVATE(type, v, p)  v written into a private array
  *   LOWEST_BIT(x)              the index of the lowest set bit of x (x != 0)
+ *   SIGN_BITS4(m)              bit l set where lane l of the int4 m is negative (a mask's
+ *                              true lanes)
  *   SQRT(x), RINT_SMALL(x)     sqrt of a float; rint of floats in [0, 2^23)
  *   ifloor(v), iceil(v)        floor and ceil as int, for |v| < 2^31
  */
@@ -41,6 +43,16 @@ UNALIGNED(uchar2, 1); UNALIGNED(uchar4, 1); UNALIGNED(uchar8, 1); UNALIGNED(ucha
 #define STORE_PRIVATE_(type, v, p) (*(__private type##_u *)(p) = (v))
 
 #define LOWEST_BIT(x) __builtin_ctz(x)
+
+/* On x86 one movmskps; clang otherwise extracts the four lanes one by one (a dozen
+ * instructions in every four-pixel group of the compositing kernel). PLAIN_SIGN_BITS builds
+ * the portable form everywhere (for its test). */
+#if defined(__SSE__) && !defined(PLAIN_SIGN_BITS)
+#define SIGN_BITS4(m) ((uint)__builtin_ia32_movmskps(as_float4(m)))
+#else
+#define SIGN_BITS4(m) ((uint)((m).x < 0) | ((uint)((m).y < 0) << 1) | ((uint)((m).z < 0) << 2) \
+                       | ((uint)((m).w < 0) << 3))
+#endif
 
 /* The square root as the instruction (correctly rounded, as NumPy's float32 sqrt is). */
 #define SQRT(x) __builtin_sqrtf(x)
