@@ -38,6 +38,9 @@
  *   BAND_QUEUE         0: work-item g composites band g; 1 (CPUs): each work-item takes the
  *                      next band from a counter in band_queue, so a thread that drew cheap
  *                      bands takes more of them (launch exactly one work-item a band)
+ *   EXTENT_ROWS        parallel views: intermediate rows per entry of `extents`, which gets
+ *                      for each EXTENT_ROWS rows the pixels [lo, hi) outside of which they
+ *                      stayed zero (ROWS a multiple of it), so the warp samples only there
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -584,6 +587,8 @@ __kernel void composite(
     __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
     volatile __global uint *band_queue    /* BAND_QUEUE: (bands taken, work-items finished),
                                              zero between frames */
+    , __global int2 *extents              /* parallel: per EXTENT_ROWS rows, the pixels
+                                             [lo, hi) composited (lo >= hi: none) */
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -657,6 +662,14 @@ __kernel void composite(
             dense[p] = ZERO_SAMPLE;
     }
 
+#if !PERSPECTIVE
+    /* Per EXTENT_ROWS rows of the band, the pixels composited so far: the warp samples only
+     * within them (everything else stayed zero). */
+    int2 extent[ROWS / EXTENT_ROWS];
+    for (int b = 0; b < ROWS / EXTENT_ROWS; ++b)
+        extent[b] = (int2)(width, 0);
+#endif
+
 #if PERSPECTIVE
     composite_band_perspective(run_lengths, scan_offsets, voxels, normals, shade,
                                frame, image, skip, opaque_bits, bit_words, dense, spans,
@@ -726,10 +739,18 @@ __kernel void composite(
                 reached = composite_span(first, u.y < ni ? u.y : ni, ni, d0, d1, w, row, links,
                                          bits, shift_i, correction, max_ray_opacity);
             }
+            /* the first union starts at the rows' first run; the last ended at reached */
+            int lo = n0 > 0 ? s0[0].x : ni;
+            lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
 #else
-            composite_span(0, ni, ni, d0, d1, w, row, links, bits, shift_i, correction,
-                           max_ray_opacity);
+            const int lo = 0;
+            const int reached = composite_span(0, ni, ni, d0, d1, w, row, links, bits, shift_i,
+                                               correction, max_ray_opacity);
 #endif
+            int2 e = extent[t / EXTENT_ROWS];
+            e.x = lo + shift_i < e.x ? lo + shift_i : e.x;
+            e.y = reached + shift_i > e.y ? reached + shift_i : e.y;
+            extent[t / EXTENT_ROWS] = e;
         }
 
         /* Back to zeros where this slice decoded, for the next slice. */
@@ -739,6 +760,10 @@ __kernel void composite(
             for (int n = 0; n < span_count[t]; ++n)
                 clear_span(d, sp[n].x, sp[n].y);
         }
+    }
+    for (int b = 0; b * EXTENT_ROWS < rows; ++b) {
+        const int2 e = extent[b];
+        extents[y_first / EXTENT_ROWS + b] = (int2)(e.x > 0 ? e.x : 0, e.y < width ? e.y : width);
     }
 #endif
     leave_band_queue(band_queue);

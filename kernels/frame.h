@@ -18,7 +18,10 @@ typedef struct {
     float inverse_d2;             /* perspective: 1 / d^2, d the eye's distance to the slice
                                      plane of scale 1 (voxel-index units) */
     int dense_rows;               /* perspective: scratch voxel rows per compositing work-item */
-    int unused[3];
+    int extent_rows;              /* intermediate rows per entry of the compositing kernel's
+                                     row extents (EXTENT_ROWS), 0 where the warp must not
+                                     read them (perspective, a warp on its own) */
+    int unused[2];
 } frame_t;                        /* 144 bytes, so the float4 slice table after it is aligned */
 
 #ifndef PERSPECTIVE

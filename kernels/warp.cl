@@ -11,8 +11,10 @@
  *              over the background, as VolPack's VP_RGB / VP_LUMINANCE images are. L and LA
  *              take the red value: the host asks for them only where the frame is gray.
  *   ROW_LOOP   1: a work-item warps a whole output row, spending the sampling work only on
- *              the stretch of the row that the intermediate image covers (CPUs, where
- *              per-work-item overhead dominates a per-pixel launch); 0: one pixel each (GPUs)
+ *              the stretch of the row that the intermediate image covers -- with the
+ *              compositing kernel's row extents, only where it can take a tap from a pixel
+ *              that was composited (composited_span) -- (CPUs, where per-work-item overhead
+ *              dominates a per-pixel launch); 0: one pixel each (GPUs)
  *   PERSPECTIVE 0: the inverse warp is affine; 1: projective, (x, y) = (inverse * (u, v, 1)) /
  *              (inverse_q * (u, v, 1)), one divide per pixel, and nothing where the
  *              denominator is not positive (the ray would meet the slices behind the eye)
@@ -341,21 +343,22 @@ static int2 pixel_span(float lo, float hi, int out_width)
     return (int2)(first, last);
 }
 
-/* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
- * intermediate image (plain comparisons: fmin and fmax are calls here, plain_builtins.h). */
+/* The real interval (lo, hi) of u (empty when hi <= lo) over which output row v samples
+ * within the box x in (x_lo, x_hi), y in (y_lo, y_hi) of the intermediate image (plain
+ * comparisons: fmin and fmax are calls here, plain_builtins.h). */
 #if PERSPECTIVE
-/* Projective: each bound, x > -1 with q > 0 say, is linear in u once multiplied by q
- * (x q > -q), so the row's covered stretch is the intersection of five half-lines. */
-static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
-                         int out_width)
+/* Projective: each bound, x > x_lo with q > 0 say, is linear in u once multiplied by q
+ * (x > x_lo q), so the row's stretch is the intersection of five half-lines. */
+static float2 box_span(float8 inverse, float inverse_q2, float x_lo, float x_hi, float y_lo,
+                       float y_hi, int v, int out_width)
 {
     float lo = -1.0f, hi = (float)out_width + 1.0f;
     const float qa = inverse.s6, qb = inverse.s7 * (float)v + inverse_q2;
     const float xa = inverse.s0, xb = inverse.s1 * (float)v + inverse.s2;
     const float ya = inverse.s3, yb = inverse.s4 * (float)v + inverse.s5;
-    /* a u + b > 0 for each (a, b): q > 0, x > -1, x < width, y > -1, y < height. */
-    const float a[5] = {qa, xa + qa, (float)width * qa - xa, ya + qa, (float)height * qa - ya};
-    const float b[5] = {qb, xb + qb, (float)width * qb - xb, yb + qb, (float)height * qb - yb};
+    /* a u + b > 0 for each (a, b): q > 0, x > x_lo, x < x_hi, y > y_lo, y < y_hi. */
+    const float a[5] = {qa, xa - x_lo * qa, x_hi * qa - xa, ya - y_lo * qa, y_hi * qa - ya};
+    const float b[5] = {qb, xb - x_lo * qb, x_hi * qb - xb, yb - y_lo * qb, y_hi * qb - yb};
     for (int c = 0; c < 5; ++c) {
         const float t = -b[c] / a[c];
         if (a[c] > 0.0f)
@@ -365,29 +368,94 @@ static int2 covered_span(float8 inverse, float inverse_q2, int width, int height
         else if (!(b[c] > 0.0f))
             hi = lo;
     }
-    return pixel_span(lo, hi, out_width);
+    return (float2)(lo, hi);
 }
 #else
-static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
-                         int out_width)
+static float2 box_span(float8 inverse, float inverse_q2, float x_lo, float x_hi, float y_lo,
+                       float y_hi, int v, int out_width)
 {
     float lo = -1.0f, hi = (float)out_width + 1.0f;
     const float bx = inverse.s1 * (float)v + inverse.s2;
     const float by = inverse.s4 * (float)v + inverse.s5;
     const float a[2] = {inverse.s0, inverse.s3};
     const float b[2] = {bx, by};
-    const float extent[2] = {(float)width, (float)height};
+    const float low[2] = {x_lo, y_lo}, high[2] = {x_hi, y_hi};
     for (int c = 0; c < 2; ++c) {
         if (a[c] != 0.0f) {
-            const float t0 = (-1.0f - b[c]) / a[c], t1 = (extent[c] - b[c]) / a[c];
+            const float t0 = (low[c] - b[c]) / a[c], t1 = (high[c] - b[c]) / a[c];
             const float near = t0 < t1 ? t0 : t1, far = t0 < t1 ? t1 : t0;
             lo = near > lo ? near : lo;
             hi = far < hi ? far : hi;
-        } else if (!(b[c] > -1.0f && b[c] < extent[c])) {
+        } else if (!(b[c] > low[c] && b[c] < high[c])) {
             hi = lo;
         }
     }
-    return pixel_span(lo, hi, out_width);
+    return (float2)(lo, hi);
+}
+#endif
+
+/* The u interval [first, last) of output row v whose samples may fall inside the zero-padded
+ * intermediate image. */
+static int2 covered_span(float8 inverse, float inverse_q2, int width, int height, int v,
+                         int out_width)
+{
+    const float2 span = box_span(inverse, inverse_q2, -1.0f, (float)width, -1.0f,
+                                 (float)height, v, out_width);
+    return pixel_span(span.x, span.y, out_width);
+}
+
+#if ROW_LOOP
+/* Within `span` (covered_span's), the stretch of output row v whose samples may take a tap
+ * from a pixel the compositing kernel wrote: the hull of its row extents' boxes, for the
+ * blocks of extent_rows intermediate rows that the row's samples cross. Each block's pixels
+ * [lo, hi) give the box x in (lo - 1, hi), y in (first row - 1, last row + 1) of samples
+ * with a tap there; outside every box a sample is zero and its pixel the background, so the
+ * frame is the same, bit for bit, for less sampling (the CT head's skull covers half of the
+ * intermediate image's footprint). */
+static int2 composited_span(float8 inverse, float inverse_q2, __global const int2 *extents,
+                            int extent_rows, int width, int height, int v, int out_width,
+                            int2 span)
+{
+    if (span.y <= span.x)
+        return span;
+    /* The rows the samples of the span reach: y is monotone along the row (also in
+     * perspective, where q keeps its sign over the span), so its ends bound it. */
+    float y_ends[2];
+    for (int e = 0; e < 2; ++e) {
+        const float u = (float)(e == 0 ? span.x : span.y);
+        float y = inverse.s3 * u + inverse.s4 * (float)v + inverse.s5;
+#if PERSPECTIVE
+        const float q = inverse.s6 * u + inverse.s7 * (float)v + inverse_q2;
+        y = q > 0.0f ? y / q : (e == 0 ? -1.0f : (float)height);
+#endif
+        y_ends[e] = y > -1.0f ? (y < (float)height ? y : (float)height) : -1.0f;
+    }
+    const float y_min = y_ends[0] < y_ends[1] ? y_ends[0] : y_ends[1];
+    const float y_max = y_ends[0] < y_ends[1] ? y_ends[1] : y_ends[0];
+    /* tap rows floor(y) and floor(y) + 1, a row more each way against rounding */
+    const int blocks = (height + extent_rows - 1) / extent_rows;
+    int b_first = (ifloor(y_min) - 1) / extent_rows, b_last = (ifloor(y_max) + 2) / extent_rows;
+    b_first = b_first > 0 ? b_first : 0;
+    b_last = b_last < blocks - 1 ? b_last : blocks - 1;
+    float lo = (float)out_width + 2.0f, hi = -2.0f;
+    for (int b = b_first; b <= b_last; ++b) {
+        const int2 e = extents[b];
+        if (e.y <= e.x)
+            continue;
+        const float2 s = box_span(inverse, inverse_q2, (float)e.x - 1.0f, (float)e.y,
+                                  (float)(b * extent_rows) - 1.0f,
+                                  (float)((b + 1) * extent_rows), v, out_width);
+        if (s.y > s.x) {
+            lo = s.x < lo ? s.x : lo;
+            hi = s.y > hi ? s.y : hi;
+        }
+    }
+    if (hi < lo)
+        return (int2)(span.x, span.x);
+    const int2 tight = pixel_span(lo, hi, out_width);
+    const int first = tight.x > span.x ? tight.x : span.x;
+    const int last = tight.y < span.y ? tight.y : span.y;
+    return (int2)(first, last > first ? last : first);
 }
 #endif
 
@@ -438,7 +506,10 @@ __kernel void warp(
     __global const sample_t *image,   /* intermediate image, (width + 2) * (height + 2) */
     __global const frame_t *frame,    /* width, height, inverse, out_width, out_height */
     const float4 background,          /* premultiplied RGBA */
-    __global pixel_t *out)
+    __global pixel_t *out,
+    __global const int2 *extents)     /* ROW_LOOP, frame->extent_rows > 0: per that many
+                                         intermediate rows, the pixels [lo, hi) outside of
+                                         which the compositing kernel wrote nothing */
 {
     const int width = frame->width, height = frame->height;
     const int out_width = frame->out_width, out_height = frame->out_height;
@@ -458,7 +529,10 @@ __kernel void warp(
     if (v >= out_height)
         return;
     __global pixel_t *row = out + (size_t)v * out_width;
-    const int2 span = covered_span(inverse, inverse_q2, width, height, v, out_width);
+    int2 span = covered_span(inverse, inverse_q2, width, height, v, out_width);
+    if (frame->extent_rows > 0)
+        span = composited_span(inverse, inverse_q2, extents, frame->extent_rows, width, height,
+                               v, out_width, span);
     fill_pixels(row, 0, span.x, background, out_width);
     for (int u = span.x; u < span.y; u += WARP_LANES)
         warp_pixels(image, width, height, inverse, inverse_q2, background, u, v,

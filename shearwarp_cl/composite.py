@@ -28,7 +28,8 @@ __all__ = ["Compositor", "CompositeResult"]
 _ARG_SHADE, _ARG_FRAME = 4, 5
 _ARG_IMAGE = 6  # image, skip, scratch, scratch_spans
 _ARG_BAND_QUEUE = 10
-_ARG_PATH_TABLE = 11  # perspective only: the (alpha, path length) correction table
+_ARG_EXTENTS = 11
+_ARG_PATH_TABLE = 12  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -47,6 +48,9 @@ class CompositeResult:
     channels: int
     event: object          # the compositing kernel
     tables_event: object = None   # the shade table's kernel (None when unshaded)
+    extents: object = None # cl.Buffer: per extent_rows intermediate rows, the pixels [lo, hi)
+                           # (int2) outside of which the image is zero
+    extent_rows: int = 0   # 0: no extents (perspective frames, images from elsewhere)
 
 
 #: On CPUs, each compositing work-item takes the next band of scanlines from a counter on the
@@ -57,6 +61,13 @@ class CompositeResult:
 #: EPYC VM, 512^2 shaded gray, 200 frames: compositing CT head -11 %, MRI head -15 %, 256^3
 #: phantom -13 %; 1024^2 colour CT head -21 %, MRI head -2 %.
 BAND_QUEUE_CPU = True
+
+
+#: Intermediate rows per entry of the compositing kernel's row extents (its EXTENT_ROWS; a
+#: divisor of the rows a work-item composites), by which the warp samples only where the
+#: kernel wrote: 8 rows keep the extents tight around a head's outline for a few blocks'
+#: tests per output row.
+EXTENT_ROWS = 8
 
 
 def opaque_words(width: int) -> int:
@@ -124,10 +135,13 @@ class Compositor:
                 raise ValueError("a shaded encoding needs the renderer's DeviceTables")
             tables = DeviceTables(runtime, None)
         self.tables = tables
+        #: Intermediate rows per entry of the row extents of parallel frames (a divisor of
+        #: ``rows``, so a work-item owns its entries).
+        self.extent_rows = math.gcd(self.rows, EXTENT_ROWS)
         self._defines = dict(
             CHANNELS=self.channels, SHADED=self.shaded, SKIP_RUNS=skip_runs,
             SKIP_OPAQUE=skip_opaque, CORRECTION_SIZE=CORRECTION_SIZE, ROWS=self.rows,
-            PIXEL_GROUP=self.pixel_group, **defines)
+            PIXEL_GROUP=self.pixel_group, EXTENT_ROWS=self.extent_rows, **defines)
         if runtime.is_cpu and BAND_QUEUE_CPU:
             self._defines["BAND_QUEUE"] = 1
         import pyopencl as cl
@@ -202,9 +216,10 @@ class Compositor:
         return buffer
 
     def _frame_buffers(self, width, height, kernel, band_rows, items):
-        """The intermediate image, skip links and scratch for a frame, bound to ``kernel``;
-        ``band_rows`` voxel rows of scratch for each of the launch's ``items`` work-items
-        (with the band queue, any work-item may take a band)."""
+        """The intermediate image, skip links, scratch and row extents for a frame, bound to
+        ``kernel``; ``band_rows`` voxel rows of scratch for each of the launch's ``items``
+        work-items (with the band queue, any work-item may take a band). Returns the image and
+        the extents."""
         pixel_bytes = 4 * (self.channels + 1)
         ni = self.ni
         buffers = (
@@ -216,12 +231,14 @@ class Compositor:
                          * pixel_bytes, "the compositing scratch rows"),
             self._buffer("spans", items * band_rows * (ni // 2 + 1) * 8,
                          "the compositing scratch runs"),
+            self._buffer("extents", -(-height // self.extent_rows) * 8, "the row extents"),
         )
         if self._bound.get(id(kernel)) != buffers:
-            for offset, buffer in enumerate(buffers):
+            for offset, buffer in enumerate(buffers[:4]):
                 kernel.set_arg(_ARG_IMAGE + offset, buffer)
+            kernel.set_arg(_ARG_EXTENTS, buffers[4])
             self._bound[id(kernel)] = buffers
-        return buffers[0]
+        return buffers[0], buffers[4]
 
     def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
                   frame=None) -> CompositeResult:
@@ -240,7 +257,7 @@ class Compositor:
         # a work-item a band of self.rows scanlines, rounded up to whole work-groups
         local = self.runtime.local_size("composite")
         launch = self.runtime.launch_size((-(-height // self.rows),), local)
-        image = self._frame_buffers(width, height, kernel, band_rows, launch[0])
+        image, extents = self._frame_buffers(width, height, kernel, band_rows, launch[0])
         own = frame is None
         if own:
             if self._records is None:
@@ -252,7 +269,8 @@ class Compositor:
         if own:
             self._records.used(event)
         return CompositeResult(image=image, size=(width, height), channels=self.channels,
-                               event=event, tables_event=tables_event)
+                               event=event, tables_event=tables_event, extents=extents,
+                               extent_rows=0 if view.perspective else self.extent_rows)
 
     def read_intermediate(self, result: CompositeResult) -> np.ndarray:
         """The intermediate image as a ``[height, width, C + 1]`` float32 array (for tests)."""

@@ -171,6 +171,7 @@ class Warper:
         self._target = None       # (array, buffer, in place) of the last frame's output
         self._bound = {}          # argument index -> what is set there
         self._records = None      # frame records of its own, when the caller passes none
+        self._empty_extents = None
 
     def _output_buffer(self, image, reused: bool):
         """``(buffer, in_place)``: a USE_HOST_PTR buffer over ``image``, through which the
@@ -201,6 +202,15 @@ class Warper:
         cl.enqueue_fill_buffer(self.runtime.queue, buffer, mark, 0, 1).wait()
         return bool(first[0] == mark[0])
 
+    def _no_extents(self):
+        """A one-entry buffer bound where an intermediate image comes without row extents
+        (its record's extent_rows is 0, so the kernel never reads it)."""
+        import pyopencl as cl
+
+        if self._empty_extents is None:
+            self._empty_extents = cl.Buffer(self.runtime.context, cl.mem_flags.READ_ONLY, 8)
+        return self._empty_extents
+
     def _set(self, index, value, key=None):
         """Set argument ``index`` unless it already holds ``key`` (default: ``value``)."""
         key = value if key is None else key
@@ -218,7 +228,10 @@ class Warper:
         so none are needed for work enqueued before); returns ``(image, event)``. ``out``, when
         given, is the array to fill (validated by the caller). ``frame`` is the frame's record
         (:class:`~shearwarp_cl.frame.FrameRecords`) holding ``size``, the intermediate size and
-        the inverse of ``warp_matrix``; without it the warper writes one of its own. The only
+        the inverse of ``warp_matrix`` (and whether to read ``intermediate``'s row extents:
+        then only the stretch of each output row that can take a tap from a composited pixel
+        is sampled, the rest gets the background, as sampling would give it); without it the
+        warper writes one of its own, from ``intermediate``. The only
         wait of a frame is the final one: on the warp's event where the device writes ``out``
         in place, else a map, which makes the host copy current.
         """
@@ -235,12 +248,16 @@ class Warper:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
             frame = self._records.write(inverse_warp=inverse_warp(warp_matrix), out_size=size,
-                                        intermediate_size=intermediate.size)
+                                        intermediate_size=intermediate.size,
+                                        extent_rows=intermediate.extent_rows)
         self._set(0, intermediate.image)
         self._set(1, frame)
         background = np.asarray(background, dtype=np.float32)
         self._set(2, background, key=background.tobytes())
         self._set(3, buffer)
+        # the compositing kernel's row extents, read where the record's extent_rows says so
+        self._set(4, intermediate.extents if intermediate.extents is not None
+                  else self._no_extents())
         global_size = (height,) if self.row_loop else (width, height)
         local = self.runtime.local_size("warp") if self.row_loop else None
         event = cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel,

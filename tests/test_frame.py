@@ -20,9 +20,11 @@ def test_record_fields(runtime, camera):
     view = factorize_view(camera.matrix(SHAPE, SPACING, (300, 200)), SHAPE, SPACING)
     warp = view.homography if view.perspective else view.warp
     records = FrameRecords(runtime)
-    records.write(view, max_ray_opacity=0.9, inverse_warp=inverse_warp(warp), out_size=(300, 200))
+    records.write(view, max_ray_opacity=0.9, inverse_warp=inverse_warp(warp), out_size=(300, 200),
+                  extent_rows=8)
     record = records._current
     h = record.header[0]  # the record read through kernels/frame.h's layout
+    assert h["extent_rows"] == 8
     assert (h["ni"], h["nj"], h["nk"]) == view.counts
     assert (h["k_first"], h["k_step"]) == (view.k_first, view.k_step)
     assert (h["width"], h["height"]) == view.intermediate_size
@@ -48,3 +50,14 @@ def test_record_fields(runtime, camera):
                                          np.empty(CORRECTION_SIZE + 1, np.float32))
     np.testing.assert_array_equal(record.correction[:-1], want)
     assert record.correction[-1] == 1.0
+
+
+def test_record_extent_rows_default_to_none(runtime):
+    """A record written without extent_rows (a warp on its own) tells the warp to read no row
+    extents, also when the record last held some."""
+    records = FrameRecords(runtime)
+    for _ in range(2):  # both records of the pair
+        records.write(out_size=(8, 8), extent_rows=8)
+    for _ in range(2):
+        records.write(out_size=(8, 8))
+        assert records._current.header[0]["extent_rows"] == 0

@@ -236,3 +236,51 @@ def test_other_devices_keep_the_map(runtime, rng, monkeypatch, device):
     assert len(maps) == len(into) + len(fresh)
     for a, b in zip(into, fresh):
         np.testing.assert_array_equal(a, b)
+
+
+def block_extents(intermediate, rows=8):
+    """Per ``rows`` rows of ``intermediate``, the columns ``[lo, hi)`` of its nonzero pixels
+    (``(width, 0)`` for none): the compositing kernel's row extents, tight."""
+    height, width = intermediate.shape[:2]
+    extents = np.tile(np.int32([width, 0]), (-(-height // rows), 1))
+    ys, xs = np.nonzero(np.any(intermediate != 0, axis=-1))
+    np.minimum.at(extents[:, 0], ys // rows, xs)
+    np.maximum.at(extents[:, 1], ys // rows, xs + 1)
+    return extents
+
+
+@pytest.mark.parametrize("perspective", [False, True], ids=["affine", "projective"])
+@pytest.mark.parametrize("gray", [True, False], ids=["gray", "rgb"])
+def test_row_extents_sample_only_where_the_image_is_not_zero(runtime, rng, perspective, gray):
+    """With the row extents, every output pixel is the same, bit for bit, as without them,
+    over rotations, zooms from minifying to magnifying and shifts, for an image that is zero
+    outside a few blobs (the warp then samples fewer pixels: checked on its own below)."""
+    height, width = 71, 90
+    channels = 2 if gray else 4
+    intermediate = np.zeros((height, width, channels), np.float32)
+    yy, xx = np.mgrid[:height, :width]
+    for cx, cy, r in ((30, 20, 12), (70, 50, 9), (10, 60, 5)):
+        inside = (xx - cx) ** 2 + (yy - cy) ** 2 < r * r
+        intermediate[inside] = rng.uniform(0.1, 1.0, (inside.sum(), channels))
+    intermediate[3, 85] = 0.5  # a lone pixel near an edge
+    extents = block_extents(intermediate)
+    extent_buffer = cl.Buffer(runtime.context, cl.mem_flags.READ_ONLY | cl.mem_flags.COPY_HOST_PTR,
+                              hostbuf=extents)
+    plain = composite_result(runtime, intermediate)
+    bounded = CompositeResult(image=plain.image, size=plain.size, channels=plain.channels,
+                              event=None, extents=extent_buffer, extent_rows=8)
+    with_extents = Warper(runtime, plain.channels, "uint8", perspective=perspective)
+    without = Warper(runtime, plain.channels, "uint8", perspective=perspective)
+    size = (123, 97)
+    for trial in range(40):
+        angle, zoom = rng.uniform(0, 2 * np.pi), np.exp(rng.uniform(np.log(0.4), np.log(4.0)))
+        if trial % 8 == 0:
+            angle = (trial // 8) * np.pi / 2  # axis-aligned: a row along one intermediate row
+        c, s = np.cos(angle) * zoom, np.sin(angle) * zoom
+        matrix = np.array([[c, -s, rng.uniform(-40, 80)], [s, c, rng.uniform(-40, 80)]])
+        if perspective:
+            matrix = np.vstack([matrix, [rng.uniform(-2e-3, 2e-3), rng.uniform(-2e-3, 2e-3), 1.0]])
+        background = validate_background(rng.uniform(0, 1, 4))
+        got, _ = with_extents.warp(bounded, matrix, size, background)
+        want, _ = without.warp(plain, matrix, size, background)
+        np.testing.assert_array_equal(got, want, err_msg=f"trial {trial}")
