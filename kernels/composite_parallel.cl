@@ -38,7 +38,7 @@
  *   BAND_QUEUE         0: work-item g composites band g; 1 (CPUs): each work-item takes the
  *                      next band from a counter in band_queue, so a thread that drew cheap
  *                      bands takes more of them (launch exactly one work-item a band)
- *   EXTENT_ROWS        parallel views: intermediate rows per entry of `extents`, which gets
+ *   EXTENT_ROWS        intermediate rows per entry of `extents`, which gets
  *                      for each EXTENT_ROWS rows the pixels [lo, hi) outside of which they
  *                      stayed zero (ROWS a multiple of it), so the warp samples only there
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
@@ -587,8 +587,8 @@ __kernel void composite(
     __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
     volatile __global uint *band_queue    /* BAND_QUEUE: (bands taken, work-items finished),
                                              zero between frames */
-    , __global int2 *extents              /* parallel: per EXTENT_ROWS rows, the pixels
-                                             [lo, hi) composited (lo >= hi: none) */
+    , __global int2 *extents              /* per EXTENT_ROWS rows, the pixels [lo, hi)
+                                             composited (lo >= hi: none) */
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -662,18 +662,16 @@ __kernel void composite(
             dense[p] = ZERO_SAMPLE;
     }
 
-#if !PERSPECTIVE
     /* Per EXTENT_ROWS rows of the band, the pixels composited so far: the warp samples only
      * within them (everything else stayed zero). */
     int2 extent[ROWS / EXTENT_ROWS];
     for (int b = 0; b < ROWS / EXTENT_ROWS; ++b)
         extent[b] = (int2)(width, 0);
-#endif
 
 #if PERSPECTIVE
     composite_band_perspective(run_lengths, scan_offsets, voxels, normals, shade,
                                frame, image, skip, opaque_bits, bit_words, dense, spans,
-                               span_count, path_table, y_first, rows);
+                               span_count, path_table, y_first, rows, extent);
 #else
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
@@ -761,10 +759,10 @@ __kernel void composite(
                 clear_span(d, sp[n].x, sp[n].y);
         }
     }
+#endif
     for (int b = 0; b * EXTENT_ROWS < rows; ++b) {
         const int2 e = extent[b];
         extents[y_first / EXTENT_ROWS + b] = (int2)(e.x > 0 ? e.x : 0, e.y < width ? e.y : width);
     }
-#endif
     leave_band_queue(band_queue);
 }

@@ -10,7 +10,7 @@ static void composite_band_perspective(
     __global const frame_t *frame, __global sample_t *image, __global int *skip,
     __global uint *opaque_bits, int bit_words,  /* the rows' opaque bits, bit_words a row */
     __global sample_t *dense, __global int2 *spans, int *span_count,
-    __global const float *path_table, int y_first, int rows)
+    __global const float *path_table, int y_first, int rows, int2 *extent)
 {
     const int ni = frame->ni, nj = frame->nj, nk = frame->nk;
     const int k_first = frame->k_first, k_step = frame->k_step;
@@ -102,7 +102,7 @@ static void composite_band_perspective(
                                                    inverse_d2, row, links, bits, \
                                                    path_table, max_ray_opacity))
 /* The pixels a union of runs [u.x, u.y) feeds -- those within reach of its voxels -- from
- * the first not yet reached on. */
+ * the first not yet reached on (the row's first such pixel kept for its extent). */
 #define COMPOSITE_UNION(u)                                                                    \
             do {                                                                              \
                 int x0 = ifloor(scale * ((float)(u).x - reach) + t_i);                        \
@@ -110,11 +110,21 @@ static void composite_band_perspective(
                 x0 = x0 > reached ? x0 : reached;                                             \
                 x0 = x0 > 0 ? x0 : 0;                                                         \
                 x1 = x1 < width - 1 ? x1 : width - 1;                                         \
-                if (x1 >= x0)                                                                 \
+                if (x1 >= x0) {                                                               \
+                    first = x0 < first ? x0 : first;                                          \
                     reached = COMPOSITE_SPAN(x0, x1);                                         \
+                }                                                                             \
             } while (0)
+/* The band row's pixels composited this slice, [first, reached), into its rows' extent. */
+#define NOTE_EXTENT()                                                                         \
+            do {                                                                              \
+                int2 e = extent[b / EXTENT_ROWS];                                             \
+                e.x = first < e.x ? first : e.x;                                              \
+                e.y = reached > e.y ? reached : e.y;                                          \
+                extent[b / EXTENT_ROWS] = e;                                                  \
+            } while (0)
+            int first = width, reached = 0;
 #if SKIP_RUNS
-            int reached = 0;
             if (taps <= 2) {
                 /* One or two tap rows: the parallel kernel's two-way merge. */
                 __global const int2 *s0 = spans + t0 * span_stride, *s1 = s0 + span_stride;
@@ -124,6 +134,7 @@ static void composite_band_perspective(
                     const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
                     COMPOSITE_UNION(u);
                 }
+                NOTE_EXTENT();
                 continue;
             }
             /* More tap rows: walk the union of their decoded runs in order of their starts. */
@@ -157,16 +168,22 @@ static void composite_band_perspective(
                 }
                 COMPOSITE_UNION(u);
             }
+            NOTE_EXTENT();
 #else
             /* Every pixel the slice reaches: the dense reference. */
             int x0 = ifloor(scale * (-reach) + t_i);
             int x1 = iceil(scale * ((float)(ni - 1) + reach) + t_i);
             x0 = x0 > 0 ? x0 : 0;
             x1 = x1 < width - 1 ? x1 : width - 1;
-            COMPOSITE_SPAN(x0, x1);
+            if (x1 >= x0) {
+                first = x0;
+                reached = COMPOSITE_SPAN(x0, x1);
+                NOTE_EXTENT();
+            }
 #endif
 #undef COMPOSITE_SPAN
 #undef COMPOSITE_UNION
+#undef NOTE_EXTENT
         }
 
         /* Back to zeros where this slice decoded, for the next slice. */

@@ -20,7 +20,7 @@ typedef struct {
     int dense_rows;               /* perspective: scratch voxel rows per compositing work-item */
     int extent_rows;              /* intermediate rows per entry of the compositing kernel's
                                      row extents (EXTENT_ROWS), 0 where the warp must not
-                                     read them (perspective, a warp on its own) */
+                                     read them (a warp on its own) */
     int unused[2];
 } frame_t;                        /* 144 bytes, so the float4 slice table after it is aligned */
 

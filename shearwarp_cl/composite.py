@@ -50,7 +50,7 @@ class CompositeResult:
     tables_event: object = None   # the shade table's kernel (None when unshaded)
     extents: object = None # cl.Buffer: per extent_rows intermediate rows, the pixels [lo, hi)
                            # (int2) outside of which the image is zero
-    extent_rows: int = 0   # 0: no extents (perspective frames, images from elsewhere)
+    extent_rows: int = 0   # 0: no extents (images from elsewhere)
 
 
 #: On CPUs, each compositing work-item takes the next band of scanlines from a counter on the
@@ -135,8 +135,8 @@ class Compositor:
                 raise ValueError("a shaded encoding needs the renderer's DeviceTables")
             tables = DeviceTables(runtime, None)
         self.tables = tables
-        #: Intermediate rows per entry of the row extents of parallel frames (a divisor of
-        #: ``rows``, so a work-item owns its entries).
+        #: Intermediate rows per entry of the frames' row extents (a divisor of ``rows``, so
+        #: a work-item owns its entries).
         self.extent_rows = math.gcd(self.rows, EXTENT_ROWS)
         self._defines = dict(
             CHANNELS=self.channels, SHADED=self.shaded, SKIP_RUNS=skip_runs,
@@ -270,7 +270,7 @@ class Compositor:
             self._records.used(event)
         return CompositeResult(image=image, size=(width, height), channels=self.channels,
                                event=event, tables_event=tables_event, extents=extents,
-                               extent_rows=0 if view.perspective else self.extent_rows)
+                               extent_rows=self.extent_rows)
 
     def read_intermediate(self, result: CompositeResult) -> np.ndarray:
         """The intermediate image as a ``[height, width, C + 1]`` float32 array (for tests)."""

@@ -369,7 +369,7 @@ class Renderer:
         # One record holds every number the frame's kernels need: no per-kernel arguments.
         frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
                                     inverse_warp=inverse_warp(warp), out_size=size,
-                                    extent_rows=0 if view.perspective else compositor.extent_rows)
+                                    extent_rows=compositor.extent_rows)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
         key = (dtype.name, compositor.channels, view.perspective, mode)
         warper = self._warpers.get(key)

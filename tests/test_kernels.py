@@ -145,16 +145,19 @@ def test_intermediate_image_matches_golden_compositing(demo, runtime):
 @pytest.mark.parametrize("skips", [(True, True), (False, False)], ids=["skips", "dense"])
 @pytest.mark.parametrize("classification", ["rle", "octree"])
 def test_row_extents_hold_every_composited_pixel(demo, runtime, skips, classification):
-    """The compositing kernel's row extents (EXTENT_ROWS rows an entry): every nonzero pixel
-    of the intermediate image lies within its rows' [lo, hi); and they are tight enough to
-    matter (some block's stretch narrower than the image, some block empty or not)."""
+    """The compositing kernel's row extents (EXTENT_ROWS rows an entry), parallel and
+    perspective: every nonzero pixel of the intermediate image lies within its rows' [lo, hi);
+    and they are tight enough to matter (some block's stretch narrower than the image)."""
     import pyopencl as cl
 
     renderer = Renderer(demo, GRAY, shading=Shading(), skip_runs=skips[0], skip_opaque=skips[1],
                         classification=classification)
     narrower = 0
-    for azimuth, elevation in [(30, 20), (45, 0), (130, -60), (0, 90)]:
-        view, _ = renderer.factorize(Camera.orbit(azimuth, elevation), (96, 96))
+    views = [(30, 20, 0), (45, 0, 0), (130, -60, 0), (0, 90, 0)]
+    if classification == "rle":  # the octree source renders parallel views only
+        views += [(30, 20, 35), (200, -40, 60)]
+    for azimuth, elevation, fov in views:
+        view, _ = renderer.factorize(Camera.orbit(azimuth, elevation, fov=fov), (96, 96))
         compositor = renderer._compositor(view.axis)
         result = compositor.composite(view, max_ray_opacity=0.95)
         image = compositor.read_intermediate(result)
@@ -166,7 +169,8 @@ def test_row_extents_hold_every_composited_pixel(demo, runtime, skips, classific
         ys, xs = np.nonzero(np.any(image != 0, axis=-1))
         assert ys.size > 0
         lo, hi = extents[ys // rows, 0], extents[ys // rows, 1]
-        assert np.all((lo <= xs) & (xs < hi)), f"a composited pixel outside its extent at {azimuth, elevation}"
+        assert np.all((lo <= xs) & (xs < hi)), \
+            f"a composited pixel outside its extent at {azimuth, elevation, fov}"
         assert np.all((extents >= 0) & (extents <= width))
         narrower += int(np.any((extents[:, 1] - extents[:, 0]) < width - 2))
     assert narrower > 0
