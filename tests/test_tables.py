@@ -77,7 +77,8 @@ def test_interpolated_correction_table_matches_the_closed_form_across_paths():
     for path in paths:
         interpolated_correction_table(float(path), out)
         np.testing.assert_allclose(out, correction_table(float(path)), rtol=0, atol=1.2e-7)
-        exact = -np.expm1(path * np.log1p(-alpha)) / alpha
+        with np.errstate(divide="ignore"):  # alpha 1: log1p(-1) is -inf, the ratio 1
+            exact = -np.expm1(path * np.log1p(-alpha)) / alpha
         np.testing.assert_allclose(out[1:], exact, rtol=0, atol=7e-8 * path)
         assert out[0] == np.float32(path) and out[-1] == 1.0
 
