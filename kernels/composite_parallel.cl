@@ -42,6 +42,10 @@
  *   EXTENT_ROWS        intermediate rows per entry of `extents`, which gets
  *                      for each EXTENT_ROWS rows the pixels [lo, hi) outside of which they
  *                      stayed zero (ROWS a multiple of it), so the warp samples only there
+ *   ZERO_FRAC_I/_J     0 (default); 1 (parallel): every slice's fraction along i (j) is
+ *                      exactly zero -- views along a volume axis, turntables at elevation 0
+ *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
+ *                      tap, of weight zero, is neither decoded nor composited
  * With both skips off the kernel visits every pixel of every slice and gives the same image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
@@ -57,6 +61,16 @@
 #ifndef BAND_QUEUE
 #define BAND_QUEUE 0
 #endif
+#ifndef ZERO_FRAC_I
+#define ZERO_FRAC_I 0
+#endif
+#ifndef ZERO_FRAC_J
+#define ZERO_FRAC_J 0
+#endif
+/* Voxel i feeds pixels i .. i + REACH_I (voxel-index terms); voxel row j_low + t feeds band
+ * row t - 1, and band row t too where FEEDS_J0. */
+#define REACH_I (!ZERO_FRAC_I)
+#define FEEDS_J0 (!ZERO_FRAC_J)
 
 #include "sample.h"
 #include "plain_builtins.h"
@@ -171,11 +185,11 @@ static uint bits_from(__global const uint *bits, int x)
     return (uint)bits_window(bits, x);
 }
 
-/* Bit l: whether pixels x + l and x + l + 1 are both opaque. */
+/* Bit l: whether pixels x + l .. x + l + REACH_I are all opaque. */
 static uint pairs_opaque_from(__global const uint *bits, int x)
 {
     const ulong window = bits_window(bits, x);
-    return (uint)window & (uint)(window >> 1);
+    return (uint)window & (uint)(window >> REACH_I);
 }
 
 /* Whether pixels [x, end) (end > x) are all opaque. */
@@ -243,10 +257,11 @@ static int next_open_from(__global int *links, __global const uint *bits, int x)
                                        (end), scale, t_i, reach, width)
 #else
 /* The opaque bits of the band rows above and below a voxel row, one pixel right of its
- * voxels (a row outside the band counts as opaque); decode_row tests them voxel by voxel
- * (hidden_voxels). */
+ * voxels (a row outside the band, or one the row does not feed, counts as opaque);
+ * decode_row tests them voxel by voxel (hidden_voxels). */
 #define FEED_PARAMS __global const uint *above, int has_above, __global const uint *below, \
                     int has_below, int shift_i
+#define FEED_ARGS above, has_above, below, has_below, shift_i
 #endif
 
 #if SOURCE == 1
@@ -330,8 +345,8 @@ static void decode_stretch(__global const voxel_t *voxels, __global const ushort
 }
 
 #if SKIP_OPAQUE && !PERSPECTIVE
-/* Voxel i feeds pixels i and i + 1 (voxel-index terms) of the band rows above and below it.
- * Bit l of the answer: whether voxel i + l feeds only opaque pixels. */
+/* Voxel i feeds pixels i .. i + REACH_I (voxel-index terms) of the band rows above and
+ * below it. Bit l of the answer: whether voxel i + l feeds only opaque pixels. */
 static uint hidden_voxels(FEED_PARAMS, int i)
 {
     const int x = i + shift_i;
@@ -343,7 +358,7 @@ static uint hidden_voxels(FEED_PARAMS, int i)
 static int first_needed(FEED_PARAMS, int i, int end)
 {
     for (; i < end; i += 32) {
-        const uint needed = ~hidden_voxels(above, has_above, below, has_below, shift_i, i);
+        const uint needed = ~hidden_voxels(FEED_ARGS, i);
         if (needed != 0)
             return i + LOWEST_BIT(needed);
     }
@@ -355,7 +370,7 @@ static int first_needed(FEED_PARAMS, int i, int end)
 static int needed_end(FEED_PARAMS, int i, int end)
 {
     for (;; i += 32) {
-        const uint hidden = hidden_voxels(above, has_above, below, has_below, shift_i, i);
+        const uint hidden = hidden_voxels(FEED_ARGS, i);
         if (hidden != 0) {
             const int stop = i + LOWEST_BIT(hidden);
             return stop < end ? stop : end;
@@ -384,12 +399,12 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
     while (i < ni) {
         const int end = i + run_lengths[run++];
 #if SKIP_OPAQUE && !PERSPECTIVE
-        for (int a = first_needed(above, has_above, below, has_below, shift_i, i, end);
+        for (int a = first_needed(FEED_ARGS, i, end);
              a < end;) {
-            const int b = needed_end(above, has_above, below, has_below, shift_i, a, end);
+            const int b = needed_end(FEED_ARGS, a, end);
             decode_stretch(voxels, normals, shade, dense, voxel + (a - i), a, b);
             spans[count++] = (int2)(a, b);
-            a = first_needed(above, has_above, below, has_below, shift_i, b, end);
+            a = first_needed(FEED_ARGS, b, end);
         }
 #else
 #if SKIP_OPAQUE
@@ -444,8 +459,13 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
                             __global uint *bits, int x,
                             __global const float *correction, float max_ray_opacity)
 {
+#if ZERO_FRAC_I
+    /* the left taps' weights are zero: the same sum without them */
+    const group_t v = w.y * VLOAD_GROUP(d0 + i + 1) + w.w * VLOAD_GROUP(d1 + i + 1);
+#else
     const group_t v = w.x * VLOAD_GROUP(d0 + i) + w.y * VLOAD_GROUP(d0 + i + 1)
                     + w.z * VLOAD_GROUP(d1 + i) + w.w * VLOAD_GROUP(d1 + i + 1);
+#endif
     const float4 a = GROUP_ALPHA(v);
     group_t acc = VLOAD_GROUP(pixels);
     const float4 acc_a = GROUP_ALPHA(acc);
@@ -528,7 +548,11 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 #endif
         /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). As in the group path, no
          * branch on the data: a pixel that gains nothing gets a gain of exactly zero. */
+#if ZERO_FRAC_I
+        const sample_t v = w.y * d0[i + 1] + w.w * d1[i + 1];
+#else
         const sample_t v = w.x * d0[i] + w.y * d0[i + 1] + w.z * d1[i] + w.w * d1[i + 1];
+#endif
         ++i;
         const float a = ALPHA(v);
         sample_t acc = row[x];
@@ -711,7 +735,9 @@ __kernel void composite(
             __global int2 *decoded_spans = spans + slot * span_stride;
             span_count[slot] = 0;
             if (j >= 0 && j < nj) {
-                const int has_above = t >= 1, has_below = t < rows;
+                /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does
+                 * not feed */
+                const int has_above = t >= 1, has_below = t < rows && FEEDS_J0;
                 const int above_row = y_first + (has_above ? t - 1 : 0);
                 const int below_row = y_first + (has_below ? t : 0);
 #if SOURCE == 0
@@ -735,9 +761,10 @@ __kernel void composite(
             const int r = t - 1, prev = slot ^ 1;  /* the band row, voxel row r's slot */
             __global sample_t *d0 = dense + prev * row_stride;
             __global const int2 *s0 = spans + prev * span_stride;
-            const int n0 = span_count[prev], n1 = span_count[slot];
+            /* row r's runs, where it feeds band row r */
+            const int n0 = span_count[prev], n1 = span_count[slot], w0_runs = FEEDS_J0 ? n0 : 0;
 #if SKIP_RUNS
-            if (n0 != 0 || n1 != 0)
+            if (w0_runs != 0 || n1 != 0)
 #endif
             {
                 __global sample_t *row = image + (size_t)(y_first + r + 1) * pitch + 1;
@@ -748,15 +775,16 @@ __kernel void composite(
                  * a..b. */
                 __global const int2 *s1 = decoded_spans;
                 int p0 = 0, p1 = 0, reached = 0;
-                while (p0 < n0 || p1 < n1) {
-                    const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
+                while (p0 < w0_runs || p1 < n1) {
+                    const int2 u = next_union(s0, w0_runs, &p0, s1, n1, &p1);
                     const int first = u.x > reached ? u.x : reached;
-                    reached = composite_span(first, u.y < ni ? u.y : ni, ni, d0, decoded, w,
-                                             row, links, bits, shift_i, correction,
-                                             max_ray_opacity);
+                    /* a run [a, b) reaches pixels a .. b - 1 + REACH_I */
+                    const int last = REACH_I ? (u.y < ni ? u.y : ni) : u.y - 1;
+                    reached = composite_span(first, last, ni, d0, decoded, w, row, links, bits,
+                                             shift_i, correction, max_ray_opacity);
                 }
                 /* the first union starts at the rows' first run; the last ended at reached */
-                int lo = n0 > 0 ? s0[0].x : ni;
+                int lo = w0_runs > 0 ? s0[0].x : ni;
                 lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
 #else
                 const int lo = 0;

@@ -152,7 +152,8 @@ class Compositor:
                                      cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
                                      hostbuf=np.zeros(2, np.uint32))
         self._source_buffers = tuple(source_buffers)
-        self._kernels: dict = {}  # perspective (bool) -> its kernel, built on first use
+        # (perspective, zero fractions along i and j) -> its kernel, built on first use
+        self._kernels: dict = {}
         self._kernel = self._kernel_for(False)
         self._buffers: dict = {}
         self._bound: dict = {}  # id(kernel) -> the frame buffers bound to it
@@ -166,15 +167,24 @@ class Compositor:
             for index, buffer in enumerate(self._source_buffers):
                 kernel.set_arg(index, buffer)
 
-    def _kernel_for(self, perspective: bool):
+    def _kernel_for(self, perspective: bool, zero_fractions=(False, False)):
         """The compositing kernel of one projection (its own object: the source's arguments
-        are set once and stay set)."""
+        are set once and stay set); ``zero_fractions`` (parallel views) picks the variant of
+        one tap along i and/or j (:attr:`ViewFactorization.zero_fractions
+        <shearwarp_cl.factor.ViewFactorization.zero_fractions>`)."""
         import pyopencl as cl
 
-        kernel = self._kernels.get(perspective)
+        key = (perspective, *zero_fractions)
+        kernel = self._kernels.get(key)
         if kernel is not None:
             return kernel
         defines = dict(self._defines)
+        # Views along a volume axis and turntables at elevation 0 leave every slice a
+        # fraction of exactly zero along i or j: the tap of weight zero costs nothing there
+        # (interleaved A/B, 512^2, el 0: compositing -4 to -5 % on the x axis, -11 to -15 % on
+        # the z axis; images identical).
+        defines.update({name: 1 for name, zero in zip(("ZERO_FRAC_I", "ZERO_FRAC_J"),
+                                                      zero_fractions) if zero})
         if perspective:
             if defines.get("SOURCE", 0) != 0:
                 raise InputError("classification='octree' renders parallel views only; use "
@@ -199,7 +209,7 @@ class Compositor:
                 np.concatenate([paired_path_table(table).ravel(), np.zeros(4, np.float32)]),
                 "the perspective correction table")
             kernel.set_arg(_ARG_PATH_TABLE, self._path_table)
-        self._kernels[perspective] = kernel
+        self._kernels[key] = kernel
         return kernel
 
     def _buffer(self, name, nbytes, what):
@@ -252,7 +262,7 @@ class Compositor:
         if view.axis != self.axis:
             raise ValueError("the view's principal axis does not match this encoding")
         width, height = view.intermediate_size
-        kernel = self._kernel_for(view.perspective)
+        kernel = self._kernel_for(view.perspective, view.zero_fractions)
         # Parallel views decode a band's voxel rows one at a time into two scratch rows,
         # each padded for the groups that run past it; perspective views all of them first.
         if view.perspective:

@@ -42,6 +42,9 @@ __all__ = ["ViewFactorization", "factorize_view", "permuted_order", "PERMUTATION
 #: Largest intermediate image accepted, in pixels; only absurd zooms get there.
 MAX_INTERMEDIATE_PIXELS = 1 << 26
 
+#: A parallel view's shear below this is zero (rounding of the rotation leaves 1e-16).
+SHEAR_SNAP = 1e-12
+
 #: Perspective: the largest sideways step per slice (in either slice direction) any ray through
 #: the volume may take along the principal axis. A parallel view's principal axis keeps every
 #: ray within 1; a perspective one cannot near a 45-degree view (the rays fan out), so the bound
@@ -191,6 +194,17 @@ class ViewFactorization:
         """Slice indices k, front to back."""
         nk = self.counts[2]
         return np.arange(nk) if self.k_step > 0 else np.arange(nk - 1, -1, -1)
+
+    @property
+    def zero_fractions(self) -> tuple[bool, bool]:
+        """Whether every slice's fraction of :meth:`slice_translation` along i (and along j)
+        is exactly zero -- the shear zero and the offset whole, as in views along a volume
+        axis and turntables at elevation 0 -- so a pixel takes one voxel along it, of weight
+        1. Always false in perspective, whose slices are scaled."""
+        if self.perspective:
+            return (False, False)
+        return tuple(bool(s == 0.0 and o == math.floor(o))
+                     for s, o in zip(self.shear, self.offset))
 
     def slice_translation(self, k) -> tuple[np.ndarray, np.ndarray]:
         """Intermediate-image position ``(t_i, t_j)`` of voxel (0, 0) of slice(s) ``k``."""
@@ -351,7 +365,11 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
     d = [direction[a] for a in perm]
     ni, nj, nk = (counts_xyz[a] for a in perm)
 
-    shear_i, shear_j = -d[0] / d[2], -d[1] / d[2]
+    # cos 90 deg is 6e-17 in floating point: a view along a volume axis would shear by that
+    # much and leave its slices fractions of 1e-15, where exactly zero lets the compositing
+    # kernel drop a tap of weight zero (ViewFactorization.zero_fractions). A shear under
+    # SHEAR_SNAP moves the farthest slice by less than 1e-8 voxel.
+    shear_i, shear_j = (0.0 if abs(s) < SHEAR_SNAP else s for s in (-d[0] / d[2], -d[1] / d[2]))
     offset_i = max(0.0, -shear_i * (nk - 1))
     offset_j = max(0.0, -shear_j * (nk - 1))
     # The zero-padded bilinear footprint of a slice reaches one voxel past its last centre.

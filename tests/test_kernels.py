@@ -5,6 +5,7 @@ import pytest
 
 from conftest import data_file, intermediate_and_oracle
 from shearwarp_cl import Camera, Renderer, Shading, TransferFunction, Volume, golden, load_volume, preset
+from shearwarp_cl.factor import ViewFactorization
 from shearwarp_cl.tables import correction_table
 from shearwarp_cl.transfer import auto_transfer_function
 
@@ -72,6 +73,28 @@ def test_skips_change_speed_not_the_image(demo, tf, precision):
               .render(camera, (96, 96)) for runs in (True, False) for opaque in (True, False)]
     for image in images[1:]:
         np.testing.assert_array_equal(image, images[0])
+
+
+@pytest.mark.parametrize("view, zero", [((10, 0), (False, True)), ((60, 0), (True, False)),
+                                        ((90, 0), (True, True)), ((0, 180), (True, True))])
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_zero_fractions_change_speed_not_the_image(demo, monkeypatch, view, zero, tf):
+    """Views along a volume axis and at elevation 0 take the kernel variant that drops the
+    taps of weight zero (ZERO_FRAC_I / ZERO_FRAC_J): the same image, bit for bit, as the
+    general kernel, and within the golden's tolerance."""
+    camera = Camera.orbit(*view)
+    image, renderer = assert_matches_golden(demo, tf, camera, (96, 80), Shading(), 0.05, 0.95)
+    assert renderer.last_view.zero_fractions == zero
+    for runs, opaque in ((True, True), (False, True), (True, False)):
+        fast = Renderer(demo, tf, skip_runs=runs, skip_opaque=opaque).render(camera, (96, 80))
+        with monkeypatch.context() as patched:
+            patched.setattr(ViewFactorization, "zero_fractions",
+                            property(lambda self: (False, False)))
+            general = Renderer(demo, tf, skip_runs=runs, skip_opaque=opaque).render(camera,
+                                                                                  (96, 80))
+        np.testing.assert_array_equal(fast, general)
+        if (runs, opaque) == (True, True):
+            np.testing.assert_array_equal(fast, image)
 
 
 @pytest.mark.parametrize("view", [(0, 0), (25, 15), (-30, -20)])
