@@ -252,3 +252,22 @@ def test_resampled_encodings_match_golden(demo, slices, scale, view):
                                          intermediate_scale=scale, return_ambiguous=True)
     assert np.abs(image - reference)[~ambiguous].max() <= TOLERANCE
     assert f"resample_{renderer.timings['axis']}" in renderer.preprocessing
+
+
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_gpu_shaped_kernels_give_the_cpu_image(demo, monkeypatch, tf):
+    """The kernels as a GPU gets them (one pixel at a time, one scanline a work-item, the
+    driver's work-groups, no band queue), run here on PoCL: the CPU image bit for bit, in every
+    variant of the compositing kernel (zero fractions along none, one or both axes)."""
+    import shearwarp_cl.device as device
+
+    views = [(30, 20), (60, 0), (10, 0), (0, 0)]
+    expected = [Renderer(demo, tf).render(Camera.orbit(*v), (96, 80)) for v in views]
+    monkeypatch.setattr(device, "_RUNTIMES", {})  # a runtime of its own, restored afterwards
+    monkeypatch.setattr(device.Runtime, "is_cpu", property(lambda self: False))
+    renderer = Renderer(demo, tf)
+    for view, cpu_image in zip(views, expected):
+        image = renderer.render(Camera.orbit(*view), (96, 80))
+        compositor = renderer._compositors[renderer.last_view.axis]
+        assert (compositor.pixel_group, compositor.rows) == (1, 1)
+        np.testing.assert_array_equal(image, cpu_image)
