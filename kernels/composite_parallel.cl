@@ -8,8 +8,7 @@
  *
  * Per slice the band needs ROWS + 1 voxel rows. Each is decoded and shaded once into a dense,
  * zero-padded row of the work-item's scratch (instead of once per intermediate row it feeds,
- * as a per-pixel run walk does; in parallel views into one of two scratch rows, just before
- * the band row that needs it last is composited), and only the stretches of its stored runs that still feed a
+ * as a per-pixel run walk does), and only the stretches of its stored runs that still feed a
  * non-opaque pixel are decoded (in perspective, the runs). The pixel loop then reads four
  * dense neighbours with no run cursors, over the union of the two rows' decoded runs, and the
  * decoded runs are zeroed again afterwards, so the work per slice follows the stored voxels
@@ -607,10 +606,9 @@ __kernel void composite(
                                              width * height composited */
     __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque,
                                              then OPAQUE_WORDS(width) * height opaque bits */
-    __global sample_t *scratch,           /* per work-item: dense rows (parallel: 2 of
-                                             ni + 2 + PIXEL_GROUP; perspective: dense_rows
-                                             of ni + 2), then PIXEL_GROUP samples of padding */
-    __global int2 *scratch_spans,         /* per work-item: as many rows of (ni / 2 + 1) runs */
+    __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
+                                             then PIXEL_GROUP samples of padding */
+    __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
     volatile __global uint *band_queue    /* BAND_QUEUE: (bands taken, work-items finished),
                                              zero between frames */
     , __global int2 *extents              /* per EXTENT_ROWS rows, the pixels [lo, hi)
@@ -641,22 +639,15 @@ __kernel void composite(
         return;
     }
     const int rows = y_first + ROWS < height ? ROWS : height - y_first;
-#if PERSPECTIVE
     const int row_stride = ni + 2, span_stride = ni / 2 + 1;
-#else
-    /* A scratch row's groups may write zeros up to three samples past it, which must not
-     * land on the other, live row: each row has its own padding. */
-    const int row_stride = ni + 2 + PIXEL_GROUP, span_stride = ni / 2 + 1;
-#endif
 #if PERSPECTIVE
     /* Scratch rows per work-item: as many voxel rows as a band needs at the frame's smallest
      * slice scale (the host's count). */
     const int band_rows = frame->dense_rows;
     int span_count[DENSE_ROWS_MAX];
 #else
-    /* two voxel rows at a time: the one being decoded and the one before it */
-    const int band_rows = 2;
-    int span_count[2];
+    const int band_rows = ROWS + 1;
+    int span_count[ROWS + 1];
 #endif
     /* A group may run three samples past a row's end: padding keeps that off the next
      * work-item's rows. */
@@ -724,88 +715,75 @@ __kernel void composite(
         int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + (j_low > 0 ? j_low : 0),
                                     ni);
 #endif
-        /* Voxel row t is decoded into scratch slot t % 2 just before band row t - 1, which
-         * blends it with row t - 1, is composited; then row t - 1's slot is cleared for row
-         * t + 1. Two dense rows stay in L1 where a band's ROWS + 1 did not. (The decode of row
-         * t reads the opaque bits of band rows t - 1 and t, which this slice has not touched
-         * yet either way.) */
         for (int t = 0; t <= rows; ++t) {
-            const int j = j_low + t, slot = t & 1;
-            __global sample_t *decoded = dense + slot * row_stride;
-            __global int2 *decoded_spans = spans + slot * span_stride;
-            span_count[slot] = 0;
-            if (j >= 0 && j < nj) {
-                /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does
-                 * not feed */
-                const int has_above = t >= 1, has_below = t < rows && FEEDS_J0;
-                const int above_row = y_first + (has_above ? t - 1 : 0);
-                const int below_row = y_first + (has_below ? t : 0);
+            const int j = j_low + t;
+            span_count[t] = 0;
+            if (j < 0 || j >= nj)
+                continue;
+            /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does not feed */
+            const int has_above = t >= 1, has_below = t < rows && FEEDS_J0;
+            const int above_row = y_first + (has_above ? t - 1 : 0);
+            const int below_row = y_first + (has_below ? t : 0);
 #if SOURCE == 0
-                span_count[slot] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
-                                              decoded, decoded_spans,
+            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
+                                       dense + t * row_stride, spans + t * span_stride,
+                                       opaque_bits + (size_t)above_row * bit_words, has_above,
+                                       opaque_bits + (size_t)below_row * bit_words, has_below,
+                                       shift_i);
+#else
+            span_count[t] = decode_source_row(stretches, values, magnitude, classes,
+                                              shade, k, j, dense + t * row_stride,
+                                              spans + t * span_stride,
                                               opaque_bits + (size_t)above_row * bit_words,
                                               has_above,
                                               opaque_bits + (size_t)below_row * bit_words,
                                               has_below, shift_i);
-#else
-                span_count[slot] = decode_source_row(stretches, values, magnitude, classes,
-                                                     shade, k, j, decoded, decoded_spans,
-                                                     opaque_bits + (size_t)above_row * bit_words,
-                                                     has_above,
-                                                     opaque_bits + (size_t)below_row * bit_words,
-                                                     has_below, shift_i);
 #endif
-            }
-            if (t == 0)
-                continue;
-            const int r = t - 1, prev = slot ^ 1;  /* the band row, voxel row r's slot */
-            __global sample_t *d0 = dense + prev * row_stride;
-            __global const int2 *s0 = spans + prev * span_stride;
-            /* row r's runs, where it feeds band row r */
-            const int n0 = span_count[prev], n1 = span_count[slot], w0_runs = FEEDS_J0 ? n0 : 0;
-#if SKIP_RUNS
-            if (w0_runs != 0 || n1 != 0)
-#endif
-            {
-                __global sample_t *row = image + (size_t)(y_first + r + 1) * pitch + 1;
-                __global int *links = skip + (size_t)(y_first + r) * (width + 1);
-                __global uint *bits = opaque_bits + (size_t)(y_first + r) * bit_words;
-#if SKIP_RUNS
-                /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
-                 * a..b. */
-                __global const int2 *s1 = decoded_spans;
-                int p0 = 0, p1 = 0, reached = 0;
-                while (p0 < w0_runs || p1 < n1) {
-                    const int2 u = next_union(s0, w0_runs, &p0, s1, n1, &p1);
-                    const int first = u.x > reached ? u.x : reached;
-                    /* a run [a, b) reaches pixels a .. b - 1 + REACH_I */
-                    const int last = REACH_I ? (u.y < ni ? u.y : ni) : u.y - 1;
-                    reached = composite_span(first, last, ni, d0, decoded, w, row, links, bits,
-                                             shift_i, correction, max_ray_opacity);
-                }
-                /* the first union starts at the rows' first run; the last ended at reached */
-                int lo = w0_runs > 0 ? s0[0].x : ni;
-                lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
-#else
-                const int lo = 0;
-                const int reached = composite_span(0, ni, ni, d0, decoded, w, row, links, bits,
-                                                   shift_i, correction, max_ray_opacity);
-#endif
-                int2 e = extent[r / EXTENT_ROWS];
-                e.x = lo + shift_i < e.x ? lo + shift_i : e.x;
-                e.y = reached + shift_i > e.y ? reached + shift_i : e.y;
-                extent[r / EXTENT_ROWS] = e;
-            }
-            /* Back to zeros where voxel row r was decoded, for row t + 1. */
-            for (int n = 0; n < n0; ++n)
-                clear_span(d0, s0[n].x, s0[n].y);
         }
-        /* and the band's last voxel row, for the next slice */
-        {
-            const int slot = rows & 1;
-            __global sample_t *d = dense + slot * row_stride;
-            __global const int2 *sp = spans + slot * span_stride;
-            for (int n = 0; n < span_count[slot]; ++n)
+
+        for (int t = 0; t < rows; ++t) {
+            /* row t's runs, where it feeds band row t */
+            const int n0 = FEEDS_J0 ? span_count[t] : 0, n1 = span_count[t + 1];
+#if SKIP_RUNS
+            if (n0 == 0 && n1 == 0)
+                continue;
+#endif
+            __global sample_t *row = image + (size_t)(y_first + t + 1) * pitch + 1;
+            __global int *links = skip + (size_t)(y_first + t) * (width + 1);
+            __global uint *bits = opaque_bits + (size_t)(y_first + t) * bit_words;
+            __global const sample_t *d0 = dense + t * row_stride;
+            __global const sample_t *d1 = d0 + row_stride;
+#if SKIP_RUNS
+            /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
+             * a .. b - 1 + REACH_I. */
+            __global const int2 *s0 = spans + t * span_stride, *s1 = s0 + span_stride;
+            int p0 = 0, p1 = 0, reached = 0;
+            while (p0 < n0 || p1 < n1) {
+                const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
+                const int first = u.x > reached ? u.x : reached;
+                const int last = REACH_I ? (u.y < ni ? u.y : ni) : u.y - 1;
+                reached = composite_span(first, last, ni, d0, d1, w, row, links, bits, shift_i,
+                                         correction, max_ray_opacity);
+            }
+            /* the first union starts at the rows' first run; the last ended at reached */
+            int lo = n0 > 0 ? s0[0].x : ni;
+            lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
+#else
+            const int lo = 0;
+            const int reached = composite_span(0, ni, ni, d0, d1, w, row, links, bits, shift_i,
+                                               correction, max_ray_opacity);
+#endif
+            int2 e = extent[t / EXTENT_ROWS];
+            e.x = lo + shift_i < e.x ? lo + shift_i : e.x;
+            e.y = reached + shift_i > e.y ? reached + shift_i : e.y;
+            extent[t / EXTENT_ROWS] = e;
+        }
+
+        /* Back to zeros where this slice decoded, for the next slice. */
+        for (int t = 0; t <= rows; ++t) {
+            __global sample_t *d = dense + t * row_stride;
+            __global const int2 *sp = spans + t * span_stride;
+            for (int n = 0; n < span_count[t]; ++n)
                 clear_span(d, sp[n].x, sp[n].y);
         }
     }

@@ -225,11 +225,11 @@ class Compositor:
             self._buffers[name] = buffer
         return buffer
 
-    def _frame_buffers(self, width, height, kernel, band_rows, row_stride, items):
+    def _frame_buffers(self, width, height, kernel, band_rows, items):
         """The intermediate image, skip links, scratch and row extents for a frame, bound to
-        ``kernel``; ``band_rows`` voxel rows of ``row_stride`` samples of scratch for each of
-        the launch's ``items`` work-items (with the band queue, any work-item may take a
-        band). Returns the image and the extents."""
+        ``kernel``; ``band_rows`` voxel rows of scratch for each of the launch's ``items``
+        work-items (with the band queue, any work-item may take a band). Returns the image and
+        the extents."""
         pixel_bytes = 4 * (self.channels + 1)
         ni = self.ni
         buffers = (
@@ -237,7 +237,7 @@ class Compositor:
             # the links, then each row's opaque pixels as bits (kernels' OPAQUE_WORDS)
             self._buffer("skip", ((width + 1) + opaque_words(width)) * height * 4,
                          "the skip links"),
-            self._buffer("scratch", items * (band_rows * row_stride + self.pixel_group)
+            self._buffer("scratch", items * (band_rows * (ni + 2) + self.pixel_group)
                          * pixel_bytes, "the compositing scratch rows"),
             self._buffer("spans", items * band_rows * (ni // 2 + 1) * 8,
                          "the compositing scratch runs"),
@@ -263,17 +263,11 @@ class Compositor:
             raise ValueError("the view's principal axis does not match this encoding")
         width, height = view.intermediate_size
         kernel = self._kernel_for(view.perspective, view.zero_fractions)
-        # Parallel views decode a band's voxel rows one at a time into two scratch rows,
-        # each padded for the groups that run past it; perspective views all of them first.
-        if view.perspective:
-            band_rows, row_stride = dense_rows(view, self.rows), self.ni + 2
-        else:
-            band_rows, row_stride = 2, self.ni + 2 + self.pixel_group
+        band_rows = dense_rows(view, self.rows) if view.perspective else self.rows + 1
         # a work-item a band of self.rows scanlines, rounded up to whole work-groups
         local = self.runtime.local_size("composite")
         launch = self.runtime.launch_size((-(-height // self.rows),), local)
-        image, extents = self._frame_buffers(width, height, kernel, band_rows, row_stride,
-                                             launch[0])
+        image, extents = self._frame_buffers(width, height, kernel, band_rows, launch[0])
         own = frame is None
         if own:
             if self._records is None:
