@@ -148,8 +148,9 @@ static int decode_source_row(__global const int *stretches,
 #if SKIP_OPAQUE
             /* A stretch merges the nodes of B x B scanlines, so it is longer than one
              * scanline's visible runs: tested a chunk at a time, voxels [first, end) feed pixels
-             * [first, end] of both rows (voxel-index terms). Their dense samples stay zero. */
-            const int x0 = first + shift_i, x1 = end + shift_i + 1;
+             * [first, end - 1 + REACH_I] of both rows (voxel-index terms). Their dense samples
+             * stay zero. */
+            const int x0 = first + shift_i, x1 = end + shift_i + REACH_I;
             if (rows_opaque_around(above, has_above, below, has_below, x0, x1)) {
                 if (open >= 0)
                     spans[count++] = (int2)(open, first);

@@ -181,8 +181,8 @@ class Compositor:
         defines = dict(self._defines)
         # Views along a volume axis and turntables at elevation 0 leave every slice a
         # fraction of exactly zero along i or j: the tap of weight zero costs nothing there
-        # (interleaved A/B, 512^2, el 0: compositing -4 to -5 % on the x axis, -11 to -15 % on
-        # the z axis; images identical).
+        # (interleaved A/B, 512^2, el 0: compositing -9 to -13.5 % on the x axis, -13 to -19 %
+        # on the z axis; images identical).
         defines.update({name: 1 for name, zero in zip(("ZERO_FRAC_I", "ZERO_FRAC_J"),
                                                       zero_fractions) if zero})
         if perspective:
