@@ -290,15 +290,26 @@ static int put_run(__global uchar *run_lengths, int run, int length)
 #define SCAN_KERNEL(name) name##_lockstep
 #include "preprocess_scan.h"
 
+/* A voxel's entry of the normal-code cache before its code is computed (codes are at most
+ * 2^14, "no normal" included). */
+#define UNKNOWN_CODE 0xffff
+
 /* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
  * 2 unorm8) and, when `shaded`, their normal codes, at the offsets the counts implied. Only
- * the stretch between the first and the last stored voxel is classified again. */
+ * the stretch between the first and the last stored voxel is classified again.
+ *
+ * A normal code depends on the volume alone, while computing it (the gradient, then the
+ * nearest of four octahedral cells) was most of this kernel's time: on the MRI head 85 % of
+ * an axis's encoding. So when `cache_codes`, `codes` holds every voxel's code once computed
+ * (UNKNOWN_CODE before), and each axis, threshold or transfer function after the first
+ * computes only the codes of voxels no earlier encoding stored. */
 __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const scan_t sc,
                           __global const float *alpha_table, __global const float *color_table,
                           __global const real_t *points, int opacity_count, int color_count,
                           int gradient_count, float min_opacity,
                           int shaded, real_t unit, real_t thr2, int p,
-                          __global const float4 *centres, __global const int4 *counts,
+                          __global const float4 *centres, int cache_codes,
+                          __global ushort *codes, __global const int4 *counts,
                           __global const int *run_offsets, __global const int *voxel_offsets,
                           int format, __global uchar *run_lengths,
                           __global uchar *voxels, __global ushort *normals)
@@ -355,9 +366,15 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
 #endif
         }
         if (shaded) {
-            if (gradient_count == 0)
-                d = gradient(data, index, pos[0], pos[1], pos[2], &g);
-            normals[out] = normal_code(d, unit, thr2, p, centres);
+            ushort code = cache_codes ? codes[index] : (ushort)UNKNOWN_CODE;
+            if (code == UNKNOWN_CODE) {
+                if (gradient_count == 0)
+                    d = gradient(data, index, pos[0], pos[1], pos[2], &g);
+                code = normal_code(d, unit, thr2, p, centres);
+                if (cache_codes)
+                    codes[index] = code;
+            }
+            normals[out] = code;
         }
         out++;
     }

@@ -8,8 +8,10 @@ device in its own dtype: nothing the size of the volume is ever widened to float
   classifies each voxel and counts the stored voxels and runs of its scanline; the host turns
   the counts into offsets (a prefix sum over scanlines); ``encode_runs`` classifies again and
   writes the runs, the stored voxels (already at their storage precision) and, for stored
-  voxels only, their gradients and normal codes. No dense classified volume, gradient field or
-  normal array exists at any point.
+  voxels only, their normal codes. A code is computed (gradient, octahedral cell) once per
+  voxel and kept in the volume's :class:`NormalCodeCache`, so the encodings after the first
+  (other axes, thresholds, transfer functions) compute only the codes of voxels no earlier
+  one stored. No dense classified volume or gradient field exists at any point.
 * :meth:`~DevicePreprocessor.dense` gives the whole classified volume (float32) and normal
   codes, for the consumers that want them dense (the reference ray caster, resampling).
 
@@ -31,7 +33,12 @@ from .errors import DeviceError, InputError
 from .shading import _NO_NORMAL_REL, _normal_components
 from .transfer import TransferFunction
 
-__all__ = ["DevicePreprocessor", "PACKED_FORMATS", "voxel_record_dtype"]
+__all__ = ["DevicePreprocessor", "NormalCodeCache", "PACKED_FORMATS", "UNKNOWN_CODE",
+           "voxel_record_dtype"]
+
+#: A voxel's entry of the :class:`NormalCodeCache` before its code is computed
+#: (kernels/preprocess.cl's UNKNOWN_CODE; codes are at most 2**14).
+UNKNOWN_CODE = 0xFFFF
 
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
 PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
@@ -94,6 +101,45 @@ def _integer_normal_scale(data: np.ndarray, spacing) -> tuple[float, float] | No
     return None
 
 
+class NormalCodeCache:
+    """Every voxel's normal code once an encoding has computed it, on the device: one uint16
+    a voxel ``[z][y][x]``, :data:`UNKNOWN_CODE` until then. A code depends on the volume alone
+    (its gradient), so the preprocessors of one volume share one cache across axes, thresholds
+    and transfer functions; it is allocated, and filled with :data:`UNKNOWN_CODE`, at the
+    first shaded encoding (2 bytes a voxel: 268 MB at 512^3), and left out where the device
+    cannot hold it in one buffer (each encoding then computes its codes)."""
+
+    def __init__(self, runtime, shape):
+        self.runtime = runtime
+        self.shape = tuple(int(n) for n in shape)
+        self.nbytes = 2 * int(np.prod(self.shape))
+        self.buffer = None
+
+    @property
+    def enabled(self) -> bool:
+        return self.nbytes <= int(self.runtime.device.max_mem_alloc_size)
+
+    def device_buffer(self):
+        """The cache's buffer, allocated and filled with :data:`UNKNOWN_CODE` on first use."""
+        import pyopencl as cl
+
+        if self.buffer is None:
+            self.buffer = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, self.nbytes)
+            cl.enqueue_fill_buffer(self.runtime.queue, self.buffer, np.uint16(UNKNOWN_CODE), 0,
+                                   self.nbytes)
+        return self.buffer
+
+    def read(self) -> np.ndarray | None:
+        """The cache as a host array ``(nz, ny, nx)`` (for tests), None before it exists."""
+        import pyopencl as cl
+
+        if self.buffer is None:
+            return None
+        host = np.empty(self.shape, np.uint16)
+        cl.enqueue_copy(self.runtime.queue, host, self.buffer)
+        return host
+
+
 def voxel_record_dtype(dtype) -> np.dtype:
     """The C layout of preprocess.cl's voxel_record_t for volume ``dtype``: the value, then
     its uint16 normal code (4 bytes for 8- and 16-bit data, 8 for float32)."""
@@ -153,6 +199,7 @@ class DevicePreprocessor:
 
         self._shading_args = [np.int32(0), self._real(1.0), self._real(-1.0), np.int32(2),
                               runtime.upload(np.zeros(4, np.float32), "the normal table")]
+        self.code_cache = None
         if normal_bits is not None:
             start = time.perf_counter()
             scale = _integer_normal_scale(data, (dz, dy, dx))
@@ -162,6 +209,8 @@ class DevicePreprocessor:
             centres[:, :3] = np.stack(_normal_components(normal_bits), axis=1)[:-1]
             self._shading_args = [np.int32(1), self._real(unit), self._real(thr2), np.int32(p),
                                   runtime.upload(centres, "the normal table")]
+            # shared by the copies with_transfer_function makes
+            self.code_cache = NormalCodeCache(runtime, data.shape)
             if scale is None:
                 self.timings["gradients"] = time.perf_counter() - start
 
@@ -232,6 +281,14 @@ class DevicePreprocessor:
             kernel, local = self._kernels[name], self.runtime.local_size("preprocess")
             local = None if local is None else local + (1,)
         return kernel(self.runtime.queue, self.runtime.launch_size(grid, local), local, *args)
+
+    def _cache_arguments(self) -> list:
+        """encode_runs's ``cache_codes`` and ``codes``; without a cache (unshaded, or a volume
+        whose cache the device cannot hold) any buffer stands in, unread."""
+        cache = self.code_cache
+        if cache is None or not cache.enabled:
+            return [np.int32(0), self._shading_args[4]]
+        return [np.int32(1), cache.device_buffer()]
 
     def _normal_scale(self):
         """``unit`` and ``(1e-6 * max|g| * unit)**2`` of :func:`~shearwarp_cl.shading.
@@ -342,7 +399,8 @@ class DevicePreprocessor:
                    cl.Buffer(ctx, flags.WRITE_ONLY, max(2, normals.nbytes if shaded else 2))]
         self._launch_scanlines("encode_runs", False, grid, self._data, self._geometry,
                                scan, *self._table_args(), threshold, *self._shading_args,
-                               counts_buf, *offsets, np.int32(fmt), *outputs)
+                               *self._cache_arguments(), counts_buf, *offsets, np.int32(fmt),
+                               *outputs)
         for host, buf in ((run_lengths, outputs[0]), (voxels, outputs[1]), (normals, outputs[2])):
             if host is not None and host.size:
                 cl.enqueue_copy(queue, host, buf)

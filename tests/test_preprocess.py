@@ -6,7 +6,7 @@ import pytest
 
 from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume
 from shearwarp_cl.classify import classify_volume, pack_voxels, stored_voxel_values
-from shearwarp_cl.preprocess import _integer_normal_scale
+from shearwarp_cl.preprocess import UNKNOWN_CODE, _integer_normal_scale
 from shearwarp_cl.rle import encode_axis
 from shearwarp_cl.shading import no_normal_code
 
@@ -103,6 +103,62 @@ def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_na
         for name in ("run_lengths", "scan_offsets", "voxels", "normals"):
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
     assert launched == [("count_runs", True), ("encode_runs", False)] * 2
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
+def test_normal_code_cache_holds_each_stored_voxels_code_once_computed(runtime, rng, dtype):
+    """The first encoding computes the codes of the voxels it stores and keeps them; an
+    encoding along another axis, at a lower threshold or for another transfer function (whose
+    preprocessor shares the cache) reads them back and adds those of the voxels it newly
+    stores, every encoding still the NumPy one bit for bit."""
+    volume = random_volume(rng, dtype)
+    tfs = transfer_functions(volume)
+    reference = classify_volume(volume, tfs["gray"], Shading())
+    device = classify_volume(volume, tfs["gray"], Shading(), runtime=runtime)
+    cache = device.device.code_cache
+    assert cache.read() is None  # nothing allocated before the first encoding
+
+    def check(classified, expected_classified, axis, threshold, stored_so_far):
+        got = encode_axis(classified, axis, threshold, "unorm8")
+        expected = encode_axis(expected_classified, axis, threshold, "unorm8")
+        for name in ("run_lengths", "scan_offsets", "voxels", "normals"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+        stored_so_far |= expected_classified.stored(threshold)
+        codes = cache.read()
+        np.testing.assert_array_equal(codes[stored_so_far], reference.normals[stored_so_far])
+        assert np.all(codes[~stored_so_far] == UNKNOWN_CODE)
+        return stored_so_far
+
+    stored = np.zeros(volume.shape, bool)
+    stored = check(device, reference, 0, 0.5, stored)
+    assert 0 < stored.sum() < stored.size
+    stored = check(device, reference, 2, 0.5, stored)   # all read from the cache
+    stored = check(device, reference, 1, 0.05, stored)  # and some more
+    other = classify_volume(volume, tfs["rgb+gradient"], Shading(), runtime=runtime,
+                            reuse=device.device)
+    assert other.device.code_cache is cache
+    check(other, classify_volume(volume, tfs["rgb+gradient"], Shading()), 2, 0.0, stored)
+    # codes in the cache are read, not computed again: a poisoned cache shows through
+    import pyopencl as cl
+
+    poisoned = np.where(cache.read() == UNKNOWN_CODE, UNKNOWN_CODE, 7).astype(np.uint16)
+    cl.enqueue_copy(runtime.queue, cache.buffer, poisoned)
+    assert np.all(encode_axis(device, 1, 0.5, "unorm8").normals == 7)
+
+
+def test_encodings_without_the_code_cache_match_numpy(runtime, rng, monkeypatch):
+    """A volume whose cache the device cannot hold in one buffer encodes without it."""
+    import shearwarp_cl.preprocess as preprocess
+
+    monkeypatch.setattr(preprocess.NormalCodeCache, "enabled", property(lambda self: False))
+    volume = random_volume(rng, np.int16)
+    tf = transfer_functions(volume)["gray"]
+    reference = classify_volume(volume, tf, Shading())
+    device = classify_volume(volume, tf, Shading(), runtime=runtime)
+    for axis in (0, 2):
+        got, expected = (encode_axis(c, axis, 0.05, "unorm8") for c in (device, reference))
+        np.testing.assert_array_equal(got.normals, expected.normals)
+    assert device.device.code_cache.read() is None
 
 
 def test_encoding_of_a_transparent_volume_and_of_single_voxel_axes(runtime):
