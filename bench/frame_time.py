@@ -264,7 +264,10 @@ def _warm_renderer(make, cam0, size, dtype):
     r.classified
     classify_wall = time.perf_counter() - ts
     enc_wall = {}
-    for a in (0, 1, 2):
+    # The first view's axis first: the encodings after it read the normal codes it computed
+    # (preprocess.NormalCodeCache), so "1 axis" is the first axis's, "3 axes" all three's.
+    first = r.factorize(cam0, size)[0].axis
+    for a in [first] + [a for a in (0, 1, 2) if a != first]:
         ts = time.perf_counter()
         r.encoding(a)
         enc_wall["xyz"[a]] = time.perf_counter() - ts
