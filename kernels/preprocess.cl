@@ -21,6 +21,7 @@
  *   LUT        1: classify through tables of 2^bits entries (integer data), 0: interpolate
  *   LUT_BIAS   added to a value to index the tables (32768 for short, else 0)
  *   CHANNELS   1 (gray) or 3 (RGB)
+ *   UNKNOWN_CODE  a normal-code cache entry not yet computed (shearwarp_cl.preprocess's)
  * Everything else (shading, gradient opacity, storage format) is a uniform argument.
  *
  * Volume layout: [z][y][x], x fastest. A scanline of principal axis `a` runs along object
@@ -289,10 +290,6 @@ static int put_run(__global uchar *run_lengths, int run, int length)
 #define LOCKSTEP 1
 #define SCAN_KERNEL(name) name##_lockstep
 #include "preprocess_scan.h"
-
-/* A voxel's entry of the normal-code cache before its code is computed (codes are at most
- * 2^14, "no normal" included). */
-#define UNKNOWN_CODE 0xffff
 
 /* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
  * 2 unorm8) and, when `shaded`, their normal codes, at the offsets the counts implied. Only

@@ -26,9 +26,9 @@ _CLASSIFY_PER_RECORD_BYTE = 1.25
 _CLASSIFY_GRADIENTS = 24
 _CLASSIFY_PLAIN = 8
 #: Bytes per voxel the classification keeps: the records and 16-bit normal codes (measured
-#: 14 and 8 for gray shaded and unshaded), and shaded, the device's cache of every voxel's
-#: normal code (preprocess.NormalCodeCache, 2 bytes).
-_KEPT_NORMALS = 8
+#: 14 and 8 for gray shaded and unshaded, before the normal-code cache), plus, shaded, the
+#: device's cache of every voxel's code (preprocess.NormalCodeCache: 2 bytes, by its size).
+_KEPT_NORMALS = 6 + 2
 #: Peak bytes per *resampled* voxel of upsampling and encoding (in-between slices, finer
 #: slices): per record byte, and the interpolated normal vectors of a shaded scene. Measured
 #: 62 B (gray, shaded) and 36 B (gray, unshaded) per fine voxel.

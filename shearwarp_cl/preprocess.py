@@ -36,8 +36,8 @@ from .transfer import TransferFunction
 __all__ = ["DevicePreprocessor", "NormalCodeCache", "PACKED_FORMATS", "UNKNOWN_CODE",
            "voxel_record_dtype"]
 
-#: A voxel's entry of the :class:`NormalCodeCache` before its code is computed
-#: (kernels/preprocess.cl's UNKNOWN_CODE; codes are at most 2**14).
+#: A voxel's entry of the :class:`NormalCodeCache` before its code is computed (passed to
+#: kernels/preprocess.cl as -D UNKNOWN_CODE; codes, "no normal" included, are at most 2**14).
 UNKNOWN_CODE = 0xFFFF
 
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
@@ -234,7 +234,7 @@ class DevicePreprocessor:
         if not runtime.is_cpu:
             options = ("-cl-fp32-correctly-rounded-divide-sqrt",)
         defines = dict(DTYPE=cl_type, LUT=int(bias is not None), LUT_BIAS=bias or 0,
-                       CHANNELS=self.channels)
+                       CHANNELS=self.channels, UNKNOWN_CODE=UNKNOWN_CODE)
         start = time.perf_counter()
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
