@@ -45,7 +45,8 @@
  *                      exactly zero -- views along a volume axis, turntables at elevation 0
  *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
  *                      tap, of weight zero, is neither decoded nor composited
- * With both skips off the kernel visits every pixel of every slice and gives the same image.
+ * With both skips off the kernel visits every pixel of every slice's rows and gives the same
+ * image.
  *
  * Inner loops use plain arithmetic and ?: (no fma/mix/clamp): PoCL may turn builtins into
  * calls that block vectorisation.
@@ -598,6 +599,9 @@ __kernel void composite(
     __global const float *magnitude,      /* |g| per voxel (unused without gradient opacity) */
     __global const float *classes,        /* the transfer function's tables (source_volume.h) */
 #endif
+    __global const int2 *occupied_rows,   /* per slice k: the voxel rows [first, end) from its
+                                             first to its last that hold anything ((0, 0):
+                                             none); no band decodes a slice's rows outside */
     __global const float2 *shade,         /* per normal code: (diffuse factor, specular) */
     __global const frame_t *frame,        /* sizes, slice order, threshold, slice and
                                              opacity-correction tables */
@@ -693,7 +697,7 @@ __kernel void composite(
         extent[b] = (int2)(width, 0);
 
 #if PERSPECTIVE
-    composite_band_perspective(run_lengths, scan_offsets, voxels, normals, shade,
+    composite_band_perspective(run_lengths, scan_offsets, occupied_rows, voxels, normals, shade,
                                frame, image, skip, opaque_bits, bit_words, dense, spans,
                                span_count, path_table, y_first, rows, extent);
 #else
@@ -705,21 +709,31 @@ __kernel void composite(
         const float w0 = slice.w, w1 = 1.0f - slice.w;   /* row j0, row j1 */
         const float4 w = (float4)(w0 * wl, w0 * wr, w1 * wl, w1 * wr);
 
-        /* Voxel row j_low + t feeds band rows t - 1 (as j1) and t (as j0). */
+        /* Voxel row j_low + t feeds band rows t - 1 (as j1) and t (as j0). Only the rows
+         * t_lo <= t < t_hi can hold anything: those within the slice's occupied rows (the
+         * whole volume's for the dense reference, which visits every pixel). */
         const int j_low = y_first - shift_j - 1;
-        if (j_low + rows < 0 || j_low >= nj)
+#if SKIP_RUNS
+        const int2 occupied = occupied_rows[k];
+#else
+        const int2 occupied = (int2)(0, nj);
+#endif
+        const int t_lo = occupied.x - j_low > 0 ? occupied.x - j_low : 0;
+        const int t_hi = occupied.y - j_low < rows + 1 ? occupied.y - j_low : rows + 1;
+        if (t_lo >= t_hi)
             continue;
 #if SOURCE == 0
         /* The rows are consecutive scanlines: one seek, then each decode ends where the next
          * scanline begins. */
-        int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + (j_low > 0 ? j_low : 0),
-                                    ni);
+        int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + j_low + t_lo, ni);
 #endif
-        for (int t = 0; t <= rows; ++t) {
+        /* the band rows next to the decoded ones read these as empty */
+        if (t_lo > 0)
+            span_count[t_lo - 1] = 0;
+        if (t_hi <= rows)
+            span_count[t_hi] = 0;
+        for (int t = t_lo; t < t_hi; ++t) {
             const int j = j_low + t;
-            span_count[t] = 0;
-            if (j < 0 || j >= nj)
-                continue;
             /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does not feed */
             const int has_above = t >= 1, has_below = t < rows && FEEDS_J0;
             const int above_row = y_first + (has_above ? t - 1 : 0);
@@ -741,7 +755,9 @@ __kernel void composite(
 #endif
         }
 
-        for (int t = 0; t < rows; ++t) {
+        /* band row t takes voxel rows t (where FEEDS_J0) and t + 1 */
+        const int b_lo = t_lo > 0 ? t_lo - 1 : 0, b_hi = t_hi < rows ? t_hi : rows;
+        for (int t = b_lo; t < b_hi; ++t) {
             /* row t's runs, where it feeds band row t */
             const int n0 = FEEDS_J0 ? span_count[t] : 0, n1 = span_count[t + 1];
 #if SKIP_RUNS
@@ -780,7 +796,7 @@ __kernel void composite(
         }
 
         /* Back to zeros where this slice decoded, for the next slice. */
-        for (int t = 0; t <= rows; ++t) {
+        for (int t = t_lo; t < t_hi; ++t) {
             __global sample_t *d = dense + t * row_stride;
             __global const int2 *sp = spans + t * span_stride;
             for (int n = 0; n < span_count[t]; ++n)

@@ -5,7 +5,7 @@
 
 static void composite_band_perspective(
     __global const uchar *run_lengths, __global const int2 *scan_offsets,
-    __global const voxel_t *voxels,
+    __global const int2 *occupied_rows, __global const voxel_t *voxels,
     __global const ushort *normals, __global const float2 *shade,
     __global const frame_t *frame, __global sample_t *image, __global int *skip,
     __global uint *opaque_bits, int bit_words,  /* the rows' opaque bits, bit_words a row */
@@ -31,8 +31,14 @@ static void composite_band_perspective(
         /* The voxel rows any row of the band takes taps from. */
         int j_min = ifloor(((float)y_first - t_j) * inverse_scale - reach) + 1;
         int j_max = iceil(((float)(y_first + rows - 1) - t_j) * inverse_scale + reach) - 1;
-        j_min = j_min > 0 ? j_min : 0;
-        j_max = j_max < nj - 1 ? j_max : nj - 1;
+#if SKIP_RUNS
+        /* rows outside the slice's occupied ones are transparent: zeros, as outside the volume */
+        const int2 occupied = occupied_rows[k];
+#else
+        const int2 occupied = (int2)(0, nj);
+#endif
+        j_min = j_min > occupied.x ? j_min : occupied.x;
+        j_max = j_max < occupied.y - 1 ? j_max : occupied.y - 1;
         j_max = j_max < j_min + dense_rows - 1 ? j_max : j_min + dense_rows - 1;
         if (j_max < j_min)
             continue;

@@ -25,11 +25,11 @@ from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables
 __all__ = ["Compositor", "CompositeResult"]
 
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
-_ARG_SHADE, _ARG_FRAME = 4, 5
-_ARG_IMAGE = 6  # image, skip, scratch, scratch_spans
-_ARG_BAND_QUEUE = 10
-_ARG_EXTENTS = 11
-_ARG_PATH_TABLE = 12  # perspective only: the (alpha, path length) correction table
+_ARG_SHADE, _ARG_FRAME = 5, 6
+_ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
+_ARG_BAND_QUEUE = 11
+_ARG_EXTENTS = 12
+_ARG_PATH_TABLE = 13  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -109,18 +109,20 @@ class Compositor:
         shaded = encoding.normals is not None
         normals = encoding.normals if shaded else np.zeros(1, np.uint16)
         self._normals = upload(_pad(normals, group), "the normal codes")
+        self._occupied_rows = upload(encoding.occupied_rows, "the slices' occupied rows")
+        buffers = (self._runs, self._scan_offsets, self._voxels, self._normals,
+                   self._occupied_rows)
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
-        self.device_bytes = int(sum(b.size for b in (self._runs, self._scan_offsets,
-                                                     self._voxels, self._normals)))
+        self.device_bytes = int(sum(b.size for b in buffers))
         self._setup(runtime, encoding.axis, encoding.counts[0], encoding.channels, shaded,
-                    (self._runs, self._scan_offsets, self._voxels, self._normals), tables,
+                    buffers, tables,
                     skip_runs=skip_runs, skip_opaque=skip_opaque,
                     VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
                     SCANLINES_PER_OFFSET=SCANLINES_PER_OFFSET)
 
     def _setup(self, runtime, axis, ni, channels, shaded, source_buffers, tables, *, skip_runs,
                skip_opaque, rows=None, **defines):
-        """Build the kernel for a voxel source (its -D ``defines`` and its four leading
+        """Build the kernel for a voxel source (its -D ``defines`` and its five leading
         ``source_buffers``, bound once) and the state every source shares; ``rows``
         intermediate scanlines a work-item (default :meth:`~shearwarp_cl.device.Runtime.
         rows_per_item`)."""
@@ -160,8 +162,8 @@ class Compositor:
         self._records = None  # frame records of its own, when the caller passes none
 
     def _bind_source(self, source_buffers):
-        """Bind the source's four leading buffers to every kernel built so far (and to those
-        built later)."""
+        """Bind the source's five leading buffers (the last: its slices' occupied rows) to
+        every kernel built so far (and to those built later)."""
         self._source_buffers = tuple(source_buffers)
         for kernel in self._kernels.values():
             for index, buffer in enumerate(self._source_buffers):

@@ -88,7 +88,8 @@ __all__ = [
     "DEFAULT_BASE", "FLOAT_VALUE_BINS", "GRADIENT_BINS", "MAX_MEMORY_FRACTION",
     "MAX_SAT_VALUE_CELLS", "SLACK",
     "IndexSpace", "MinMaxOctree", "OctreeLevel", "SummedAreaTable",
-    "opacity_sat", "gradient_opacity_sat", "node_transparency", "stretch_lists",
+    "opacity_sat", "gradient_opacity_sat", "node_transparency", "occupied_node_rows",
+    "stretch_lists",
 ]
 
 #: Base node edge in voxels when ``base`` is not given (see the module's measurements in
@@ -788,3 +789,18 @@ def stretch_lists(transparent: np.ndarray, axis: int, shape, base: int):
     offsets = np.zeros(rows + 1, np.int32)
     np.cumsum(np.bincount(line[0::2], minlength=rows), out=offsets[1:])
     return offsets, stretches
+
+
+def occupied_node_rows(offsets, nj: int, nk: int, base: int) -> np.ndarray:
+    """Per voxel slice ``k``, the voxel rows ``[first, end)`` from its first to its last node
+    row with stretches (clipped to ``nj``; ``(0, 0)`` when none has any), from
+    :func:`stretch_lists`'s ``offsets``: the rows the compositing kernel decodes at most
+    (``RunLengthVolume.occupied_rows``, at node granularity). int32, shape ``(nk, 2)``."""
+    base = _check_base(base)
+    nj_b, nk_b = -(-nj // base), -(-nk // base)
+    filled = (np.diff(np.asarray(offsets, np.int64)) > 0).reshape(nk_b, nj_b)
+    any_filled = filled.any(axis=1)
+    first = np.argmax(filled, axis=1) * base
+    end = np.minimum((nj_b - np.argmax(filled[:, ::-1], axis=1)) * base, nj)
+    rows = np.where(any_filled[:, None], np.stack([first, end], axis=1), 0)
+    return np.repeat(rows, base, axis=0)[:nk].astype(np.int32)

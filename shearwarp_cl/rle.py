@@ -31,8 +31,8 @@ from .classify import ClassifiedVolume, pack_voxels, unpack_voxels, validate_pre
 from .errors import InputError
 from .volume import PERMUTATIONS, permuted_order
 
-__all__ = ["MAX_RUN", "RunLengthVolume", "SCANLINES_PER_OFFSET", "encode_axis", "sample_offsets",
-           "split_runs"]
+__all__ = ["MAX_RUN", "RunLengthVolume", "SCANLINES_PER_OFFSET", "encode_axis", "occupied_rows",
+           "sample_offsets", "split_runs"]
 
 #: The longest run one length byte holds; longer runs are split by zero-length runs.
 MAX_RUN = 255
@@ -62,6 +62,10 @@ class RunLengthVolume:
         For scanlines ``0, SCANLINES_PER_OFFSET, 2 * SCANLINES_PER_OFFSET, ...``: the index of
         its first run in ``run_lengths`` and of its first stored voxel in ``voxels``; the last
         row holds the totals.
+    occupied_rows : ndarray of int32, shape (nk, 2)
+        Per slice ``k``, the scanlines ``[first, end)`` from its first to its last that store
+        a voxel (``(0, 0)`` when none does): the compositing kernel decodes no voxel row of a
+        slice outside them (:func:`occupied_rows`).
     voxels : ndarray, shape (n, C + 1)
         The non-transparent voxels, premultiplied colour then opacity, stored at
         ``precision``: float32, float16, or uint8 (unorm8, value ``q / 255``).
@@ -75,6 +79,7 @@ class RunLengthVolume:
     counts: tuple
     run_lengths: np.ndarray
     scan_offsets: np.ndarray
+    occupied_rows: np.ndarray
     voxels: np.ndarray
     normals: np.ndarray | None
     min_voxel_opacity: float
@@ -92,7 +97,7 @@ class RunLengthVolume:
     @property
     def nbytes(self) -> int:
         """Bytes of the encoding (runs, offsets, voxels and normals)."""
-        parts = [self.run_lengths, self.scan_offsets, self.voxels]
+        parts = [self.run_lengths, self.scan_offsets, self.occupied_rows, self.voxels]
         if self.normals is not None:
             parts.append(self.normals)
         return int(sum(p.nbytes for p in parts))
@@ -141,8 +146,9 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     start = time.perf_counter()
     if classified.device is not None:
         fields = classified.device.encode(axis, min_voxel_opacity, precision)
-        fields["scan_offsets"] = sample_offsets(fields.pop("run_offsets"),
-                                                fields.pop("voxel_offsets"))
+        voxel_offsets = fields.pop("voxel_offsets")
+        fields["scan_offsets"] = sample_offsets(fields.pop("run_offsets"), voxel_offsets)
+        fields["occupied_rows"] = occupied_rows(voxel_offsets, *fields["counts"][1:])
         return RunLengthVolume(axis=axis, **fields, min_voxel_opacity=float(min_voxel_opacity),
                                build_seconds=time.perf_counter() - start, precision=precision)
     return _encode_arrays(classified, axis, min_voxel_opacity, precision, start)
@@ -191,6 +197,7 @@ def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> Run
         counts=(ni, nj, nk),
         run_lengths=run_lengths,
         scan_offsets=sample_offsets(run_offsets, voxel_offsets),
+        occupied_rows=occupied_rows(voxel_offsets, nj, nk),
         voxels=packed,
         normals=normals,
         min_voxel_opacity=float(min_voxel_opacity),
@@ -206,6 +213,23 @@ def sample_offsets(run_offsets, voxel_offsets) -> np.ndarray:
     run_offsets, voxel_offsets = np.asarray(run_offsets), np.asarray(voxel_offsets)
     kept = np.append(np.arange(0, run_offsets.size - 1, SCANLINES_PER_OFFSET), run_offsets.size - 1)
     return np.stack([run_offsets[kept], voxel_offsets[kept]], axis=1).astype(np.int32)
+
+
+def occupied_rows(voxel_offsets, nj: int, nk: int) -> np.ndarray:
+    """Per slice, the scanlines ``[first, end)`` from its first to its last that store a
+    voxel, ``(0, 0)`` for a slice that stores none; from every scanline's first stored voxel
+    (``voxel_offsets``, ``nk * nj + 1`` of them, the total last). int32, shape ``(nk, 2)``.
+
+    Most of a head's or a phantom's slices hold nothing in their first and last rows (the
+    256^3 phantom's slices store voxels in 39 % of their scanlines): the compositing kernel
+    takes no work-item's band through a slice's empty rows, where it would seek and walk
+    their runs only to find them transparent.
+    """
+    stored = np.diff(np.asarray(voxel_offsets, np.int64)).reshape(nk, nj) > 0
+    any_stored = stored.any(axis=1)
+    first = np.argmax(stored, axis=1)
+    end = nj - np.argmax(stored[:, ::-1], axis=1)
+    return np.where(any_stored[:, None], np.stack([first, end], axis=1), 0).astype(np.int32)
 
 
 def split_runs(lengths) -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ import time
 import numpy as np
 
 from .errors import InputError
-from .octree import MinMaxOctree, node_transparency, stretch_lists
+from .octree import MinMaxOctree, node_transparency, occupied_node_rows, stretch_lists
 from .preprocess import DevicePreprocessor, _points
 from .transfer import TransferFunction
 from .volume import PERMUTATIONS
@@ -268,17 +268,22 @@ class OctreeSource:
                     NODE_SHIFT=self.octree.node_shift, VOXEL_FORMAT=0)
 
     def buffers(self, axis: int) -> tuple:
-        """The kernel's four source arguments for principal ``axis``: stretches, the raw values
-        (shaded: beside their normal codes), gradient magnitudes and the transfer function's
-        tables."""
-        stretches = self._stretches.get(axis)
-        if stretches is None:
+        """The kernel's five source arguments for principal ``axis``: stretches, the raw values
+        (shaded: beside their normal codes), gradient magnitudes, the transfer function's
+        tables and the slices' occupied rows (those of node rows with stretches)."""
+        cached = self._stretches.get(axis)
+        if cached is None:
             start = time.perf_counter()
             offsets, lists = stretch_lists(self._transparent, axis, self.shape, self.base)
             stretches = self.runtime.upload(
                 stretch_buffer_layout(axis, self.shape, self.base, offsets, lists),
                 "the octree stretches")
-            self._stretches[axis] = stretches
+            _, aj, ak = PERMUTATIONS[axis]
+            size_xyz = self.shape[::-1]
+            occupied = self.runtime.upload(
+                occupied_node_rows(offsets, size_xyz[aj], size_xyz[ak], self.base),
+                                           "the slices' occupied rows")
+            cached = self._stretches[axis] = (stretches, occupied)
             self.timings[f"stretches_{'xyz'[axis]}"] = time.perf_counter() - start
         magnitude = self._magnitude[0] if self._magnitude is not None else self._placeholder
-        return (stretches, self._voxels, magnitude, self._classes)
+        return (cached[0], self._voxels, magnitude, self._classes, cached[1])

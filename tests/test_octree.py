@@ -11,7 +11,7 @@ from shearwarp_cl import TransferFunction
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.octree import (
     MAX_MEMORY_FRACTION, MAX_SAT_VALUE_CELLS, IndexSpace, MinMaxOctree, gradient_opacity_sat,
-    node_transparency, opacity_sat, stretch_lists,
+    node_transparency, occupied_node_rows, opacity_sat, stretch_lists,
 )
 from shearwarp_cl.shading import gradient_magnitude, gradients
 from shearwarp_cl.volume import permuted_order
@@ -414,6 +414,26 @@ def test_stretch_lists_walk_every_node_row(axis, base, rng):
     got = [[tuple(s) for s in stretches[offsets[r]:offsets[r + 1]].tolist()]
            for r in range(len(expected))]
     assert got == expected
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("base", [2, 4])
+def test_occupied_node_rows_span_the_rows_with_stretches(axis, base, rng):
+    shape = (13, 9, 11)
+    counts = tuple(-(-n // base) for n in shape)
+    transparent = rng.uniform(size=counts) < 0.8
+    transparent[:, 0] = True  # node slices (or rows) with nothing, along some axis
+    offsets, stretches = stretch_lists(transparent, axis, shape, base)
+    nk, nj, _ = (shape[a] for a in permuted_order(axis))
+    nj_b = -(-nj // base)
+    occupied = occupied_node_rows(offsets, nj, nk, base)
+    assert occupied.dtype == np.int32 and occupied.shape == (nk, 2)
+    for k in range(nk):
+        rows = [j for j in range(nj)
+                if offsets[(k // base) * nj_b + j // base + 1] > offsets[(k // base) * nj_b + j // base]]
+        assert tuple(occupied[k]) == ((rows[0], rows[-1] + 1) if rows else (0, 0)), k
+    if axis == 1:  # y slices: node slice 0 holds nothing
+        assert (occupied[:base] == 0).all()
 
 
 @SETTINGS

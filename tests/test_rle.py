@@ -5,7 +5,7 @@ from shearwarp_cl import Shading, TransferFunction, Volume
 from shearwarp_cl.classify import classify_volume
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.factor import permuted_order
-from shearwarp_cl.rle import MAX_RUN, SCANLINES_PER_OFFSET, encode_axis, split_runs
+from shearwarp_cl.rle import MAX_RUN, SCANLINES_PER_OFFSET, encode_axis, occupied_rows, split_runs
 
 
 def classified_random(rng, shape=(7, 9, 11), rgb=False, shading=None):
@@ -111,7 +111,7 @@ def test_unshaded_encoding_stores_no_normals_and_reports_bytes(rng):
     encoding = encode_axis(classified_random(rng), 0, 0.05)
     assert encoding.normals is None
     assert encoding.nbytes == (encoding.run_lengths.nbytes + encoding.scan_offsets.nbytes
-                               + encoding.voxels.nbytes)
+                               + encoding.occupied_rows.nbytes + encoding.voxels.nbytes)
 
 
 def test_fully_transparent_volume_encodes_to_no_voxels(rng):
@@ -119,6 +119,32 @@ def test_fully_transparent_volume_encodes_to_no_voxels(rng):
     encoding = encode_axis(classified, 1, 0.0)
     assert encoding.voxel_count == 0
     assert encoding.run_lengths.size == np.prod(encoding.counts[1:])
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_occupied_rows_span_each_slices_first_to_last_stored_scanline(axis, rng):
+    classified = classified_random(rng, shape=(9, 12, 10))
+    # slices with nothing, with one scanline, and rows stored only at a slice's edges
+    classified.voxels[..., -1][classified.voxels[..., -1] < 0.5] = 0.0
+    encoding = encode_axis(classified, axis, 0.05)
+    voxels, _ = encoding.decode()
+    stored = (voxels[..., -1] > 0).any(axis=2)  # [k, j]: the scanline stores a voxel
+    nj = encoding.counts[1]
+    expected = [(np.flatnonzero(row)[0], np.flatnonzero(row)[-1] + 1) if row.any() else (0, 0)
+                for row in stored]
+    assert encoding.occupied_rows.dtype == np.int32
+    np.testing.assert_array_equal(encoding.occupied_rows, expected)
+    assert all(0 <= a <= b <= nj for a, b in encoding.occupied_rows)
+
+
+def test_occupied_rows_of_empty_full_and_edge_slices():
+    # 3 slices of 4 scanlines: nothing; every scanline; only the first and the last
+    counts = np.array([[0, 0, 0, 0], [1, 2, 3, 1], [5, 0, 0, 2]])
+    offsets = np.concatenate(([0], np.cumsum(counts.ravel())))
+    np.testing.assert_array_equal(occupied_rows(offsets, 4, 3), [[0, 0], [0, 4], [0, 4]])
+    counts = np.array([[0, 1, 0, 0], [0, 0, 0, 7]])
+    offsets = np.concatenate(([0], np.cumsum(counts.ravel())))
+    np.testing.assert_array_equal(occupied_rows(offsets, 4, 2), [[1, 2], [3, 4]])
 
 
 def test_bad_axis():
