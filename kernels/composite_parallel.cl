@@ -41,6 +41,9 @@
  *   EXTENT_ROWS        intermediate rows per entry of `extents`, which gets
  *                      for each EXTENT_ROWS rows the pixels [lo, hi) outside of which they
  *                      stayed zero (ROWS a multiple of it), so the warp samples only there
+ *   PREFETCH_RECORDS   0 (default): no prefetching; N (CPUs; a compiler of clang's only): as
+ *                      the decoding walks a scanline's runs, it asks the cache for the voxel
+ *                      records and normal codes N records past each run's first
  *   ZERO_FRAC_I/_J     0 (default); 1 (parallel): every slice's fraction along i (j) is
  *                      exactly zero -- views along a volume axis, turntables at elevation 0
  *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
@@ -66,6 +69,9 @@
 #endif
 #ifndef ZERO_FRAC_J
 #define ZERO_FRAC_J 0
+#endif
+#ifndef PREFETCH_RECORDS
+#define PREFETCH_RECORDS 0
 #endif
 /* Voxel i feeds pixels i .. i + REACH_I (voxel-index terms); voxel row j_low + t feeds band
  * row t - 1, and band row t too where FEEDS_J0. */
@@ -398,6 +404,15 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
     int i = run_lengths[run++];  /* the leading transparent run */
     while (i < ni) {
         const int end = i + run_lengths[run++];
+#if PREFETCH_RECORDS > 0 && defined(__clang__)
+        /* Ahead of the records this walk will read: it reads them sparsely (only the
+         * stretches that feed open pixels), too sparsely for the hardware's prefetchers to
+         * follow, and their loads missed the caches -- on the MRI head, whose encoding is
+         * 13 MB, two thirds of the decoding's time. (A prefetch never faults, past the
+         * arrays' ends included.) */
+        __builtin_prefetch(voxels + voxel + PREFETCH_RECORDS);
+        __builtin_prefetch(normals + voxel + PREFETCH_RECORDS);
+#endif
 #if SKIP_OPAQUE && !PERSPECTIVE
         for (int a = first_needed(FEED_ARGS, i, end);
              a < end;) {

@@ -62,6 +62,15 @@ class CompositeResult:
 #: phantom -13 %; 1024^2 colour CT head -21 %, MRI head -2 %.
 BAND_QUEUE_CPU = True
 
+#: On CPUs, the records ahead of each stored run that the compositing kernel's decoding asks
+#: the cache for (``PREFETCH_RECORDS``; 0: none). It reads an encoding's records sparsely --
+#: only the stretches that still feed open pixels -- and on the MRI head (a 13 MB encoding)
+#: the loads of those records were two thirds of the decoding's time, sampled. Interleaved
+#: A/B, 2-vCPU AMD EPYC VM, 512^2: compositing MRI head -16 to -18 % gray, -18 to -19 %
+#: colour, -8.6 % in perspective (fov 40); CT head and 256^3 phantom (2 and 5 MB) within
+#: +-1 %; the same at 32, 128 and 256 records ahead. GPUs get none (the builtin is clang's).
+PREFETCH_RECORDS_CPU = 64
+
 
 #: Intermediate rows per entry of the compositing kernel's row extents (its EXTENT_ROWS; a
 #: divisor of the rows a work-item composites), by which the warp samples only where the
@@ -146,6 +155,8 @@ class Compositor:
             PIXEL_GROUP=self.pixel_group, EXTENT_ROWS=self.extent_rows, **defines)
         if runtime.is_cpu and BAND_QUEUE_CPU:
             self._defines["BAND_QUEUE"] = 1
+        if runtime.is_cpu and PREFETCH_RECORDS_CPU:
+            self._defines["PREFETCH_RECORDS"] = PREFETCH_RECORDS_CPU
         import pyopencl as cl
 
         # (bands taken, work-items finished): zero, and left zero by every launch; bound on
