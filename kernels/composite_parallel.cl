@@ -547,18 +547,16 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 #if PIXEL_GROUP == 4
         /* A group may run past `last` (up to the row's end, ni): every dense sample is exact
          * -- zero where nothing is stored, decoded wherever a non-opaque pixel needs it -- so
-         * compositing a few more open pixels changes nothing but saves the scalar tail. */
+         * compositing a few more open pixels changes nothing but saves the scalar tail. Its
+         * pixels after the first may be opaque: they gain exactly nothing (a gain of zero at
+         * or past max_ray_opacity, whatever their samples), and testing their links first
+         * mispredicted wherever a surface turned opaque (one thread, 512^2, compositing:
+         * CT head the same, MRI head -4 %, 256^3 phantom -3 %; images identical). */
         if (i + 3 <= ni) {
-#if SKIP_OPAQUE
-            const int4 open = LOAD(int4, links + x);
-            if ((open.y | open.z | open.w) == 0)  /* the next three open too */
-#endif
-            {
-                composite_group(i, d0, d1, w, row + x, links, bits, x, correction,
-                                max_ray_opacity);
-                i += 4;
-                continue;
-            }
+            composite_group(i, d0, d1, w, row + x, links, bits, x, correction,
+                            max_ray_opacity);
+            i += 4;
+            continue;
         }
 #endif
         /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). As in the group path, no
