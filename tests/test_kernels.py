@@ -97,6 +97,24 @@ def test_zero_fractions_change_speed_not_the_image(demo, monkeypatch, view, zero
             np.testing.assert_array_equal(fast, image)
 
 
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_prefetching_changes_speed_not_the_image(demo, monkeypatch, tf):
+    """The CPU kernels prefetch the voxel records their decoding will read
+    (PREFETCH_RECORDS): bit for bit the image of the kernel without, parallel and perspective."""
+    import shearwarp_cl.composite as composite
+
+    cameras = [Camera.orbit(30, 20), Camera.orbit(60, 0), Camera.orbit(20, 30, fov=30)]
+    renderer = Renderer(demo, tf, shading=Shading())
+    images = [renderer.render(camera, (96, 80)) for camera in cameras]
+    defines = renderer._compositors[renderer.last_view.axis]._defines
+    assert defines["PREFETCH_RECORDS"] == composite.PREFETCH_RECORDS_CPU > 0
+    monkeypatch.setattr(composite, "PREFETCH_RECORDS_CPU", 0)
+    plain = Renderer(demo, tf, shading=Shading())
+    for camera, image in zip(cameras, images):
+        np.testing.assert_array_equal(plain.render(camera, (96, 80)), image)
+    assert "PREFETCH_RECORDS" not in plain._compositors[plain.last_view.axis]._defines
+
+
 @pytest.mark.parametrize("view", [(0, 0), (25, 15), (-30, -20)])
 @pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
 def test_runs_longer_than_a_byte_match_golden(view, shading):
