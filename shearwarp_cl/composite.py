@@ -68,7 +68,7 @@ BAND_QUEUE_CPU = True
 #: the loads of those records were two thirds of the decoding's time, sampled. Interleaved
 #: A/B, 2-vCPU AMD EPYC VM, 512^2: compositing MRI head -16 to -18 % gray, -18 to -19 %
 #: colour, -8.6 % in perspective (fov 40); CT head and 256^3 phantom (2 and 5 MB) within
-#: +-1 %; the same at 32, 128 and 256 records ahead. GPUs get none (the builtin is clang's).
+#: +-3 %; the same at 32, 128 and 256 records ahead. GPUs get none (the builtin is clang's).
 PREFETCH_RECORDS_CPU = 64
 
 

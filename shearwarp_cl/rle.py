@@ -96,7 +96,7 @@ class RunLengthVolume:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the encoding (runs, offsets, voxels and normals)."""
+        """Bytes of the encoding (runs, offsets, occupied rows, voxels and normals)."""
         parts = [self.run_lengths, self.scan_offsets, self.occupied_rows, self.voxels]
         if self.normals is not None:
             parts.append(self.normals)
