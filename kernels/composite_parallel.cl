@@ -581,6 +581,17 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
     return i;
 }
 
+/* The voxel rows [first, end) of slice k that can hold anything: its occupied rows, or every
+ * row for the dense reference (SKIP_RUNS 0), which visits every pixel. */
+static int2 slice_rows(__global const int2 *occupied_rows, int k, int nj)
+{
+#if SKIP_RUNS
+    return occupied_rows[k];
+#else
+    return (int2)(0, nj);
+#endif
+}
+
 #if PERSPECTIVE
 #include "composite_perspective.h"
 #endif
@@ -723,14 +734,9 @@ __kernel void composite(
         const float4 w = (float4)(w0 * wl, w0 * wr, w1 * wl, w1 * wr);
 
         /* Voxel row j_low + t feeds band rows t - 1 (as j1) and t (as j0). Only the rows
-         * t_lo <= t < t_hi can hold anything: those within the slice's occupied rows (the
-         * whole volume's for the dense reference, which visits every pixel). */
+         * t_lo <= t < t_hi can hold anything: those within slice_rows. */
         const int j_low = y_first - shift_j - 1;
-#if SKIP_RUNS
-        const int2 occupied = occupied_rows[k];
-#else
-        const int2 occupied = (int2)(0, nj);
-#endif
+        const int2 occupied = slice_rows(occupied_rows, k, nj);
         const int t_lo = occupied.x - j_low > 0 ? occupied.x - j_low : 0;
         const int t_hi = occupied.y - j_low < rows + 1 ? occupied.y - j_low : rows + 1;
         if (t_lo >= t_hi)

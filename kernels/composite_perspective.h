@@ -31,12 +31,8 @@ static void composite_band_perspective(
         /* The voxel rows any row of the band takes taps from. */
         int j_min = ifloor(((float)y_first - t_j) * inverse_scale - reach) + 1;
         int j_max = iceil(((float)(y_first + rows - 1) - t_j) * inverse_scale + reach) - 1;
-#if SKIP_RUNS
-        /* rows outside the slice's occupied ones are transparent: zeros, as outside the volume */
-        const int2 occupied = occupied_rows[k];
-#else
-        const int2 occupied = (int2)(0, nj);
-#endif
+        /* rows outside slice_rows are transparent: zeros, as outside the volume */
+        const int2 occupied = slice_rows(occupied_rows, k, nj);
         j_min = j_min > occupied.x ? j_min : occupied.x;
         j_max = j_max < occupied.y - 1 ? j_max : occupied.y - 1;
         j_max = j_max < j_min + dense_rows - 1 ? j_max : j_min + dense_rows - 1;

@@ -191,7 +191,7 @@ class OctreeSource:
         self._magnitude = None      # (device buffer, host array until the octree has it)
         self.octree = None
         self._answers: dict = {}    # tf.key -> node transparency, the latest last
-        self._stretches: dict = {}
+        self._axis_buffers: dict = {}  # axis -> (stretches, occupied rows) on the device
         self.version = 0
         self.set_transfer_function(transfer_function)
 
@@ -236,7 +236,7 @@ class OctreeSource:
             del self._answers[next(iter(self._answers))]
         self._transparent = transparent
         self.timings["nodes"] = time.perf_counter() - start
-        self._stretches = {}
+        self._axis_buffers = {}
         self.version += 1
 
     @property
@@ -271,8 +271,8 @@ class OctreeSource:
         """The kernel's five source arguments for principal ``axis``: stretches, the raw values
         (shaded: beside their normal codes), gradient magnitudes, the transfer function's
         tables and the slices' occupied rows (those of node rows with stretches)."""
-        cached = self._stretches.get(axis)
-        if cached is None:
+        axis_buffers = self._axis_buffers.get(axis)
+        if axis_buffers is None:
             start = time.perf_counter()
             offsets, lists = stretch_lists(self._transparent, axis, self.shape, self.base)
             stretches = self.runtime.upload(
@@ -283,7 +283,8 @@ class OctreeSource:
             occupied = self.runtime.upload(
                 occupied_node_rows(offsets, size_xyz[aj], size_xyz[ak], self.base),
                                            "the slices' occupied rows")
-            cached = self._stretches[axis] = (stretches, occupied)
+            axis_buffers = self._axis_buffers[axis] = (stretches, occupied)
             self.timings[f"stretches_{'xyz'[axis]}"] = time.perf_counter() - start
         magnitude = self._magnitude[0] if self._magnitude is not None else self._placeholder
-        return (cached[0], self._voxels, magnitude, self._classes, cached[1])
+        stretches, occupied = axis_buffers
+        return (stretches, self._voxels, magnitude, self._classes, occupied)

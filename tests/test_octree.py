@@ -401,12 +401,20 @@ def brute_stretches(transparent, axis, shape, base):
     return rows
 
 
+NODE_TEST_SHAPE = (13, 9, 11)
+
+
+def random_transparency(rng, base, fraction):
+    """Base-node answers of a NODE_TEST_SHAPE volume, each node transparent with ``fraction``."""
+    counts = tuple(-(-n // base) for n in NODE_TEST_SHAPE)
+    return rng.uniform(size=counts) < fraction
+
+
 @pytest.mark.parametrize("axis", [0, 1, 2])
 @pytest.mark.parametrize("base", [2, 4])
 def test_stretch_lists_walk_every_node_row(axis, base, rng):
-    shape = (13, 9, 11)
-    counts = tuple(-(-n // base) for n in shape)
-    transparent = rng.uniform(size=counts) < 0.5
+    shape = NODE_TEST_SHAPE
+    transparent = random_transparency(rng, base, 0.5)
     offsets, stretches = stretch_lists(transparent, axis, shape, base)
     assert offsets.dtype == np.int32 and stretches.dtype == np.int32
     expected = brute_stretches(transparent, axis, shape, base)
@@ -419,18 +427,18 @@ def test_stretch_lists_walk_every_node_row(axis, base, rng):
 @pytest.mark.parametrize("axis", [0, 1, 2])
 @pytest.mark.parametrize("base", [2, 4])
 def test_occupied_node_rows_span_the_rows_with_stretches(axis, base, rng):
-    shape = (13, 9, 11)
-    counts = tuple(-(-n // base) for n in shape)
-    transparent = rng.uniform(size=counts) < 0.8
+    shape = NODE_TEST_SHAPE
+    transparent = random_transparency(rng, base, 0.8)
     transparent[:, 0] = True  # node slices (or rows) with nothing, along some axis
-    offsets, stretches = stretch_lists(transparent, axis, shape, base)
+    offsets, _ = stretch_lists(transparent, axis, shape, base)
     nk, nj, _ = (shape[a] for a in permuted_order(axis))
     nj_b = -(-nj // base)
     occupied = occupied_node_rows(offsets, nj, nk, base)
     assert occupied.dtype == np.int32 and occupied.shape == (nk, 2)
     for k in range(nk):
+        slice_rows = (k // base) * nj_b  # the node rows of k's node slice start here
         rows = [j for j in range(nj)
-                if offsets[(k // base) * nj_b + j // base + 1] > offsets[(k // base) * nj_b + j // base]]
+                if offsets[slice_rows + j // base + 1] > offsets[slice_rows + j // base]]
         assert tuple(occupied[k]) == ((rows[0], rows[-1] + 1) if rows else (0, 0)), k
     if axis == 1:  # y slices: node slice 0 holds nothing
         assert (occupied[:base] == 0).all()
