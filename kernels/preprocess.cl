@@ -35,8 +35,12 @@
 #ifdef cl_khr_fp64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 typedef double real_t;
+typedef double8 real8_t;
+#define convert_real8 convert_double8
 #else
 typedef float real_t;
+typedef float8 real8_t;
+#define convert_real8 convert_float8
 #endif
 
 #define VALUE(d, index) ((float)(d)[index])
@@ -189,6 +193,130 @@ static ushort normal_code(float3 grad, real_t unit, real_t thr2, int p,
 }
 
 /* ---- kernels ------------------------------------------------------------------------- */
+
+/* Eight neighbouring voxels of an x row at once, for normal_codes_dense. */
+#define CAT_(a, b) a##b
+#define CAT(a, b) CAT_(a, b)
+/* DTYPE8_u: eight values of the volume's type at its own alignment (plain_builtins.h) */
+typedef CAT(DTYPE, 8) DTYPE8_t;
+typedef DTYPE8_t DTYPE8_u __attribute__((aligned(sizeof(DTYPE))));
+typedef ushort8 ushort8_u __attribute__((aligned(2)));
+
+static float8 abs_bits8(float8 x)
+{
+    return as_float8(as_uint8(x) & 0x7fffffffu);
+}
+
+/* The values at x .. x + 7 of the x row at `row`, each position clamped into [0, nx). */
+static float8 row_values8(__global const DTYPE *row, int x, int nx)
+{
+    if (x >= 0 && x + 8 <= nx)
+        return convert_float8(*(__global const DTYPE8_u *)(row + x));
+    const int8 c = (int8)(x) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    const int8 k = c < 0 ? (int8)(0) : (c >= nx ? (int8)(nx - 1) : c);
+    return (float8)((float)row[k.s0], (float)row[k.s1], (float)row[k.s2], (float)row[k.s3],
+                    (float)row[k.s4], (float)row[k.s5], (float)row[k.s6], (float)row[k.s7]);
+}
+
+/* The x, y, z of the cell centres at the eight codes of `code`, as three vectors. */
+static void centres8(__global const float4 *centres, int8 code, float8 *cx, float8 *cy,
+                     float8 *cz)
+{
+    const float4 c0 = centres[code.s0], c1 = centres[code.s1], c2 = centres[code.s2],
+                 c3 = centres[code.s3], c4 = centres[code.s4], c5 = centres[code.s5],
+                 c6 = centres[code.s6], c7 = centres[code.s7];
+    *cx = (float8)(c0.x, c1.x, c2.x, c3.x, c4.x, c5.x, c6.x, c7.x);
+    *cy = (float8)(c0.y, c1.y, c2.y, c3.y, c4.y, c5.y, c6.y, c7.y);
+    *cz = (float8)(c0.z, c1.z, c2.z, c3.z, c4.z, c5.z, c6.z, c7.z);
+}
+
+/* Every voxel's normal code into `codes` ([z][y][x]): the shading cache filled at once, for
+ * volumes whose encodings store a large part of their voxels (shearwarp_cl.preprocess's
+ * DENSE_CODES_FRACTION). Work-item (g, row) takes voxels 8g .. 8g + 7 of x row `row` = z * ny
+ * + y as float8 lanes: gradient and normal_code lane by lane in the same operations, so the
+ * codes are bit for bit normal_code's. PoCL vectorised none of the scalar versions across
+ * work-items: one voxel a work-item took 172 ms on the MRI head (181 x 217 x 181), eight
+ * as vectors 37-46 ms, where encode_runs computes the codes of its 46 % stored voxels in
+ * 70-115 ms more than with the cache filled. */
+__kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
+                                 real_t thr2, int p, __global const float4 *centres,
+                                 __global ushort *codes)
+{
+    const int x0 = 8 * get_global_id(0), row = get_global_id(1);
+    const int nx = g.n[0], ny = g.n[1], nz = g.n[2];
+    if (x0 >= nx || row >= ny * nz)
+        return;
+    const int y = row % ny, z = row / ny;
+    __global const DTYPE *here = data + (long)row * nx;
+    const float8 mid = row_values8(here, x0, nx);
+    /* difference(): central inside, one-sided at either end (lanes past nx are not stored) */
+    const int8 x = (int8)(x0) + (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    const int8 has_left = x > 0, has_right = x < nx - 1;
+    const float8 lo_x = has_left ? row_values8(here, x0 - 1, nx) : mid;
+    const float8 hi_x = has_right ? row_values8(here, x0 + 1, nx) : mid;
+    const float8 gx = (hi_x - lo_x) / ((has_left & has_right) ? (float8)(g.h2[0])
+                                                              : (float8)(g.h[0]));
+    const long sy = g.stride[1], sz = g.stride[2];
+    const float8 lo_y = y > 0 ? row_values8(here - sy, x0, nx) : mid;
+    const float8 hi_y = y < ny - 1 ? row_values8(here + sy, x0, nx) : mid;
+    const float8 gy = (hi_y - lo_y) / ((y > 0 && y < ny - 1) ? g.h2[1] : g.h[1]);
+    const float8 lo_z = z > 0 ? row_values8(here - sz, x0, nx) : mid;
+    const float8 hi_z = z < nz - 1 ? row_values8(here + sz, x0, nx) : mid;
+    const float8 gz = (hi_z - lo_z) / ((z > 0 && z < nz - 1) ? g.h2[2] : g.h[2]);
+
+    /* normal_code, lane by lane. `unit` is a power of two, so (float)(g * unit) is g * unit
+     * in float, and the threshold's sum, in real_t as there, is taken lane by lane (PoCL's
+     * conversions of double8 are calls). "No normal" lanes divide by 1 and are replaced. */
+    const float unit_f = (float)unit;
+    const float8 c0 = gx * unit_f, c1 = gy * unit_f, c2 = gz * unit_f;
+#define FAINT(l) -(int)(((real_t)c0.s##l * (real_t)c0.s##l + (real_t)c1.s##l * (real_t)c1.s##l) \
+                        + (real_t)c2.s##l * (real_t)c2.s##l <= thr2)
+    const int8 faint = (int8)(FAINT(0), FAINT(1), FAINT(2), FAINT(3), FAINT(4), FAINT(5),
+                              FAINT(6), FAINT(7));
+#undef FAINT
+    const float8 l1 = (abs_bits8(c0) + abs_bits8(c1)) + abs_bits8(c2);
+    const int8 none = faint | (l1 == 0.0f);
+    const float8 s = -1.0f / (none ? (float8)(1.0f) : l1);
+    const float8 nx_ = c0 * s, ny_ = c1 * s, nz_ = c2 * s;
+    const int8 lower = nz_ < 0.0f;
+    /* copysign_bits(1 - |a|, b): 1 - |a| is never negative */
+    const float8 px = lower ? as_float8(as_uint8(1.0f - abs_bits8(ny_))
+                                        | (as_uint8(nx_) & 0x80000000u)) : nx_;
+    const float8 py = lower ? as_float8(as_uint8(1.0f - abs_bits8(nx_))
+                                        | (as_uint8(ny_) & 0x80000000u)) : ny_;
+    const float half_p = 0.5f * (float)p;
+    const float8 u = (px + 1.0f) * half_p - 0.5f;
+    const float8 v = (py + 1.0f) * half_p - 0.5f;
+    const float top = (float)(p - 2);
+    const int8 iu = convert_int8(u < 0.0f ? (float8)(0.0f) : (u > top ? (float8)(top) : u));
+    const int8 iv = convert_int8(v < 0.0f ? (float8)(0.0f) : (v > top ? (float8)(top) : v));
+    const int8 base = iu * p + iv;
+    const int8 candidate[4] = {base, base + 1, base + p, base + p + 1};
+    int8 code = base;
+    float8 best;
+    for (int c = 0; c < 4; ++c) {
+        float8 tx, ty, tz;
+        centres8(centres, candidate[c], &tx, &ty, &tz);
+        const float8 d = (tx * nx_ + ty * ny_) + tz * nz_;
+        /* the first strictly better candidate wins, in the order base, +1, +p, +p+1 */
+        if (c == 0) {
+            best = d;
+        } else {
+            code = d > best ? candidate[c] : code;
+            best = d > best ? d : best;
+        }
+    }
+    const ushort8 out = convert_ushort8(none ? (int8)(p * p) : code);
+    __global ushort *to = codes + (long)row * nx + x0;
+    if (x0 + 8 <= nx) {
+        *(__global ushort8_u *)to = out;
+    } else {
+        const ushort lanes[8] = {out.s0, out.s1, out.s2, out.s3, out.s4, out.s5, out.s6,
+                                 out.s7};
+        for (int l = 0; x0 + l < nx; ++l)
+            to[l] = lanes[l];
+    }
+}
 
 /* Largest |g|^2 (in double where the device has it) of each x row: out[z * ny + y]. */
 __kernel void gradient_max(__global const DTYPE *data, const geometry_t g,
@@ -422,3 +550,4 @@ __kernel void gradient_magnitude_dense(__global const DTYPE *data, const geometr
         magnitude[base + x] = SQRT((d.x * d.x + d.y * d.y) + d.z * d.z);
     }
 }
+

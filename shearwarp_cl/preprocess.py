@@ -40,6 +40,16 @@ __all__ = ["DevicePreprocessor", "NormalCodeCache", "PACKED_FORMATS", "UNKNOWN_C
 #: kernels/preprocess.cl as -D UNKNOWN_CODE; codes, "no normal" included, are at most 2**14).
 UNKNOWN_CODE = 0xFFFF
 
+#: The stored voxels, as a fraction of the volume's, from which an encoding fills the
+#: :class:`NormalCodeCache` for every voxel at once (kernels/preprocess.cl's
+#: normal_codes_dense, eight voxels a work-item as vectors) before it encodes, instead of
+#: computing its stored voxels' codes one by one as it writes them. Measured on this 2-vCPU
+#: machine (PoCL 3.0): every voxel at once costs 5.3-6.6 ns a voxel (MRI head 38 ms, CT head
+#: 45-48 ms, 256^3 phantom 97-131 ms), one by one 21-34 ns a stored voxel, so the two break
+#: even at 16-28 % of the voxels stored (the MRI head stores 47 %, the CT head 7 %, the phantom
+#: 8 %, under their presets).
+DENSE_CODES_FRACTION = 0.25
+
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
 PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
 
@@ -114,19 +124,23 @@ class NormalCodeCache:
         self.shape = tuple(int(n) for n in shape)
         self.nbytes = 2 * int(np.prod(self.shape))
         self.buffer = None
+        #: Whether every voxel's code is in (filled at once), so no encoding computes any.
+        self.complete = False
 
     @property
     def enabled(self) -> bool:
         return self.nbytes <= int(self.runtime.device.max_mem_alloc_size)
 
-    def device_buffer(self):
-        """The cache's buffer, allocated and filled with :data:`UNKNOWN_CODE` on first use."""
+    def device_buffer(self, unknown=True):
+        """The cache's buffer, allocated on first use and filled with :data:`UNKNOWN_CODE`
+        (unless ``unknown`` is false: its caller fills every entry)."""
         import pyopencl as cl
 
         if self.buffer is None:
             self.buffer = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, self.nbytes)
-            cl.enqueue_fill_buffer(self.runtime.queue, self.buffer, np.uint16(UNKNOWN_CODE), 0,
-                                   self.nbytes)
+            if unknown:
+                cl.enqueue_fill_buffer(self.runtime.queue, self.buffer, np.uint16(UNKNOWN_CODE),
+                                       0, self.nbytes)
         return self.buffer
 
     def read(self) -> np.ndarray | None:
@@ -239,7 +253,8 @@ class DevicePreprocessor:
         self._kernels = {name: runtime.kernel("preprocess.cl", name, options, **defines)
                          for name in ("gradient_max", "classify_dense", "count_runs",
                                       "encode_runs", "count_runs_lockstep",
-                                      "voxel_records_dense", "gradient_magnitude_dense")}
+                                      "voxel_records_dense", "gradient_magnitude_dense",
+                                      "normal_codes_dense")}
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -281,6 +296,18 @@ class DevicePreprocessor:
             kernel, local = self._kernels[name], self.runtime.local_size("preprocess")
             local = None if local is None else local + (1,)
         return kernel(self.runtime.queue, self.runtime.launch_size(grid, local), local, *args)
+
+    def _fill_code_cache(self) -> None:
+        """Every voxel's normal code into the cache (normal_codes_dense)."""
+        cache = self.code_cache
+        nz, ny, nx = self.shape
+        local = self.runtime.local_size("preprocess")
+        local = None if local is None else local + (1,)
+        grid = self.runtime.launch_size((-(-nx // 8), ny * nz), local)
+        self._kernels["normal_codes_dense"](self.runtime.queue, grid, local, self._data,
+                                            self._geometry, *self._shading_args[1:],
+                                            cache.device_buffer(unknown=False))
+        cache.complete = True
 
     def _cache_arguments(self) -> list:
         """encode_runs's ``cache_codes`` and ``codes``; without a cache (unshaded, or a volume
@@ -383,6 +410,11 @@ class DevicePreprocessor:
                               "min_voxel_opacity or crop the volume")
         run_offsets = run_offsets.astype(np.int32)
         voxel_offsets = voxel_offsets.astype(np.int32)
+        cache = self.code_cache
+        if (self.normal_bits is not None and cache is not None and cache.enabled
+                and not cache.complete
+                and total_voxels >= DENSE_CODES_FRACTION * ni * nj * nk):
+            self._fill_code_cache()
 
         fmt, component = PACKED_FORMATS[precision]
         shaded = self.normal_bits is not None

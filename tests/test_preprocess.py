@@ -106,11 +106,16 @@ def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_na
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.float32])
-def test_normal_code_cache_holds_each_stored_voxels_code_once_computed(runtime, rng, dtype):
+def test_normal_code_cache_holds_each_stored_voxels_code_once_computed(runtime, rng, dtype,
+                                                                       monkeypatch):
     """The first encoding computes the codes of the voxels it stores and keeps them; an
     encoding along another axis, at a lower threshold or for another transfer function (whose
     preprocessor shares the cache) reads them back and adds those of the voxels it newly
-    stores, every encoding still the NumPy one bit for bit."""
+    stores, every encoding still the NumPy one bit for bit. (Encodings that store few voxels:
+    the cache is never filled at once.)"""
+    import shearwarp_cl.preprocess as preprocess
+
+    monkeypatch.setattr(preprocess, "DENSE_CODES_FRACTION", 2.0)
     volume = random_volume(rng, dtype)
     tfs = transfer_functions(volume)
     reference = classify_volume(volume, tfs["gray"], Shading())
@@ -144,6 +149,58 @@ def test_normal_code_cache_holds_each_stored_voxels_code_once_computed(runtime, 
     poisoned = np.where(cache.read() == UNKNOWN_CODE, UNKNOWN_CODE, 7).astype(np.uint16)
     cl.enqueue_copy(runtime.queue, cache.buffer, poisoned)
     assert np.all(encode_axis(device, 1, 0.5, "unorm8").normals == 7)
+
+
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", [(9, 11, 13), (5, 6, 16), (4, 3, 5), (1, 7, 9), (6, 1, 3),
+                                   (5, 4, 1)])
+def test_code_cache_filled_at_once_holds_every_voxels_numpy_code(runtime, rng, monkeypatch,
+                                                                 dtype, shape):
+    """An encoding that stores a large part of the volume fills the cache for every voxel at
+    once (normal_codes_dense, eight voxels a work-item): every code is NumPy's, at rows whose
+    length is and is not a multiple of eight, shorter than eight, and along axes of one voxel;
+    the encodings are NumPy's bit for bit and read the codes from the cache."""
+    import shearwarp_cl.preprocess as preprocess
+
+    monkeypatch.setattr(preprocess, "DENSE_CODES_FRACTION", 0.0)
+    volume = random_volume(rng, dtype, shape=shape) if min(shape) > 2 else Volume(
+        rng.integers(0, 200, size=shape).astype(dtype), spacing=SPACING)
+    tf = TransferFunction([(float(volume.data.min()), 0.2), (float(volume.data.max()), 0.9)])
+    reference = classify_volume(volume, tf, Shading())
+    device = classify_volume(volume, tf, Shading(), runtime=runtime)
+    cache = device.device.code_cache
+    assert not cache.complete
+    for axis in (2, 0, 1):
+        got = encode_axis(device, axis, 0.05, "unorm8")
+        expected = encode_axis(reference, axis, 0.05, "unorm8")
+        for name in ("run_lengths", "voxels", "normals"):
+            np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
+        assert cache.complete
+        np.testing.assert_array_equal(cache.read(), reference.normals)
+    import pyopencl as cl
+
+    cl.enqueue_copy(runtime.queue, cache.buffer, np.full(volume.shape, 7, np.uint16))
+    assert np.all(encode_axis(device, 1, 0.05, "unorm8").normals == 7)  # read, not computed
+
+
+def test_code_cache_is_filled_at_once_only_for_encodings_storing_much(runtime, rng):
+    """DENSE_CODES_FRACTION decides: an encoding storing few voxels computes their codes
+    alone; one storing most of the volume fills every voxel's."""
+    from shearwarp_cl.preprocess import DENSE_CODES_FRACTION
+
+    volume = Volume(rng.integers(0, 256, size=(9, 11, 40)).astype(np.uint8), spacing=SPACING)
+    tf = TransferFunction([(0.0, 1.0), (255.0, 1.0)])  # every voxel opaque
+    data = volume.data
+    top = float(data.max())
+    sparse = TransferFunction([(top - 1.0, 0.0), (top, 1.0)])  # the brightest voxels alone
+    device = classify_volume(volume, sparse, Shading(), runtime=runtime)
+    fraction = encode_axis(device, 2, 0.05).voxel_count / data.size
+    assert fraction < DENSE_CODES_FRACTION and not device.device.code_cache.complete
+    dense = classify_volume(volume, tf, Shading(), runtime=runtime, reuse=device.device)
+    assert encode_axis(dense, 2, 0.05).voxel_count == data.size
+    assert dense.device.code_cache.complete
+    np.testing.assert_array_equal(dense.device.code_cache.read(),
+                                  classify_volume(volume, tf, Shading()).normals)
 
 
 def test_encodings_without_the_code_cache_match_numpy(runtime, rng, monkeypatch):
