@@ -194,7 +194,7 @@ static ushort normal_code(float3 grad, real_t unit, real_t thr2, int p,
 
 /* ---- kernels ------------------------------------------------------------------------- */
 
-/* Eight neighbouring voxels of an x row at once, for normal_codes_dense. */
+/* Eight neighbouring voxels of an x row at once (normal_codes8). */
 #define CAT_(a, b) a##b
 #define CAT(a, b) CAT_(a, b)
 /* DTYPE8_u: eight values of the volume's type at its own alignment (plain_builtins.h) */
@@ -230,22 +230,16 @@ static void centres8(__global const float4 *centres, int8 code, float8 *cx, floa
     *cz = (float8)(c0.z, c1.z, c2.z, c3.z, c4.z, c5.z, c6.z, c7.z);
 }
 
-/* Every voxel's normal code into `codes` ([z][y][x]): the shading cache filled at once, for
- * volumes whose encodings store a large part of their voxels (shearwarp_cl.preprocess's
- * DENSE_CODES_FRACTION). Work-item (g, row) takes voxels 8g .. 8g + 7 of x row `row` = z * ny
- * + y as float8 lanes: gradient and normal_code lane by lane in the same operations, so the
- * codes are bit for bit normal_code's. PoCL vectorised none of the scalar versions across
- * work-items: one voxel a work-item took 172 ms on the MRI head (181 x 217 x 181), eight
- * as vectors 37-46 ms, where encode_runs computes the codes of its 46 % stored voxels in
- * 70-115 ms more than with the cache filled. */
-__kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
-                                 real_t thr2, int p, __global const float4 *centres,
-                                 __global ushort *codes)
+/* The normal codes of voxels x0 .. x0 + 7 of x row `row` = z * ny + y (lanes past the row's
+ * end hold nothing to keep): gradient() and normal_code() lane by lane in the same
+ * operations, so bit for bit their codes. PoCL vectorised neither scalar function across
+ * work-items (one voxel a work-item: 172 ms for every code of the MRI head, 181 x 217 x 181;
+ * eight as these vectors: 38-50 ms). */
+static ushort8 normal_codes8(__global const DTYPE *data, const geometry_t *gp, int row, int x0,
+                             real_t unit, real_t thr2, int p, __global const float4 *centres)
 {
-    const int x0 = 8 * get_global_id(0), row = get_global_id(1);
+    const geometry_t g = *gp;
     const int nx = g.n[0], ny = g.n[1], nz = g.n[2];
-    if (x0 >= nx || row >= ny * nz)
-        return;
     const int y = row % ny, z = row / ny;
     __global const DTYPE *here = data + (long)row * nx;
     const float8 mid = row_values8(here, x0, nx);
@@ -306,7 +300,21 @@ __kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g,
             best = d > best ? d : best;
         }
     }
-    const ushort8 out = convert_ushort8(none ? (int8)(p * p) : code);
+    return convert_ushort8(none ? (int8)(p * p) : code);
+}
+
+/* Every voxel's normal code into `codes` ([z][y][x]): the shading cache filled at once, for
+ * volumes whose encodings store a large part of their voxels (shearwarp_cl.preprocess's
+ * DENSE_CODES_FRACTION). Work-item (g, row): voxels 8g .. 8g + 7 of x row `row`. */
+__kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
+                                 real_t thr2, int p, __global const float4 *centres,
+                                 __global ushort *codes)
+{
+    const int x0 = 8 * get_global_id(0), row = get_global_id(1);
+    const int nx = g.n[0];
+    if (x0 >= nx || row >= g.n[1] * g.n[2])
+        return;
+    const ushort8 out = normal_codes8(data, &g, row, x0, unit, thr2, p, centres);
     __global ushort *to = codes + (long)row * nx + x0;
     if (x0 + 8 <= nx) {
         *(__global ushort8_u *)to = out;
@@ -511,8 +519,8 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
 
 /* Every voxel's value beside its normal code (as encode_runs gives the stored ones' codes),
  * the record the shaded on-the-fly compositing kernel reads (kernels/source_volume.h's
- * source_voxel_t): one x row a work-item. The codes are quantised once per volume; the
- * transfer function does not enter. */
+ * source_voxel_t). The codes are quantised once per volume; the transfer function does not
+ * enter. (One x row a work-item, a voxel at a time, this took 167 ms on the MRI head.) */
 typedef struct {
     DTYPE value;
     ushort normal;
@@ -522,16 +530,20 @@ __kernel void voxel_records_dense(__global const DTYPE *data, const geometry_t g
                                   real_t thr2, int p, __global const float4 *centres,
                                   __global voxel_record_t *records)
 {
-    const int row = get_global_id(0);
-    if (row >= g.n[1] * g.n[2])
+    /* as normal_codes_dense: eight voxels of an x row a work-item */
+    const int x0 = 8 * get_global_id(0), row = get_global_id(1);
+    const int nx = g.n[0];
+    if (x0 >= nx || row >= g.n[1] * g.n[2])
         return;
-    const int y = row % g.n[1], z = row / g.n[1];
-    const long base = (long)row * g.n[0];
-    for (int x = 0; x < g.n[0]; x++) {
+    const ushort8 code = normal_codes8(data, &g, row, x0, unit, thr2, p, centres);
+    const ushort lanes[8] = {code.s0, code.s1, code.s2, code.s3, code.s4, code.s5, code.s6,
+                             code.s7};
+    const long base = (long)row * nx + x0;
+    for (int l = 0; l < 8 && x0 + l < nx; ++l) {
         voxel_record_t r;
-        r.value = data[base + x];
-        r.normal = normal_code(gradient(data, base + x, x, y, z, &g), unit, thr2, p, centres);
-        records[base + x] = r;
+        r.value = data[base + l];
+        r.normal = lanes[l];
+        records[base + l] = r;
     }
 }
 

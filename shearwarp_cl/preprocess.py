@@ -297,16 +297,19 @@ class DevicePreprocessor:
             local = None if local is None else local + (1,)
         return kernel(self.runtime.queue, self.runtime.launch_size(grid, local), local, *args)
 
-    def _fill_code_cache(self) -> None:
-        """Every voxel's normal code into the cache (normal_codes_dense)."""
-        cache = self.code_cache
+    def _launch_rows8(self, kernel, *args):
+        """``kernel(data, geometry, *args)`` over eight voxels of an x row a work-item."""
         nz, ny, nx = self.shape
         local = self.runtime.local_size("preprocess")
         local = None if local is None else local + (1,)
         grid = self.runtime.launch_size((-(-nx // 8), ny * nz), local)
-        self._kernels["normal_codes_dense"](self.runtime.queue, grid, local, self._data,
-                                            self._geometry, *self._shading_args[1:],
-                                            cache.device_buffer(unknown=False))
+        return kernel(self.runtime.queue, grid, local, self._data, self._geometry, *args)
+
+    def _fill_code_cache(self) -> None:
+        """Every voxel's normal code into the cache (normal_codes_dense)."""
+        cache = self.code_cache
+        self._launch_rows8(self._kernels["normal_codes_dense"], *self._shading_args[1:],
+                           cache.device_buffer(unknown=False))
         cache.complete = True
 
     def _cache_arguments(self) -> list:
@@ -459,8 +462,7 @@ class DevicePreprocessor:
         nbytes = int(np.prod(self.shape)) * voxel_record_dtype(self._dtype).itemsize
         self.runtime.check_allocation(nbytes, "the voxel records (values and normal codes)")
         out = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, nbytes)
-        self._launch(self._kernels["voxel_records_dense"], self._rows(), self._data,
-                     self._geometry, *self._shading_args[1:], out)
+        self._launch_rows8(self._kernels["voxel_records_dense"], *self._shading_args[1:], out)
         return out
 
     def gradient_magnitude(self):

@@ -183,6 +183,26 @@ def test_code_cache_filled_at_once_holds_every_voxels_numpy_code(runtime, rng, m
     assert np.all(encode_axis(device, 1, 0.05, "unorm8").normals == 7)  # read, not computed
 
 
+@pytest.mark.parametrize("dtype", DTYPES)
+@pytest.mark.parametrize("shape", [(9, 11, 13), (4, 3, 5), (1, 7, 9)])
+def test_voxel_records_hold_every_voxels_value_and_numpy_code(runtime, rng, dtype, shape):
+    """The on-the-fly source's records (voxel_records_dense, eight voxels a work-item): each
+    voxel's raw value beside NumPy's normal code."""
+    import pyopencl as cl
+
+    from shearwarp_cl.preprocess import voxel_record_dtype
+
+    volume = random_volume(rng, dtype, shape=shape) if min(shape) > 2 else Volume(
+        rng.integers(0, 200, size=shape).astype(dtype), spacing=SPACING)
+    tf = TransferFunction([(float(volume.data.min()), 0.2), (float(volume.data.max()), 0.9)])
+    device = classify_volume(volume, tf, Shading(), runtime=runtime).device
+    records = np.empty(volume.shape, voxel_record_dtype(volume.data.dtype))
+    cl.enqueue_copy(runtime.queue, records, device.voxel_records())
+    np.testing.assert_array_equal(records["value"], volume.data)
+    np.testing.assert_array_equal(records["normal"],
+                                  classify_volume(volume, tf, Shading()).normals)
+
+
 def test_code_cache_is_filled_at_once_only_for_encodings_storing_much(runtime, rng):
     """DENSE_CODES_FRACTION decides: an encoding storing few voxels computes their codes
     alone; one storing most of the volume fills every voxel's."""
