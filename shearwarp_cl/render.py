@@ -328,6 +328,38 @@ class Renderer:
         table kernel and the gaps between kernels). With
         ``method="raycast"`` it holds ``raycast_ms`` (profiling event) and ``frame_ms``.
         """
+        return self._finish(self._submit(camera, size, out, dtype, mode))
+
+    def render_frames(self, cameras, size=(512, 512), dtype="float32", mode="RGBA"):
+        """Render a frame for each of ``cameras`` (any iterable), yielding the images in order
+        (each a new array, as :meth:`render` with ``out=None`` gives it, ``self.timings`` then
+        that frame's).
+
+        Each frame's factorization, tables and kernels are enqueued before the frame ahead of
+        it is waited for, so the device composites while the host prepares the next frame
+        and while the caller uses the last image: in a sweep the host's part of a frame
+        leaves the device idle no more (an animation's throughput, where :meth:`render`
+        gives each frame's own cost). An error in a frame's camera comes after every frame
+        before it has been yielded. ``method="raycast"`` renders one frame at a time.
+        """
+        pending = None
+        for camera in cameras:
+            try:
+                submitted = self._submit(camera, size, None, dtype, mode)
+            except Exception:
+                if pending is not None:
+                    finished, pending = pending, None
+                    yield self._finish(finished)
+                raise
+            if pending is not None:
+                yield self._finish(pending)
+            pending = submitted
+        if pending is not None:
+            yield self._finish(pending)
+
+    def _submit(self, camera, size, out, dtype, mode) -> "_PendingFrame":
+        """Enqueue one frame (:meth:`render`), waiting for none of it (the ray caster's
+        frames are finished at once)."""
         start = time.perf_counter()
         dtype = validate_dtype(dtype)
         if self.method == "raycast":
@@ -355,10 +387,9 @@ class Renderer:
                     classified=self.classified if self.raycast_classification == "pre" else None)
             image = self._raycaster.render(matrix, size, self.background,
                                            background_premultiplied=True, out=out)
-            self.timings = {"raycast_ms": self._raycaster.timings["raycast_ms"],
-                            "frame_ms": (time.perf_counter() - start) * 1e3}
-            self.last_view = view
-            return image
+            timings = {"raycast_ms": self._raycaster.timings["raycast_ms"],
+                       "frame_ms": (time.perf_counter() - start) * 1e3}
+            return _PendingFrame(image, None, view, lambda: timings)
         prepare_start = time.perf_counter()
         compositor = self._compositor(view.axis)  # builds the encoding on first use
         host_start = time.perf_counter()
@@ -376,17 +407,36 @@ class Renderer:
         if warper is None:
             warper = self._warpers[key] = Warper(self.runtime, compositor.channels, dtype,
                                                  perspective=view.perspective, mode=mode)
-        image, warp_event = warper.warp(result, warp, size, self.background, out=out,
-                                        frame=frame)
+        image, warp_event, finish = warper.enqueue(result, warp, size, self.background,
+                                                   out=out, frame=frame)
         self._records.used(warp_event)
-        frame_ms = (time.perf_counter() - start) * 1e3
-        # The frame's own cost, without any preprocessing it triggered.
-        own_ms = frame_ms - (host_start - prepare_start) * 1e3
-        self.timings = FrameTimings(result.event, result.tables_event, warp_event, frame_ms,
-                                    own_ms, axis="xyz"[view.axis],
-                                    intermediate_size=view.intermediate_size)
-        self.last_view = view
-        return image
+        preprocessing_ms = (host_start - prepare_start) * 1e3
+
+        def timings():
+            frame_ms = (time.perf_counter() - start) * 1e3
+            # The frame's own cost, without any preprocessing it triggered.
+            return FrameTimings(result.event, result.tables_event, warp_event, frame_ms,
+                                frame_ms - preprocessing_ms, axis="xyz"[view.axis],
+                                intermediate_size=view.intermediate_size)
+        return _PendingFrame(image, finish, view, timings)
+
+    def _finish(self, pending: "_PendingFrame") -> np.ndarray:
+        """Wait for a frame :meth:`_submit` enqueued; its image, its timings set."""
+        if pending.finish is not None:
+            pending.finish()
+        self.timings = pending.timings()
+        self.last_view = pending.view
+        return pending.image
+
+
+class _PendingFrame:
+    """A frame enqueued: its image (complete once ``finish()`` has returned), its view, and
+    ``timings()``, which gives its timings when called after ``finish``."""
+
+    __slots__ = ("image", "finish", "view", "timings")
+
+    def __init__(self, image, finish, view, timings):
+        self.image, self.finish, self.view, self.timings = image, finish, view, timings
 
 
 def validate_classification(classification, method, voxel_precision, slice_interpolation,

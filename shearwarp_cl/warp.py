@@ -169,22 +169,32 @@ class Warper:
         # Own kernel object, so arguments that do not change between frames stay set.
         self._kernel = cl.Kernel(program, "warp")
         self._target = None       # (array, buffer, in place) of the last frame's output
+        self._in_place = {}       # an output array's alignment -> written in place
         self._bound = {}          # argument index -> what is set there
         self._records = None      # frame records of its own, when the caller passes none
         self._empty_extents = None
 
-    def _output_buffer(self, image, reused: bool):
+    def _output_buffer(self, image):
         """``(buffer, in_place)``: a USE_HOST_PTR buffer over ``image``, through which the
         kernel writes straight into its memory on CPU devices (one transfer back on the final
         map elsewhere), reused while the caller renders into the same array; ``in_place`` when
-        the device was seen to write into ``image`` itself (:meth:`_writes_in_place`), asked
-        only of a ``reused`` array."""
+        the device was seen to write into such an array itself (:meth:`_writes_in_place`),
+        asked once for each alignment an array starts at (the largest power of two, up to a
+        page, that divides its address): an alignment rule, the likely reason for a device to
+        copy instead, treats arrays of one alignment alike (PoCL's CPU device writes in place
+        at any, odd addresses included)."""
         import pyopencl as cl
 
         if self._target is None or self._target[0] is not image:
             buffer = cl.Buffer(self.runtime.context,
                                cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=image)
-            in_place = reused and self.runtime.is_cpu and self._writes_in_place(buffer, image)
+            in_place = False
+            if self.runtime.is_cpu:
+                address = image.ctypes.data
+                alignment = min(address & -address, 4096)
+                if alignment not in self._in_place:
+                    self._in_place[alignment] = self._writes_in_place(buffer, image)
+                in_place = self._in_place[alignment]
             self._target = (image, buffer, in_place)
         return self._target[1], self._target[2]
 
@@ -232,9 +242,20 @@ class Warper:
         then only the stretch of each output row that can take a tap from a composited pixel
         is sampled, the rest gets the background, as sampling would give it); without it the
         warper writes one of its own, from ``intermediate``. The only
-        wait of a frame is the final one: on the warp's event where the device writes ``out``
-        in place, else a map, which makes the host copy current.
+        wait of a frame is the final one: on the warp's event where the device writes the
+        array in place, else a map, which makes the host copy current.
         """
+        image, event, finish = self.enqueue(intermediate, warp_matrix, size, background,
+                                            wait_for=wait_for, out=out, frame=frame)
+        finish()
+        return image, event
+
+    def enqueue(self, intermediate, warp_matrix, size, background, wait_for=None, out=None,
+                frame=None):
+        """:meth:`warp` without its wait: returns ``(image, event, finish)``, where
+        ``finish()`` waits until ``image`` holds the frame (the warp's event where the device
+        writes ``image`` in place, else a map enqueued now, behind the warp, so work
+        enqueued later need not finish first)."""
         import pyopencl as cl
 
         width, height = size
@@ -242,7 +263,7 @@ class Warper:
                                       "the output image")
         image = (np.empty(output_shape(size, self.values), dtype=self.dtype) if out is None
                  else out)
-        buffer, in_place = self._output_buffer(image, reused=out is not None)
+        buffer, in_place = self._output_buffer(image)
         own = frame is None
         if own:
             if self._records is None:
@@ -265,13 +286,15 @@ class Warper:
                                            wait_for=wait_for)
         if own:
             self._records.used(event)
-        if in_place:
-            event.wait()
-        else:
-            mapped, _ = cl.enqueue_map_buffer(self.runtime.queue, buffer, cl.map_flags.READ, 0,
-                                              image.shape, image.dtype, wait_for=[event],
-                                              is_blocking=True)
-            mapped.base.release()
         if out is None:
             self._target = None  # a fresh array each frame: do not keep it alive
-        return image, event
+        if in_place:
+            return image, event, event.wait
+        mapped, mapped_event = cl.enqueue_map_buffer(
+            self.runtime.queue, buffer, cl.map_flags.READ, 0, image.shape, image.dtype,
+            wait_for=[event], is_blocking=False)
+
+        def finish():
+            mapped_event.wait()
+            mapped.base.release()
+        return image, event, finish

@@ -178,3 +178,44 @@ def test_frame_overhead_is_reported(demo):
     own = t["frame_ms"] - t["composite_ms"] - t["warp_ms"]  # no preprocessing in a second frame
     assert own - 0.05 <= t["overhead_ms"] <= own
     assert 0 < t["host_ms"] <= t["overhead_ms"] + 1e-9
+
+
+SWEEP = [Camera.orbit(azimuth, 20) for azimuth in (30, 40, 50, 60)] + [
+    Camera.orbit(35, 20, fov=40), Camera.orbit(95, -30)]  # an axis switch, perspective
+
+
+@pytest.mark.parametrize("tf, mode", [(GRAY, "L"), (RGB, "RGBA")], ids=["gray", "rgb"])
+def test_render_frames_gives_each_frame_render_gives(demo, tf, mode):
+    """Frames enqueued one ahead of the wait: every image bit for bit what render gives it
+    (across a principal-axis switch and into perspective), each a new array, the timings the
+    frame's own as each is yielded."""
+    renderer = Renderer(demo, tf)
+    expected = [renderer.render(camera, (64, 48), dtype="uint8", mode=mode).copy()
+                for camera in SWEEP]
+    images = []
+    for image in renderer.render_frames(iter(SWEEP), (64, 48), dtype="uint8", mode=mode):
+        t = renderer.timings
+        assert t["composite_ms"] > 0 and t["composite_ms"] + t["warp_ms"] <= t["frame_ms"]
+        assert renderer.last_view.perspective == (len(images) == 4)
+        images.append(image)
+    assert len({id(image) for image in images}) == len(SWEEP)
+    for got, want in zip(images, expected):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_render_frames_yields_every_frame_before_a_bad_camera(demo):
+    """A bad camera's error comes after the frames before it are out: a batch keeps them."""
+    renderer = Renderer(demo, GRAY)
+    frames = renderer.render_frames([SWEEP[0], SWEEP[1], "not a camera", SWEEP[2]], (32, 32))
+    first, second = next(frames), next(frames)
+    np.testing.assert_array_equal(second, renderer.render(SWEEP[1], (32, 32)))
+    np.testing.assert_array_equal(first, renderer.render(SWEEP[0], (32, 32)))
+    with pytest.raises(InputError, match="camera must be"):
+        next(frames)
+
+
+def test_render_frames_with_the_ray_caster(demo):
+    renderer = Renderer(demo, GRAY, method="raycast")
+    images = list(renderer.render_frames(SWEEP[:2], (32, 24)))
+    np.testing.assert_array_equal(images[1], renderer.render(SWEEP[1], (32, 24)))
+    assert set(renderer.timings) == {"raycast_ms", "frame_ms"}

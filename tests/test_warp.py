@@ -198,18 +198,26 @@ def _frames_into(runtime, intermediate, out, dtype):
 
 
 @pytest.mark.parametrize("dtype", ["uint8", "float32"])
-def test_a_reused_out_is_written_in_place_without_a_map(runtime, rng, monkeypatch, dtype):
+def test_output_arrays_are_written_in_place_without_a_map(runtime, rng, monkeypatch, dtype):
     """On a CPU device that writes a USE_HOST_PTR buffer into the array itself, frames into
-    the caller's reused ``out`` wait on the warp's event alone (no map), and hold what a
-    fresh array gets through the map."""
+    the caller's reused ``out`` and into fresh arrays wait on the warp's event alone (no map),
+    the device probed once for each alignment an array starts at, and every frame
+    holds what the map gives (the frames on a device that keeps a copy, below)."""
     intermediate = rng.random((37, 53, 2)).astype(np.float32)
     intermediate[..., :-1] *= intermediate[..., -1:]
     maps = _counting_maps(monkeypatch)
+    probes = []
+    fill = cl.enqueue_fill_buffer
+    monkeypatch.setattr(cl, "enqueue_fill_buffer",
+                        lambda *a, **k: probes.append(1) or fill(*a, **k))
     out = np.empty((87, 101, 4), np.dtype(dtype))
     into, fresh = _frames_into(runtime, intermediate, out, dtype)
-    assert len(maps) == len(fresh)  # only the fresh arrays were mapped
-    for a, b in zip(into, fresh):
+    assert maps == [] and 1 <= len(probes) <= 3  # 16-byte aligned or more
+    monkeypatch.setattr(cl, "enqueue_fill_buffer", lambda *a, **k: _NothingWritten())
+    mapped = _frames_into(runtime, intermediate, out, dtype)[1]
+    for a, b, c in zip(into, fresh, mapped):
         np.testing.assert_array_equal(a, b)
+        np.testing.assert_array_equal(a, c)
 
 
 class _NothingWritten:

@@ -176,9 +176,16 @@ def _render_frames(chunk: Chunk, write: bool, device, results: list) -> list:
     start = time.perf_counter()
     renderer = _renderer(chunk.group, device)
     setup_ms = (time.perf_counter() - start) * 1e3
-    for task in chunk.frames:
+    tasks = chunk.frames
+    sizes = {tuple(task.size) for task in tasks}
+    # One size (as a render's frames have): each frame is enqueued before the one ahead of it
+    # is waited for, so the device works while this process writes the last image.
+    images = (renderer.render_frames((task.camera for task in tasks), size=sizes.pop())
+              if len(sizes) == 1 else (renderer.render(task.camera, size=task.size)
+                                       for task in tasks))
+    for task in tasks:
         start = time.perf_counter()
-        image = renderer.render(task.camera, size=task.size)
+        image = next(images)
         render_ms = (time.perf_counter() - start) * 1e3
         timings = {k: v for k, v in renderer.timings.items() if k.endswith("_ms")}
         timings["render_ms"] = render_ms
