@@ -31,6 +31,9 @@ What is measured
   (as VolPack renders into its one image).  Per sweep the median of ``frame_ms`` (wall clock)
   and of ``composite_ms`` / ``warp_ms`` (OpenCL profiling events) and ``host_ms``; reported:
   the median over the ``--repeats`` sweeps of those medians, and p10 / p90 over all frames.
+  After each sweep the same cameras once more through ``Renderer.render_frames`` (each frame
+  enqueued before the one ahead of it is waited for) into two reused arrays in turn: its wall
+  time per frame, an animation's throughput ("pipelined"; the ratio stays the per-frame one).
 * ``--variants`` adds the skip variants: dense (no skips), runs only, opaque only.
 * VolPack 1.0 (``bench/volpack/volpack.py``, one thread, rle mode, all three principal-axis
   encodings, vpShadeTable each frame) on the same data, spacing, view sweep, image size,
@@ -361,7 +364,23 @@ def sweep_ours(renderer, cameras, size, dtype) -> dict:
     sweep = {"warmup_ms": warmup_ms, "frames": rows, "axes": "".join(r["axis"] for r in rows)}
     for k in TIMING_KEYS:
         sweep[k.replace("_ms", "_median_ms")] = statistics.median(r[k] for r in rows)
+    sweep["pipelined_ms"] = sweep_pipelined(renderer, cameras, size, dtype, out)
     return sweep
+
+
+def sweep_pipelined(renderer, cameras, size, dtype, out) -> float:
+    """The same cameras through ``renderer.render_frames`` (each frame enqueued before the one
+    ahead of it is waited for), into ``out`` and one more array in turn: wall time per frame,
+    an animation's throughput. NaN where the checkout's Renderer has no render_frames."""
+    if not hasattr(renderer, "render_frames"):
+        return float("nan")
+    mode = output_mode(renderer)
+    arrays = [out, np.empty_like(out)]
+    kwargs = {} if dtype == "float32" else {"dtype": dtype}
+    start = time.perf_counter()
+    for _ in renderer.render_frames(cameras, size, mode=mode, out=arrays, **kwargs):
+        pass
+    return (time.perf_counter() - start) * 1e3 / len(cameras)
 
 
 def sweep_volpack(volume, inputs, view, size, frames, *, launcher=(), timeout=600) -> dict:
@@ -393,6 +412,7 @@ def summarize_ours(sweeps) -> dict:
         "host_ms": statistics.median(s["host_median_ms"] for s in sweeps),
         "tables_ms": statistics.median(s["tables_median_ms"] for s in sweeps),
         "overhead_ms": statistics.median(s["overhead_median_ms"] for s in sweeps),
+        "pipelined_ms": statistics.median(s.get("pipelined_ms", float("nan")) for s in sweeps),
         "median_by_axis": _by_axis((r["axis"], r["frame_ms"]) for r in frames),
         "warmup_ms": [s["warmup_ms"] for s in sweeps],
         "axes": _axes_runs(sweeps[0]["axes"]),
@@ -496,6 +516,8 @@ def _row(size, view, renderers, axes_of, sweeps, vp_runs) -> dict:
         row["volpack_runs"] = vp_runs
         for s in row["variants"].values():
             s["ratio_to_volpack"] = s["median_ms"] / row["volpack"]["median_ms"]
+            s["pipelined_ratio_to_volpack"] = (s.get("pipelined_ms", float("nan"))
+                                               / row["volpack"]["median_ms"])
     if "dense" in row["variants"]:
         dense = row["variants"]["dense"]["median_ms"]
         row["skip_gains"] = {vn: dense / s["median_ms"] for vn, s in row["variants"].items()
@@ -627,7 +649,9 @@ def _row_lines(label, row):
                      f"{s['composite_ms']:6.2f} {s['warp_ms']:5.2f} {s['host_ms']:5.2f} "
                      f"{s.get('overhead_ms', float('nan')):5.2f} "
                      f"{_fmt_mb(row['encoding_bytes_used_axes']):>6s}  {s['axes']:9s} "
-                     f"{'-' if ratio is None else f'{ratio:.2f}':>6s}")
+                     f"{'-' if ratio is None else f'{ratio:.2f}':>6s} "
+                     f"{_f(s.get('pipelined_ms'), '.2f'):>6s} "
+                     f"{_f(s.get('pipelined_ratio_to_volpack'), '.2f'):>6s}")
         label = ""
     if "volpack" in row:
         s = row["volpack"]
@@ -645,7 +669,8 @@ def print_frames(results):
     print("\nFrame time (ms; median of the per-sweep medians; p10-p90 over all frames; composite/warp: "
           "OpenCL events)")
     hdr = (f"{'case':34s} {'variant':11s} {'median':>7s} {'p10-p90':>13s} {'comp':>6s} {'warp':>5s} "
-           f"{'host':>5s} {'ovhd':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s}")
+           f"{'host':>5s} {'ovhd':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s} {'pipe':>6s} "
+           f"{'ratio':>6s}")
     print(hdr)
     print("-" * len(hdr))
     for c in results["cases"]:
@@ -658,7 +683,8 @@ def print_frames(results):
           "(all but the compositing and warp kernels;\ntarget <= 0.1 ms); VolPack row: vpShadeTable per "
           "frame in the host column; enc MB: our encodings of the axes the sweep uses (VolPack row:\n"
           "its RLE of all 3 axes); axes: principal axis per frame, run-length; ratio: ours / VolPack "
-          "(target <= 0.5).")
+          "(target <= 0.5);\npipe, ratio: the sweep through render_frames (each frame enqueued "
+          "before the one ahead is waited for), ms a frame, and that / VolPack.")
 
 
 def _layout_words(name: str) -> str:
@@ -684,14 +710,18 @@ def markdown_summary(results) -> str:
                              f"{s['composite_ms']:.2f} / {s['warp_ms']:.2f} / {s['host_ms']:.2f}",
                              _f(s.get("overhead_ms"), ".2f"),
                              "-" if vpk is None else f"{vpk['median_ms']:.2f}",
-                             "-" if vpk is None else f"{s['ratio_to_volpack']:.2f}"])
+                             "-" if vpk is None else f"{s['ratio_to_volpack']:.2f}",
+                             _f(s.get("pipelined_ms"), ".2f") + (
+                                 "" if vpk is None
+                                 else f" ({_f(s.get('pipelined_ratio_to_volpack'), '.2f')})")])
     rec = results["run"]
     head = (f"Frame time, ours against VolPack 1.0 (`bench/frame_time.py`, commit {rec['git_commit']}, "
             f"{rec['date_utc']}; {results['environment'].get('device')}; output "
             f"{results['conditions']['output_dtype']}, "
             f"{_layout_words(results['conditions'].get('output_layout', 'RGBA'))})\n\n")
     return (head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
-                             "composite / warp / host", "overhead", "VolPack, ms", "ours / VolPack"],
+                             "composite / warp / host", "overhead", "VolPack, ms", "ours / VolPack",
+                             "pipelined sweep, ms (/ VolPack)"],
                             rows)
             + "\nPreprocessing (fresh process; median of the repeats; seconds)\n\n"
             + markdown_preprocessing(results))

@@ -330,10 +330,12 @@ class Renderer:
         """
         return self._finish(self._submit(camera, size, out, dtype, mode))
 
-    def render_frames(self, cameras, size=(512, 512), dtype="float32", mode="RGBA"):
+    def render_frames(self, cameras, size=(512, 512), dtype="float32", mode="RGBA", out=None):
         """Render a frame for each of ``cameras`` (any iterable), yielding the images in order
-        (each a new array, as :meth:`render` with ``out=None`` gives it, ``self.timings`` then
-        that frame's).
+        (``self.timings`` then that frame's): each a new array, or with ``out``, a sequence of
+        at least two distinct arrays as :meth:`render` takes one, frame ``n`` written into
+        ``out[n % len(out)]`` (so a caller keeps an image only until that array's next
+        frame is enqueued: ``len(out) - 1`` frames after it is yielded).
 
         Each frame's factorization, tables and kernels are enqueued before the frame ahead of
         it is waited for, so the device composites while the host prepares the next frame
@@ -342,10 +344,18 @@ class Renderer:
         gives each frame's own cost). An error in a frame's camera comes after every frame
         before it has been yielded. ``method="raycast"`` renders one frame at a time.
         """
+        arrays = None if out is None else list(out)
+        if arrays is not None and (len(arrays) < 2 or len({id(a) for a in arrays}) < len(arrays)):
+            raise InputError(f"out holds {len(arrays)} array(s) ({len({id(a) for a in arrays})} "
+                             "distinct); render_frames writes a frame while the caller still "
+                             "holds the one before it, so it needs two distinct arrays at least: "
+                             "[np.empty(shape, dtype) for _ in range(2)]")
         pending = None
-        for camera in cameras:
+        for n, camera in enumerate(cameras):
             try:
-                submitted = self._submit(camera, size, None, dtype, mode)
+                submitted = self._submit(camera, size,
+                                         None if arrays is None else arrays[n % len(arrays)],
+                                         dtype, mode)
             except Exception:
                 if pending is not None:
                     finished, pending = pending, None

@@ -168,7 +168,7 @@ class Warper:
         program = runtime.program("warp.cl", **defines)
         # Own kernel object, so arguments that do not change between frames stay set.
         self._kernel = cl.Kernel(program, "warp")
-        self._target = None       # (array, buffer, in place) of the last frame's output
+        self._targets = {}        # id(array) -> (array, buffer, in place) of recent outputs
         self._in_place = {}       # an output array's alignment -> written in place
         self._bound = {}          # argument index -> what is set there
         self._records = None      # frame records of its own, when the caller passes none
@@ -177,7 +177,7 @@ class Warper:
     def _output_buffer(self, image):
         """``(buffer, in_place)``: a USE_HOST_PTR buffer over ``image``, through which the
         kernel writes straight into its memory on CPU devices (one transfer back on the final
-        map elsewhere), reused while the caller renders into the same array; ``in_place`` when
+        map elsewhere), reused while the caller renders into the same arrays; ``in_place`` when
         the device was seen to write into such an array itself (:meth:`_writes_in_place`),
         asked once for each alignment an array starts at (the largest power of two, up to a
         page, that divides its address): an alignment rule, the likely reason for a device to
@@ -185,7 +185,8 @@ class Warper:
         at any, odd addresses included)."""
         import pyopencl as cl
 
-        if self._target is None or self._target[0] is not image:
+        target = self._targets.get(id(image))
+        if target is None or target[0] is not image:
             buffer = cl.Buffer(self.runtime.context,
                                cl.mem_flags.WRITE_ONLY | cl.mem_flags.USE_HOST_PTR, hostbuf=image)
             in_place = False
@@ -195,8 +196,11 @@ class Warper:
                 if alignment not in self._in_place:
                     self._in_place[alignment] = self._writes_in_place(buffer, image)
                 in_place = self._in_place[alignment]
-            self._target = (image, buffer, in_place)
-        return self._target[1], self._target[2]
+            target = (image, buffer, in_place)
+            if len(self._targets) >= 4:  # the arrays of a few frames in flight
+                self._targets.pop(next(iter(self._targets)))
+            self._targets[id(image)] = target
+        return target[1], target[2]
 
     def _writes_in_place(self, buffer, image) -> bool:
         """Whether writes to ``buffer`` land in ``image``'s own memory: one byte filled on the
@@ -287,7 +291,7 @@ class Warper:
         if own:
             self._records.used(event)
         if out is None:
-            self._target = None  # a fresh array each frame: do not keep it alive
+            self._targets.pop(id(image))  # a fresh array each frame: do not keep it alive
         if in_place:
             return image, event, event.wait
         mapped, mapped_event = cl.enqueue_map_buffer(

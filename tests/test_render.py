@@ -219,3 +219,20 @@ def test_render_frames_with_the_ray_caster(demo):
     images = list(renderer.render_frames(SWEEP[:2], (32, 24)))
     np.testing.assert_array_equal(images[1], renderer.render(SWEEP[1], (32, 24)))
     assert set(renderer.timings) == {"raycast_ms", "frame_ms"}
+
+
+def test_render_frames_into_out_arrays_in_turn(demo):
+    """With ``out``, frame n lands in out[n % len(out)]; fewer than two distinct arrays, or one
+    of another shape, is refused before anything renders."""
+    renderer = Renderer(demo, RGB)
+    expected = [renderer.render(camera, (40, 30), dtype="uint8", mode="RGB").copy()
+                for camera in SWEEP]
+    out = [np.empty((30, 40, 3), np.uint8) for _ in range(2)]
+    for n, image in enumerate(renderer.render_frames(SWEEP, (40, 30), dtype="uint8", mode="RGB",
+                                                     out=out)):
+        assert image is out[n % 2]
+        np.testing.assert_array_equal(image, expected[n])
+    for bad, words in (([out[0]], "two distinct"), ([out[0], out[0]], "two distinct"),
+                       ([out[0], np.empty((30, 40, 4), np.uint8)], "out must be")):
+        with pytest.raises(InputError, match=words):
+            list(renderer.render_frames(SWEEP, (40, 30), dtype="uint8", mode="RGB", out=bad))

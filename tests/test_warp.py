@@ -212,7 +212,8 @@ def test_output_arrays_are_written_in_place_without_a_map(runtime, rng, monkeypa
                         lambda *a, **k: probes.append(1) or fill(*a, **k))
     out = np.empty((87, 101, 4), np.dtype(dtype))
     into, fresh = _frames_into(runtime, intermediate, out, dtype)
-    assert maps == [] and 1 <= len(probes) <= 3  # 16-byte aligned or more
+    alignments = {min(a.ctypes.data & -a.ctypes.data, 4096) for a in [out, *fresh]}
+    assert maps == [] and len(probes) == len(alignments)
     monkeypatch.setattr(cl, "enqueue_fill_buffer", lambda *a, **k: _NothingWritten())
     mapped = _frames_into(runtime, intermediate, out, dtype)[1]
     for a, b, c in zip(into, fresh, mapped):
