@@ -371,8 +371,8 @@ def sweep_ours(renderer, cameras, size, dtype) -> dict:
 def sweep_pipelined(renderer, cameras, size, dtype, out) -> float:
     """The same cameras through ``renderer.render_frames`` (each frame enqueued before the one
     ahead of it is waited for), into ``out`` and one more array in turn: wall time per frame,
-    an animation's throughput. NaN where the checkout's Renderer has no render_frames."""
-    if not hasattr(renderer, "render_frames"):
+    an animation's throughput. NaN where the checkout's Renderer has no render_frames(out=)."""
+    if "out" not in inspect.signature(getattr(renderer, "render_frames", len)).parameters:
         return float("nan")
     mode = output_mode(renderer)
     arrays = [out, np.empty_like(out)]

@@ -7,6 +7,7 @@ the factorization and the small tables, then launches one compositing and one wa
 
 from __future__ import annotations
 
+import itertools
 import time
 from collections.abc import Mapping
 
@@ -351,8 +352,12 @@ class Renderer:
                              "holds the one before it, so it needs two distinct arrays at least: "
                              "[np.empty(shape, dtype) for _ in range(2)]")
         pending = None
-        for n, camera in enumerate(cameras):
-            try:
+        cameras = iter(cameras)
+        for n in itertools.count():
+            try:  # a camera the iterable fails to give is a bad camera too
+                camera = next(cameras, _END)
+                if camera is _END:
+                    break
                 submitted = self._submit(camera, size,
                                          None if arrays is None else arrays[n % len(arrays)],
                                          dtype, mode)
@@ -437,6 +442,9 @@ class Renderer:
         self.timings = pending.timings()
         self.last_view = pending.view
         return pending.image
+
+
+_END = object()  # render_frames: the cameras have run out
 
 
 class _PendingFrame:

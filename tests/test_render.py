@@ -213,6 +213,15 @@ def test_render_frames_yields_every_frame_before_a_bad_camera(demo):
     with pytest.raises(InputError, match="camera must be"):
         next(frames)
 
+    def failing():
+        yield SWEEP[0]
+        raise OSError("the camera file went away")
+
+    frames = renderer.render_frames(failing(), (32, 32))
+    np.testing.assert_array_equal(next(frames), first)
+    with pytest.raises(OSError, match="went away"):
+        next(frames)
+
 
 def test_render_frames_with_the_ray_caster(demo):
     renderer = Renderer(demo, GRAY, method="raycast")
