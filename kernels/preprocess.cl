@@ -399,6 +399,7 @@ static int scanline(const scan_t *sc, const geometry_t *g, long *index, int *pos
  * MAX_RUN, 0, ..., rest, the zero-length runs being of the other kind. */
 #define MAX_RUN 255
 #define RUN_BYTES(length) (1 + 2 * (((length) > 0 ? (length) - 1 : 0) / MAX_RUN))
+#define RUN_BYTES8(length) (1 + 2 * (((length) > 0 ? (length) - 1 : (int8)(0)) / MAX_RUN))
 
 /* Write a run of `length` at run_lengths[run], split as needed; returns the next index. */
 static int put_run(__global uchar *run_lengths, int run, int length)
@@ -426,6 +427,76 @@ static int put_run(__global uchar *run_lengths, int run, int length)
 #define LOCKSTEP 1
 #define SCAN_KERNEL(name) name##_lockstep
 #include "preprocess_scan.h"
+
+/* count_runs for eight scanlines a work-item whose voxels lie side by side along x (the
+ * scanlines of principal axes x and y, neighbours along x: `swap` says which of j, k that
+ * is), as int8 lanes: each step along i loads the eight voxels in one vector and classifies
+ * them through the table (LUT builds, no gradient opacity: the host launches it for those
+ * alone). The same counts as count_runs, lane by lane. PoCL ran neither scalar version
+ * vectorised: on the 256^3 phantom count_runs took 52 ms along y (lockstep) and 24 along x. */
+#if LUT
+#ifdef __clang__
+#define TO_INT8(v) __builtin_convertvector((v), int8)  /* PoCL's convert_int8 is a call */
+#else
+#define TO_INT8(v) convert_int8(v)
+#endif
+__kernel void count_runs8(__global const DTYPE *data, const geometry_t g, const scan_t sc,
+                          __global const float *alpha_table, float min_opacity,
+                          __global int4 *counts)
+{
+    const int lanes0 = 8 * get_global_id(0), other = get_global_id(1);
+    /* the lanes' dimension (of j, k) runs along x: stride 1 */
+    const int n_lanes = sc.swap ? sc.nk : sc.nj, n_other = sc.swap ? sc.nj : sc.nk;
+    if (lanes0 >= n_lanes || other >= n_other)
+        return;
+    const int a_other = sc.swap ? sc.aj : sc.ak;
+    const long base = (long)lanes0 + (long)other * g.stride[a_other];
+    const long step = g.stride[sc.ai];
+    const int ni = sc.ni;
+    const int whole = lanes0 + 8 <= n_lanes;
+    /* lanes past the last scanline read the last one's voxels and are not stored */
+    const int8 lane = (int8)(0, 1, 2, 3, 4, 5, 6, 7);
+    const int8 clamped = lanes0 + lane < n_lanes ? lane : (int8)(n_lanes - 1 - lanes0);
+    int8 stored = 0, runs = 0, length = 0, previous = 0, first = ni, last = -1;
+    for (int i = 0; i < ni; i++) {
+        __global const DTYPE *at = data + base + (long)i * step;
+        int8 v;
+        if (whole) {
+            v = TO_INT8(*(__global const DTYPE8_u *)at);
+        } else {
+            v = (int8)(at[clamped.s0], at[clamped.s1], at[clamped.s2], at[clamped.s3],
+                       at[clamped.s4], at[clamped.s5], at[clamped.s6], at[clamped.s7]);
+        }
+        v += LUT_BIAS;
+        const float8 alpha = (float8)(alpha_table[v.s0], alpha_table[v.s1], alpha_table[v.s2],
+                                      alpha_table[v.s3], alpha_table[v.s4], alpha_table[v.s5],
+                                      alpha_table[v.s6], alpha_table[v.s7]);
+        const int8 keep = (alpha > min_opacity) & 1;
+        const int8 changed = keep != previous;
+        runs += changed ? RUN_BYTES8(length) : 0;
+        length = changed ? 0 : length;
+        previous = keep;
+        length += 1;
+        stored += keep;
+        first = (keep != 0 && first == ni) ? (int8)(i) : first;
+        last = keep != 0 ? (int8)(i) : last;
+    }
+    /* the last run, and an empty transparent one after a stored one */
+    runs += RUN_BYTES8(length) + previous;
+    const int s0 = sc.swap ? lanes0 * sc.nj + other : other * sc.nj + lanes0;
+    const int lane_step = sc.swap ? sc.nj : 1;  /* scanline s = k * nj + j */
+    const int4 c[8] = {(int4)(stored.s0, runs.s0, first.s0, last.s0),
+                       (int4)(stored.s1, runs.s1, first.s1, last.s1),
+                       (int4)(stored.s2, runs.s2, first.s2, last.s2),
+                       (int4)(stored.s3, runs.s3, first.s3, last.s3),
+                       (int4)(stored.s4, runs.s4, first.s4, last.s4),
+                       (int4)(stored.s5, runs.s5, first.s5, last.s5),
+                       (int4)(stored.s6, runs.s6, first.s6, last.s6),
+                       (int4)(stored.s7, runs.s7, first.s7, last.s7)};
+    for (int l = 0; l < 8 && lanes0 + l < n_lanes; ++l)
+        counts[s0 + l * lane_step] = c[l];
+}
+#endif
 
 /* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
  * 2 unorm8) and, when `shaded`, their normal codes, at the offsets the counts implied. Only

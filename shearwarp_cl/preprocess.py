@@ -255,6 +255,9 @@ class DevicePreprocessor:
                                       "encode_runs", "count_runs_lockstep",
                                       "voxel_records_dense", "gradient_magnitude_dense",
                                       "normal_codes_dense")}
+        if bias is not None:  # count_runs8 classifies through the tables alone
+            self._kernels["count_runs8"] = runtime.kernel("preprocess.cl", "count_runs8", options,
+                                                          **defines)
         self.timings["build_preprocess"] = time.perf_counter() - start
 
         start = time.perf_counter()
@@ -397,8 +400,17 @@ class DevicePreprocessor:
         threshold = np.float32(min_voxel_opacity)
 
         counts_buf = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, scanlines * 16)
-        self._launch_scanlines("count_runs", lockstep, grid, self._data, self._geometry,
-                               scan, *self._table_args(), threshold, counts_buf)
+        if "count_runs8" in self._kernels and not self._counts[2] and \
+                (ak if swap else aj) == 0:
+            # eight scanlines side by side along x a work-item, classified as vectors
+            local = self.runtime.local_size("preprocess")
+            local = None if local is None else local + (1,)
+            self._kernels["count_runs8"](
+                queue, self.runtime.launch_size((-(-grid[0] // 8), grid[1]), local), local,
+                self._data, self._geometry, scan, self._tables[0], threshold, counts_buf)
+        else:
+            self._launch_scanlines("count_runs", lockstep, grid, self._data, self._geometry,
+                                   scan, *self._table_args(), threshold, counts_buf)
         counts = np.empty((scanlines, 4), np.int32)
         cl.enqueue_copy(queue, counts, counts_buf)
         voxel_offsets = np.zeros(scanlines + 1, np.int64)

@@ -77,11 +77,12 @@ def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
     assert device._voxels is None and device._normals is None
 
 
-@pytest.mark.parametrize("dtype", [np.uint8, np.float32])
-@pytest.mark.parametrize("tf_name", ["gray", "rgb+gradient"])
+@pytest.mark.parametrize("dtype, tf_name", [(np.uint8, "rgb+gradient"), (np.float32, "gray"),
+                                            (np.float32, "rgb+gradient")])
 def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_name):
-    """count_runs_lockstep (used for scanlines with long steps in memory), forced on a small
-    volume whose work-groups are mostly padding."""
+    """count_runs_lockstep (used for scanlines with long steps in memory where count_runs8 is
+    not: float data, gradient opacity), forced on a small volume whose work-groups are mostly
+    padding."""
     import shearwarp_cl.preprocess as preprocess
 
     monkeypatch.setattr(preprocess, "LOCKSTEP_STEP_BYTES", 0)
@@ -103,6 +104,42 @@ def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_na
         for name in ("run_lengths", "scan_offsets", "occupied_rows", "voxels", "normals"):
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
     assert launched == [("count_runs", True), ("encode_runs", False)] * 2
+
+
+@pytest.mark.parametrize("dtype", [np.uint8, np.uint16, np.int16])
+@pytest.mark.parametrize("shape", [(9, 11, 13), (7, 5, 3), (300, 3, 9)])
+def test_eight_scanline_counts_match_numpy(runtime, rng, monkeypatch, dtype, shape):
+    """count_runs8, eight scanlines side by side along x a work-item, counts the scanlines of
+    axes x and y of integer data without gradient opacity (rows of lanes that are and are not
+    whole eights, fewer than eight, runs over 255 split) exactly as NumPy encodes them; z's
+    scanlines, which lie along x themselves, keep count_runs."""
+    import shearwarp_cl.preprocess as preprocess
+
+    counted = []
+    original = preprocess.DevicePreprocessor._launch_scanlines
+    monkeypatch.setattr(preprocess.DevicePreprocessor, "_launch_scanlines",
+                        lambda self, name, *a: counted.append(name) or original(self, name, *a))
+    if shape[0] == 300:  # long scanlines along z, where axis y's runs exceed a byte
+        data = np.zeros(shape, np.int32)
+        data[20:290, 1, ::2] = 200
+        volume = Volume((data + np.iinfo(dtype).min * (dtype == np.int16)).astype(dtype),
+                        spacing=SPACING)
+    else:
+        volume = random_volume(rng, dtype, shape=shape)
+    tf = transfer_functions(volume)["gray"]
+    reference = classify_volume(volume, tf, Shading())
+    device = classify_volume(volume, tf, Shading(), runtime=runtime)
+    for axis in (0, 1, 2):
+        counted.clear()
+        for threshold in (0.0, 0.05, 0.5):
+            got = encode_axis(device, axis, threshold, "unorm8")
+            expected = encode_axis(reference, axis, threshold, "unorm8")
+            for name in ("run_lengths", "scan_offsets", "occupied_rows", "voxels", "normals"):
+                np.testing.assert_array_equal(getattr(got, name), getattr(expected, name),
+                                              err_msg=f"axis {axis} {name}")
+        assert ("count_runs" in counted) == (axis == 2)
+    if shape[0] == 300:
+        assert np.count_nonzero(encode_axis(device, 1, 0.05).run_lengths == 255) > 10
 
 
 @pytest.mark.parametrize("dtype", [np.uint8, np.float32])
