@@ -333,7 +333,8 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         (:data:`UNIT_SLICE_DEPTH`).
     """
     m = np.asarray(matrix, dtype=np.float64)
-    if m.shape != (4, 4) or not np.isfinite(m).all():
+    # finiteness over the floats themselves: np.isfinite(m).all() costs 5 us a frame
+    if m.shape != (4, 4) or not all(map(math.isfinite, m.ravel().tolist())):
         raise InputError("view matrix must be a finite 4x4 array")
     last = m[3].tolist()
     if last[0] == last[1] == last[2] == 0.0 and last[3] not in (0.0, 1.0):

@@ -417,7 +417,8 @@ class Renderer:
                                     inverse_warp=inverse_warp(warp), out_size=size,
                                     extent_rows=compositor.extent_rows)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
-        key = (dtype.name, compositor.channels, view.perspective, mode)
+        # the dtype itself, not its name: numpy computes dtype.name in Python (6 us)
+        key = (dtype, compositor.channels, view.perspective, mode)
         warper = self._warpers.get(key)
         if warper is None:
             warper = self._warpers[key] = Warper(self.runtime, compositor.channels, dtype,
