@@ -104,11 +104,11 @@ def _rotation_rows(azimuth: float, elevation: float, roll: float) -> list:
     every frame, and a handful of NumPy calls on 3x3 arrays cost more than the arithmetic."""
     a, e, r = math.radians(azimuth), math.radians(elevation), math.radians(roll)
     ca, sa, ce, se, cr, sr = math.cos(a), math.sin(a), math.cos(e), math.sin(e), math.cos(r), math.sin(r)
-    # Rx @ Ry
-    m = ((ca, 0.0, sa), (se * sa, ce, -se * ca), (-ce * sa, se, ce * ca))
-    return [[cr * m[0][c] - sr * m[1][c] for c in range(3)],
-            [sr * m[0][c] + cr * m[1][c] for c in range(3)],
-            list(m[2])]
+    # Rx @ Ry, then Rz: written out (the same products and differences as the 3x3 product)
+    m1x, m1y, m1z = se * sa, ce, -se * ca
+    return [[cr * ca - sr * m1x, cr * 0.0 - sr * m1y, cr * sa - sr * m1z],
+            [sr * ca + cr * m1x, sr * 0.0 + cr * m1y, sr * sa + cr * m1z],
+            [-ce * sa, se, ce * ca]]
 
 
 def _rotation(azimuth: float, elevation: float, roll: float) -> np.ndarray:
@@ -360,21 +360,25 @@ class Camera:
         fov, distance = self._lens
         if fov > 0.0:
             return self._orbit_perspective(shape, spacing, (width, height))
-        # Plain floats (every frame; see _rotation_rows).
-        spacing_xyz = [float(v) for v in spacing[::-1]]
-        counts_xyz = [float(v) for v in shape[::-1]]
-        diagonal = math.sqrt(sum((n * d) ** 2 for n, d in zip(counts_xyz, spacing_xyz)))
+        # Plain floats, written out (every frame; see _rotation_rows): the comprehensions and
+        # generators this took were most of its cost. The operations and their order are
+        # those of the sums they replace, so the matrix is the same to the bit.
+        dz, dy, dx = spacing
+        hx, hy, hz = float(dx), float(dy), float(dz)
+        nz, ny, nx = shape
+        nx, ny, nz = float(nx), float(ny), float(nz)
+        diagonal = math.sqrt((nx * hx) ** 2 + (ny * hy) ** 2 + (nz * hz) ** 2)
         # Depth is scaled like u and v so that eye space is isotropic: lights and normals then
         # keep their angles through the matrix.
         scale = zoom * min(width, height) / diagonal
-        centre = [(n - 1.0) / 2.0 for n in counts_xyz]
-        rows = []
+        cx, cy, cz = (nx - 1.0) / 2.0, (ny - 1.0) / 2.0, (nz - 1.0) / 2.0
+        values = []  # the rows one after the other: a flat list converts faster than nested
         for row, target in zip(_rotation_rows(azimuth, elevation, roll),
                                ((width - 1) / 2.0, (height - 1) / 2.0, 0.0)):
-            linear = [scale * row[c] * spacing_xyz[c] for c in range(3)]
-            rows.append(linear + [target - sum(linear[c] * centre[c] for c in range(3))])
-        rows.append([0.0, 0.0, 0.0, 1.0])
-        return np.array(rows)
+            lx, ly, lz = scale * row[0] * hx, scale * row[1] * hy, scale * row[2] * hz
+            values += (lx, ly, lz, target - (lx * cx + ly * cy + lz * cz))
+        values += (0.0, 0.0, 0.0, 1.0)
+        return np.array(values).reshape(4, 4)
 
     def _orbit_perspective(self, shape, spacing, size) -> np.ndarray:
         width, height = size

@@ -344,33 +344,37 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
                                      perspective_filter=perspective_filter, unit_depth=unit_depth)
     # The parallel factorization runs every frame: plain floats on the 3x3 block (a dozen NumPy
     # calls on tiny arrays cost more than the arithmetic, several times so on the cold caches
-    # a frame's host work starts with).
-    rows = m.tolist()
-    linear = [row[:3] for row in rows[:3]]
-    translation = [row[3] for row in rows[:3]]
+    # a frame's host work starts with), written out without comprehensions or generators,
+    # which cost most of what remained (the same operations in the same order).
+    r0, r1, r2 = m.tolist()[:3]
+    linear = [r0[:3], r1[:3], r2[:3]]
     inverse = _inverse3(linear)
     if inverse is None:
         raise InputError("view matrix is singular; its 3x3 block must be invertible")
 
-    counts_xyz = tuple(int(n) for n in shape[::-1])
+    nz, ny, nx = shape
+    counts_xyz = (int(nx), int(ny), int(nz))
     # Direction, in voxel-index space, along which depth grows and u, v stay fixed: the ray.
     direction = [inverse[0][2], inverse[1][2], inverse[2][2]]
     if axis is None:
-        magnitudes = [abs(c) for c in direction]
-        axis = magnitudes.index(max(magnitudes))  # the first of equals, as numpy.argmax
+        m0, m1, m2 = abs(direction[0]), abs(direction[1]), abs(direction[2])
+        axis = 0 if m0 >= m1 and m0 >= m2 else (1 if m1 >= m2 else 2)  # the first of equals
     elif axis not in PERMUTATIONS:
         raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
     if direction[axis] == 0.0:
         raise InputError(f"the view runs parallel to the slices of axis {AXIS_NAMES[axis]}")
     perm = PERMUTATIONS[axis]
-    d = [direction[a] for a in perm]
-    ni, nj, nk = (counts_xyz[a] for a in perm)
+    column_i, column_j, column_k = perm
+    d = (direction[column_i], direction[column_j], direction[column_k])
+    ni, nj, nk = counts_xyz[column_i], counts_xyz[column_j], counts_xyz[column_k]
 
     # cos 90 deg is 6e-17 in floating point: a view along a volume axis would shear by that
     # much and leave its slices fractions of 1e-15, where exactly zero lets the compositing
     # kernel drop a tap of weight zero (ViewFactorization.zero_fractions). A shear under
     # SHEAR_SNAP moves the farthest slice by less than 1e-8 voxel.
-    shear_i, shear_j = (0.0 if abs(s) < SHEAR_SNAP else s for s in (-d[0] / d[2], -d[1] / d[2]))
+    shear_i, shear_j = -d[0] / d[2], -d[1] / d[2]
+    shear_i = 0.0 if abs(shear_i) < SHEAR_SNAP else shear_i
+    shear_j = 0.0 if abs(shear_j) < SHEAR_SNAP else shear_j
     offset_i = max(0.0, -shear_i * (nk - 1))
     offset_j = max(0.0, -shear_j * (nk - 1))
     # The zero-padded bilinear footprint of a slice reaches one voxel past its last centre.
@@ -380,17 +384,21 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         raise InputError(f"intermediate image {width}x{height} is too large for this view")
 
     # Intermediate (x, y) is the ray through voxel (x - offset_i, y - offset_j) of slice k = 0.
-    column_i, column_j = perm[0], perm[1]
-    warp = np.array([[linear[r][column_i], linear[r][column_j],
-                      translation[r] - linear[r][column_i] * offset_i
-                      - linear[r][column_j] * offset_j] for r in range(2)])
+    warp = np.array([r0[column_i], r0[column_j],
+                     r0[3] - r0[column_i] * offset_i - r0[column_j] * offset_j,
+                     r1[column_i], r1[column_j],
+                     r1[3] - r1[column_i] * offset_i - r1[column_j] * offset_j]).reshape(2, 3)
 
     # Index-space gradients are world gradients times the spacing; they map to eye space
     # through the inverse transpose of the linear part.
-    spacing_xyz = [float(v) for v in spacing[::-1]]
-    normal_to_eye = np.array([[inverse[c][r] * spacing_xyz[c] for c in range(3)]
-                              for r in range(3)])
-    length = math.sqrt(sum(c * c for c in direction))
+    dz, dy, dx = spacing
+    hx, hy, hz = float(dx), float(dy), float(dz)
+    (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inverse
+    normal_to_eye = np.array([i00 * hx, i10 * hy, i20 * hz,
+                              i01 * hx, i11 * hy, i21 * hz,
+                              i02 * hx, i12 * hy, i22 * hz]).reshape(3, 3)
+    length = math.sqrt(direction[0] * direction[0] + direction[1] * direction[1]
+                       + direction[2] * direction[2])
     return ViewFactorization(
         axis=axis,
         permutation=perm,
@@ -401,7 +409,8 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         intermediate_size=(int(width), int(height)),
         warp=warp,
         path_length=float(math.sqrt(1.0 + shear_i**2 + shear_j**2)),
-        view_direction=np.array([c / length for c in direction]),
+        view_direction=np.array([direction[0] / length, direction[1] / length,
+                                 direction[2] / length]),
         normal_to_eye=normal_to_eye,
         matrix=m,
     )
@@ -418,7 +427,7 @@ def _inverse3(a) -> list | None:
     inverse = [[c00 / det, (a02 * a21 - a01 * a22) / det, (a01 * a12 - a02 * a11) / det],
                [c01 / det, (a00 * a22 - a02 * a20) / det, (a02 * a10 - a00 * a12) / det],
                [c02 / det, (a01 * a20 - a00 * a21) / det, (a00 * a11 - a01 * a10) / det]]
-    if not all(math.isfinite(v) for row in inverse for v in row):
+    if not all(map(math.isfinite, inverse[0] + inverse[1] + inverse[2])):
         return None
     return inverse
 
