@@ -51,9 +51,10 @@ _SINGULAR_RATIO = 1e-12
 
 def validate_size(size) -> tuple[int, int]:
     """Check an image size ``(W, H)`` in pixels and return it as two ints."""
-    try:
-        width, height = (int(s) for s in size)
-        exact = all(float(s) == int(s) for s in size)
+    try:  # two names, not a generator: this runs twice a frame
+        w, h = size
+        width, height = int(w), int(h)
+        exact = float(w) == width and float(h) == height
     except (TypeError, ValueError):
         raise InputError(f"image size {size!r} must be two integers (W, H)") from None
     if not exact:

@@ -169,6 +169,7 @@ class Compositor:
         self._kernels: dict = {}
         self._kernel = self._kernel_for(False)
         self._buffers: dict = {}
+        self._sizes: dict = {}  # name -> bytes of self._buffers[name]
         self._bound: dict = {}  # id(kernel) -> the frame buffers bound to it
         self._records = None  # frame records of its own, when the caller passes none
 
@@ -231,11 +232,13 @@ class Compositor:
         import pyopencl as cl
 
         buffer = self._buffers.get(name)
-        if buffer is None or buffer.size < nbytes:
+        # its size as allocated, kept beside it (buffer.size is a PyOpenCL query)
+        if buffer is None or self._sizes[name] < nbytes:
             self.runtime.check_allocation(nbytes, what)
             # Room for growth, so a slowly widening sweep does not reallocate every frame.
-            buffer = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, int(nbytes * 1.25) + 64)
-            self._buffers[name] = buffer
+            size = int(nbytes * 1.25) + 64
+            buffer = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, size)
+            self._buffers[name], self._sizes[name] = buffer, size
         return buffer
 
     def _frame_buffers(self, width, height, kernel, band_rows, items):

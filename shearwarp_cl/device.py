@@ -254,6 +254,7 @@ class Runtime:
         self._kernels = {}
         self._is_cpu = None
         self._rows_per_item = None
+        self._max_allocation = None
 
     @property
     def description(self) -> str:
@@ -310,6 +311,8 @@ class Runtime:
         """``global_size`` rounded up to whole work-groups (OpenCL 1.2 requires it)."""
         if local_size is None:
             return tuple(global_size)
+        if len(global_size) == 1:  # every frame's launches: no generator
+            return (-(-global_size[0] // local_size[0]) * local_size[0],)
         return tuple(-(-g // l) * l for g, l in zip(global_size, local_size))
 
     def upload(self, array, what: str):
@@ -345,7 +348,9 @@ class Runtime:
 
     def check_allocation(self, nbytes: int, what: str) -> None:
         """Refuse an allocation the device cannot make, before it fails deep inside OpenCL."""
-        limit = int(self.device.max_mem_alloc_size)
+        if self._max_allocation is None:  # asked every frame, and a PyOpenCL query
+            self._max_allocation = int(self.device.max_mem_alloc_size)
+        limit = self._max_allocation
         if nbytes > limit:
             raise DeviceError(f"{what} needs {nbytes / 2**20:.0f} MiB in one buffer but "
                               f"{self.description} allows {limit / 2**20:.0f} MiB; raise "

@@ -203,8 +203,9 @@ class ViewFactorization:
         1. Always false in perspective, whose slices are scaled."""
         if self.perspective:
             return (False, False)
-        return tuple(bool(s == 0.0 and o == math.floor(o))
-                     for s, o in zip(self.shear, self.offset))
+        (shear_i, shear_j), (offset_i, offset_j) = self.shear, self.offset
+        return (shear_i == 0.0 and offset_i == math.floor(offset_i),
+                shear_j == 0.0 and offset_j == math.floor(offset_j))
 
     def slice_translation(self, k) -> tuple[np.ndarray, np.ndarray]:
         """Intermediate-image position ``(t_i, t_j)`` of voxel (0, 0) of slice(s) ``k``."""
