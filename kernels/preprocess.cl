@@ -35,12 +35,8 @@
 #ifdef cl_khr_fp64
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
 typedef double real_t;
-typedef double8 real8_t;
-#define convert_real8 convert_double8
 #else
 typedef float real_t;
-typedef float8 real8_t;
-#define convert_real8 convert_float8
 #endif
 
 #define VALUE(d, index) ((float)(d)[index])
@@ -303,26 +299,36 @@ static ushort8 normal_codes8(__global const DTYPE *data, const geometry_t *gp, i
     return convert_ushort8(none ? (int8)(p * p) : code);
 }
 
+/* The eight-voxel kernels' work-item (g, row): voxels x0 = 8g .. 8g + 7 of x row `row` =
+ * z * ny + y. Returns how many of them lie in the row (0: a padding work-item). */
+static int row_lanes8(const geometry_t *g, int *row, int *x0)
+{
+    *x0 = 8 * get_global_id(0);
+    *row = get_global_id(1);
+    if (*x0 >= g->n[0] || *row >= g->n[1] * g->n[2])
+        return 0;
+    return g->n[0] - *x0 < 8 ? g->n[0] - *x0 : 8;
+}
+
 /* Every voxel's normal code into `codes` ([z][y][x]): the shading cache filled at once, for
  * volumes whose encodings store a large part of their voxels (shearwarp_cl.preprocess's
- * DENSE_CODES_FRACTION). Work-item (g, row): voxels 8g .. 8g + 7 of x row `row`. */
+ * DENSE_CODES_FRACTION). */
 __kernel void normal_codes_dense(__global const DTYPE *data, const geometry_t g, real_t unit,
                                  real_t thr2, int p, __global const float4 *centres,
                                  __global ushort *codes)
 {
-    const int x0 = 8 * get_global_id(0), row = get_global_id(1);
-    const int nx = g.n[0];
-    if (x0 >= nx || row >= g.n[1] * g.n[2])
+    int row, x0;
+    const int lanes = row_lanes8(&g, &row, &x0);
+    if (lanes == 0)
         return;
     const ushort8 out = normal_codes8(data, &g, row, x0, unit, thr2, p, centres);
-    __global ushort *to = codes + (long)row * nx + x0;
-    if (x0 + 8 <= nx) {
+    __global ushort *to = codes + (long)row * g.n[0] + x0;
+    if (lanes == 8) {
         *(__global ushort8_u *)to = out;
     } else {
-        const ushort lanes[8] = {out.s0, out.s1, out.s2, out.s3, out.s4, out.s5, out.s6,
-                                 out.s7};
-        for (int l = 0; x0 + l < nx; ++l)
-            to[l] = lanes[l];
+        const ushort code[8] = {out.s0, out.s1, out.s2, out.s3, out.s4, out.s5, out.s6, out.s7};
+        for (int l = 0; l < lanes; ++l)
+            to[l] = code[l];
     }
 }
 
@@ -601,19 +607,17 @@ __kernel void voxel_records_dense(__global const DTYPE *data, const geometry_t g
                                   real_t thr2, int p, __global const float4 *centres,
                                   __global voxel_record_t *records)
 {
-    /* as normal_codes_dense: eight voxels of an x row a work-item */
-    const int x0 = 8 * get_global_id(0), row = get_global_id(1);
-    const int nx = g.n[0];
-    if (x0 >= nx || row >= g.n[1] * g.n[2])
+    int row, x0;
+    const int lanes = row_lanes8(&g, &row, &x0);
+    if (lanes == 0)
         return;
-    const ushort8 code = normal_codes8(data, &g, row, x0, unit, thr2, p, centres);
-    const ushort lanes[8] = {code.s0, code.s1, code.s2, code.s3, code.s4, code.s5, code.s6,
-                             code.s7};
-    const long base = (long)row * nx + x0;
-    for (int l = 0; l < 8 && x0 + l < nx; ++l) {
+    const ushort8 out = normal_codes8(data, &g, row, x0, unit, thr2, p, centres);
+    const ushort code[8] = {out.s0, out.s1, out.s2, out.s3, out.s4, out.s5, out.s6, out.s7};
+    const long base = (long)row * g.n[0] + x0;
+    for (int l = 0; l < lanes; ++l) {
         voxel_record_t r;
         r.value = data[base + l];
-        r.normal = lanes[l];
+        r.normal = code[l];
         records[base + l] = r;
     }
 }
@@ -633,4 +637,3 @@ __kernel void gradient_magnitude_dense(__global const DTYPE *data, const geometr
         magnitude[base + x] = SQRT((d.x * d.x + d.y * d.y) + d.z * d.z);
     }
 }
-

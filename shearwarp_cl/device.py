@@ -346,11 +346,16 @@ class Runtime:
             self._kernels[key] = getattr(self.program(name, options, **defines), function)
         return self._kernels[key]
 
+    @property
+    def max_allocation(self) -> int:
+        """The device's largest buffer, in bytes (asked every frame: a PyOpenCL query)."""
+        if self._max_allocation is None:
+            self._max_allocation = int(self.device.max_mem_alloc_size)
+        return self._max_allocation
+
     def check_allocation(self, nbytes: int, what: str) -> None:
         """Refuse an allocation the device cannot make, before it fails deep inside OpenCL."""
-        if self._max_allocation is None:  # asked every frame, and a PyOpenCL query
-            self._max_allocation = int(self.device.max_mem_alloc_size)
-        limit = self._max_allocation
+        limit = self.max_allocation
         if nbytes > limit:
             raise DeviceError(f"{what} needs {nbytes / 2**20:.0f} MiB in one buffer but "
                               f"{self.description} allows {limit / 2**20:.0f} MiB; raise "

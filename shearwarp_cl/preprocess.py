@@ -129,7 +129,7 @@ class NormalCodeCache:
 
     @property
     def enabled(self) -> bool:
-        return self.nbytes <= int(self.runtime.device.max_mem_alloc_size)
+        return self.nbytes <= self.runtime.max_allocation
 
     def device_buffer(self, unknown=True):
         """The cache's buffer, allocated on first use and filled with :data:`UNKNOWN_CODE`
@@ -292,21 +292,25 @@ class DevicePreprocessor:
         local = self.runtime.local_size("preprocess")
         return kernel(self.runtime.queue, self.runtime.launch_size((count,), local), local, *args)
 
-    def _launch_scanlines(self, name, lockstep, grid, *args):
-        if lockstep:
-            kernel, local = self._kernels[name + "_lockstep"], (LOCKSTEP_GROUP, 1)
-        else:
-            kernel, local = self._kernels[name], self.runtime.local_size("preprocess")
+    def _launch_grid(self, kernel, grid, *args, local=None):
+        """``kernel(*args)`` over the two-dimensional ``grid``, in groups of ``local`` (default:
+        the preprocessing stage's, along the first dimension)."""
+        if local is None:
+            local = self.runtime.local_size("preprocess")
             local = None if local is None else local + (1,)
         return kernel(self.runtime.queue, self.runtime.launch_size(grid, local), local, *args)
+
+    def _launch_scanlines(self, name, lockstep, grid, *args):
+        if lockstep:
+            return self._launch_grid(self._kernels[name + "_lockstep"], grid, *args,
+                                     local=(LOCKSTEP_GROUP, 1))
+        return self._launch_grid(self._kernels[name], grid, *args)
 
     def _launch_rows8(self, kernel, *args):
         """``kernel(data, geometry, *args)`` over eight voxels of an x row a work-item."""
         nz, ny, nx = self.shape
-        local = self.runtime.local_size("preprocess")
-        local = None if local is None else local + (1,)
-        grid = self.runtime.launch_size((-(-nx // 8), ny * nz), local)
-        return kernel(self.runtime.queue, grid, local, self._data, self._geometry, *args)
+        return self._launch_grid(kernel, (-(-nx // 8), ny * nz), self._data, self._geometry,
+                                 *args)
 
     def _fill_code_cache(self) -> None:
         """Every voxel's normal code into the cache (normal_codes_dense)."""
@@ -395,19 +399,17 @@ class DevicePreprocessor:
         # the 2 cores; the encoding pass was slower so: 1.1 -> 1.5 s; no gain along x, whose
         # steps are one row apart).
         step_bytes = (1, nx, nx * ny)[ai] * self._itemsize
+        neighbours_along_x = (ak if swap else aj) == 0
         lockstep = (self.runtime.is_cpu and step_bytes >= LOCKSTEP_STEP_BYTES
-                    and (ak if swap else aj) == 0)
+                    and neighbours_along_x)
         threshold = np.float32(min_voxel_opacity)
 
         counts_buf = cl.Buffer(self.runtime.context, cl.mem_flags.READ_WRITE, scanlines * 16)
-        if "count_runs8" in self._kernels and not self._counts[2] and \
-                (ak if swap else aj) == 0:
+        if "count_runs8" in self._kernels and not self._counts[2] and neighbours_along_x:
             # eight scanlines side by side along x a work-item, classified as vectors
-            local = self.runtime.local_size("preprocess")
-            local = None if local is None else local + (1,)
-            self._kernels["count_runs8"](
-                queue, self.runtime.launch_size((-(-grid[0] // 8), grid[1]), local), local,
-                self._data, self._geometry, scan, self._tables[0], threshold, counts_buf)
+            self._launch_grid(self._kernels["count_runs8"], (-(-grid[0] // 8), grid[1]),
+                              self._data, self._geometry, scan, self._tables[0], threshold,
+                              counts_buf)
         else:
             self._launch_scanlines("count_runs", lockstep, grid, self._data, self._geometry,
                                    scan, *self._table_args(), threshold, counts_buf)
@@ -425,9 +427,8 @@ class DevicePreprocessor:
                               "min_voxel_opacity or crop the volume")
         run_offsets = run_offsets.astype(np.int32)
         voxel_offsets = voxel_offsets.astype(np.int32)
-        cache = self.code_cache
-        if (self.normal_bits is not None and cache is not None and cache.enabled
-                and not cache.complete
+        cache = self.code_cache  # None when unshaded
+        if (cache is not None and cache.enabled and not cache.complete
                 and total_voxels >= DENSE_CODES_FRACTION * ni * nj * nk):
             self._fill_code_cache()
 

@@ -7,7 +7,6 @@ the factorization and the small tables, then launches one compositing and one wa
 
 from __future__ import annotations
 
-import itertools
 import time
 from collections.abc import Mapping
 
@@ -346,29 +345,26 @@ class Renderer:
         before it has been yielded. ``method="raycast"`` renders one frame at a time.
         """
         arrays = None if out is None else list(out)
-        if arrays is not None and (len(arrays) < 2 or len({id(a) for a in arrays}) < len(arrays)):
-            raise InputError(f"out holds {len(arrays)} array(s) ({len({id(a) for a in arrays})} "
-                             "distinct); render_frames writes a frame while the caller still "
-                             "holds the one before it, so it needs two distinct arrays at least: "
+        distinct = 0 if arrays is None else len({id(a) for a in arrays})
+        if arrays is not None and (len(arrays) < 2 or distinct < len(arrays)):
+            raise InputError(f"out holds {len(arrays)} array(s) ({distinct} distinct); "
+                             "render_frames writes a frame while the caller still holds the "
+                             "one before it, so it needs two distinct arrays at least: "
                              "[np.empty(shape, dtype) for _ in range(2)]")
         pending = None
-        cameras = iter(cameras)
-        for n in itertools.count():
-            try:  # a camera the iterable fails to give is a bad camera too
-                camera = next(cameras, _END)
-                if camera is _END:
-                    break
+        try:  # an error of a camera, or of the iterable giving them, after the frame ahead
+            for n, camera in enumerate(cameras):
                 submitted = self._submit(camera, size,
                                          None if arrays is None else arrays[n % len(arrays)],
                                          dtype, mode)
-            except Exception:
                 if pending is not None:
                     finished, pending = pending, None
                     yield self._finish(finished)
-                raise
+                pending = submitted
+        except Exception:
             if pending is not None:
                 yield self._finish(pending)
-            pending = submitted
+            raise
         if pending is not None:
             yield self._finish(pending)
 
@@ -443,9 +439,6 @@ class Renderer:
         self.timings = pending.timings()
         self.last_view = pending.view
         return pending.image
-
-
-_END = object()  # render_frames: the cameras have run out
 
 
 class _PendingFrame:

@@ -188,6 +188,15 @@ def test_normal_code_cache_holds_each_stored_voxels_code_once_computed(runtime, 
     assert np.all(encode_axis(device, 1, 0.5, "unorm8").normals == 7)
 
 
+def volume_of_any_shape(rng, dtype, shape):
+    """A random volume of ``shape`` (axes of one or two voxels included) and a transfer
+    function that stores most of it."""
+    volume = random_volume(rng, dtype, shape=shape) if min(shape) > 2 else Volume(
+        rng.integers(0, 200, size=shape).astype(dtype), spacing=SPACING)
+    tf = TransferFunction([(float(volume.data.min()), 0.2), (float(volume.data.max()), 0.9)])
+    return volume, tf
+
+
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("shape", [(9, 11, 13), (5, 6, 16), (4, 3, 5), (1, 7, 9), (6, 1, 3),
                                    (5, 4, 1)])
@@ -200,9 +209,7 @@ def test_code_cache_filled_at_once_holds_every_voxels_numpy_code(runtime, rng, m
     import shearwarp_cl.preprocess as preprocess
 
     monkeypatch.setattr(preprocess, "DENSE_CODES_FRACTION", 0.0)
-    volume = random_volume(rng, dtype, shape=shape) if min(shape) > 2 else Volume(
-        rng.integers(0, 200, size=shape).astype(dtype), spacing=SPACING)
-    tf = TransferFunction([(float(volume.data.min()), 0.2), (float(volume.data.max()), 0.9)])
+    volume, tf = volume_of_any_shape(rng, dtype, shape)
     reference = classify_volume(volume, tf, Shading())
     device = classify_volume(volume, tf, Shading(), runtime=runtime)
     cache = device.device.code_cache
@@ -229,9 +236,7 @@ def test_voxel_records_hold_every_voxels_value_and_numpy_code(runtime, rng, dtyp
 
     from shearwarp_cl.preprocess import voxel_record_dtype
 
-    volume = random_volume(rng, dtype, shape=shape) if min(shape) > 2 else Volume(
-        rng.integers(0, 200, size=shape).astype(dtype), spacing=SPACING)
-    tf = TransferFunction([(float(volume.data.min()), 0.2), (float(volume.data.max()), 0.9)])
+    volume, tf = volume_of_any_shape(rng, dtype, shape)
     device = classify_volume(volume, tf, Shading(), runtime=runtime).device
     records = np.empty(volume.shape, voxel_record_dtype(volume.data.dtype))
     cl.enqueue_copy(runtime.queue, records, device.voxel_records())
