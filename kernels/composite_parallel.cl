@@ -27,7 +27,9 @@
  *   PIXEL_GROUP        4: composite four neighbouring pixels as one vector where none is
  *                      opaque (CPUs); 1: one pixel at a time (GPUs, where work-items are
  *                      the parallelism)
- *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm
+ *   VOXEL_FORMAT       storage of the classified voxels: 0 float32, 1 float16, 2 8-bit unorm,
+ *                      3 palette8 (a palette index and an 8-bit unorm opacity; the colour
+ *                      from the `palette` argument)
  *   SOURCE             0: decode a run-length encoding of the classified voxels (default;
  *                      SCANLINES_PER_OFFSET says how often it keeps a scanline's offsets);
  *                      1: classify the raw volume on the fly in the stretches a min-max octree
@@ -105,9 +107,16 @@ typedef sample_t voxel_t;
 #elif VOXEL_FORMAT == 1
 typedef half voxel_t;
 #define DECODE_VOXEL(voxels, index) VLOAD_HALF((index), (voxels))
-#else
+#elif VOXEL_FORMAT == 2
 typedef unorm8_t voxel_t;
 #define DECODE_VOXEL(voxels, index) (CONVERT_UNORM8((voxels)[index]) * (1.0f / 255.0f))
+#else
+/* palette8: (index, opacity q / 255). A palette entry is its colour then 1, so the entry
+ * times the opacity is the premultiplied voxel, its opacity exactly (shearwarp_cl/classify.py's
+ * palette_voxel_values, operation for operation). */
+typedef uchar2 voxel_t;
+#define DECODE_VOXEL(voxels, index) \
+    (palette[(voxels)[index].x] * ((float)(voxels)[index].y * (1.0f / 255.0f)))
 #endif
 
 /* Four neighbouring pixels (or voxels) at once, as one vector of their samples: SIMD across
@@ -135,7 +144,7 @@ typedef float16 group_t;
 #define DECODE_GROUP(voxels, index) LOAD(float8, (voxels) + (index))
 #elif VOXEL_FORMAT == 1
 #define DECODE_GROUP(voxels, index) vload_half8(0, (voxels) + 2 * (index))
-#else
+#elif VOXEL_FORMAT == 2
 #define DECODE_GROUP(voxels, index) \
     (convert_float8(LOAD(uchar8, (voxels) + (index))) * (1.0f / 255.0f))
 #endif
@@ -144,10 +153,20 @@ typedef float16 group_t;
 #define DECODE_GROUP(voxels, index) LOAD(float16, (voxels) + (index))
 #elif VOXEL_FORMAT == 1
 #define DECODE_GROUP(voxels, index) vload_half16(0, (voxels) + 4 * (index))
-#else
+#elif VOXEL_FORMAT == 2
 #define DECODE_GROUP(voxels, index) \
     (convert_float16(LOAD(uchar16, (voxels) + (index))) * (1.0f / 255.0f))
 #endif
+#endif
+#if VOXEL_FORMAT == 3
+/* Four palette8 records: four entries times their opacities, as DECODE_VOXEL lane by lane. */
+static group_t palette_group(__global const sample_t *palette, uchar8 records)
+{
+    const float4 alpha = convert_float4(records.odd) * (1.0f / 255.0f);
+    return (group_t)(palette[records.s0], palette[records.s2], palette[records.s4],
+                     palette[records.s6]) * SPREAD(alpha);
+}
+#define DECODE_GROUP(voxels, index) palette_group(palette, LOAD(uchar8, (voxels) + (index)))
 #endif
 #endif
 
@@ -304,7 +323,8 @@ static int2 seek_scanline(__global const uchar *run_lengths, __global const int2
 
 /* Decode and shade stored voxels [first, end) of a scanline (voxel v's record at
  * record + (v - first)) into its dense row (voxel v at dense[v + 1]). */
-static void decode_stretch(__global const voxel_t *voxels, __global const ushort *normals,
+static void decode_stretch(__global const voxel_t *voxels, __global const sample_t *palette,
+                           __global const ushort *normals,
                            __global const float2 *shade, __global sample_t *dense, int record,
                            int first, int end)
 {
@@ -395,7 +415,7 @@ static int needed_end(FEED_PARAMS, int i, int end)
  * handled three voxels for each pixel composited: most runs at a surface's silhouette feed
  * both opaque and open pixels.) */
 static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
-                      __global const voxel_t *voxels,
+                      __global const voxel_t *voxels, __global const sample_t *palette,
                       __global const ushort *normals, __global const float2 *shade,
                       __global sample_t *dense, __global int2 *spans, FEED_PARAMS)
 {
@@ -417,7 +437,7 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
         for (int a = first_needed(FEED_ARGS, i, end);
              a < end;) {
             const int b = needed_end(FEED_ARGS, a, end);
-            decode_stretch(voxels, normals, shade, dense, voxel + (a - i), a, b);
+            decode_stretch(voxels, palette, normals, shade, dense, voxel + (a - i), a, b);
             spans[count++] = (int2)(a, b);
             a = first_needed(FEED_ARGS, b, end);
         }
@@ -428,7 +448,7 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
         if (end > i)
 #endif
         {
-            decode_stretch(voxels, normals, shade, dense, voxel, i, end);
+            decode_stretch(voxels, palette, normals, shade, dense, voxel, i, end);
             spans[count++] = (int2)(i, end);
         }
 #endif
@@ -641,6 +661,8 @@ __kernel void composite(
                                              zero between frames */
     , __global int2 *extents              /* per EXTENT_ROWS rows, the pixels [lo, hi)
                                              composited (lo >= hi: none) */
+    , __global const sample_t *palette    /* VOXEL_FORMAT 3: 256 entries, the colour then 1
+                                             (unread otherwise) */
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -721,7 +743,8 @@ __kernel void composite(
         extent[b] = (int2)(width, 0);
 
 #if PERSPECTIVE
-    composite_band_perspective(run_lengths, scan_offsets, occupied_rows, voxels, normals, shade,
+    composite_band_perspective(run_lengths, scan_offsets, occupied_rows, voxels, palette,
+                               normals, shade,
                                frame, image, skip, opaque_bits, bit_words, dense, spans,
                                span_count, path_table, y_first, rows, extent);
 #else
@@ -758,7 +781,7 @@ __kernel void composite(
             const int above_row = y_first + (has_above ? t - 1 : 0);
             const int below_row = y_first + (has_below ? t : 0);
 #if SOURCE == 0
-            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
+            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
                                        opaque_bits + (size_t)above_row * bit_words, has_above,
                                        opaque_bits + (size_t)below_row * bit_words, has_below,

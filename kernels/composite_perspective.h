@@ -6,7 +6,7 @@
 static void composite_band_perspective(
     __global const uchar *run_lengths, __global const int2 *scan_offsets,
     __global const int2 *occupied_rows, __global const voxel_t *voxels,
-    __global const ushort *normals, __global const float2 *shade,
+    __global const sample_t *palette, __global const ushort *normals, __global const float2 *shade,
     __global const frame_t *frame, __global sample_t *image, __global int *skip,
     __global uint *opaque_bits, int bit_words,  /* the rows' opaque bits, bit_words a row */
     __global sample_t *dense, __global int2 *spans, int *span_count,
@@ -48,7 +48,7 @@ static void composite_band_perspective(
             int row_hi = iceil(scale * ((float)j + reach) + t_j) - y_first;
             row_lo = row_lo > 0 ? row_lo : 0;
             row_hi = row_hi < rows - 1 ? row_hi : rows - 1;
-            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, normals, shade,
+            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
                                        opaque_bits, y_first, bit_words, row_lo, row_hi,
                                        scale, t_i, reach, width);

@@ -505,7 +505,7 @@ __kernel void count_runs8(__global const DTYPE *data, const geometry_t g, const 
 #endif
 
 /* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
- * 2 unorm8) and, when `shaded`, their normal codes, at the offsets the counts implied. Only
+ * 2 unorm8, 3 palette8 with a gray palette index function) and, when `shaded`, their normal codes, at the offsets the counts implied. Only
  * the stretch between the first and the last stored voxel is classified again.
  *
  * A normal code depends on the volume alone, while computing it (the gradient, then the
@@ -556,7 +556,13 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
         length++;
         if (!keep)
             continue;
-        const voxel_t v = voxel_value(data, index, &tf, alpha);
+        voxel_t v = voxel_value(data, index, &tf, alpha);
+#if CHANNELS == 1
+        /* palette8 records (format 3, a palette's index function): its colour unpremultiplied,
+         * the index, stored as unorm8 beside the opacity */
+        if (format == 3)
+            v.x = voxel_value(data, index, &tf, 1.0f).x;
+#endif
         if (format == 0) {
             ((__global voxel_t *)voxels)[out] = v;
         } else if (format == 1) {

@@ -20,26 +20,45 @@ from .errors import InputError
 from .volume import Volume
 
 __all__ = ["ClassifiedVolume", "check_scene", "classify_volume", "validate_thresholds",
-           "VOXEL_PRECISIONS", "PACKED_DTYPES",
-           "validate_precision", "pack_voxels", "unpack_voxels", "stored_voxel_values"]
+           "VOXEL_PRECISIONS", "PACKED_DTYPES", "AUTO_PALETTE_MAX_ERROR",
+           "validate_precision", "pack_voxels", "unpack_voxels", "stored_voxel_values",
+           "pack_palette_records", "palette_voxel_values"]
 
 #: Storage of classified voxels on the device, and the kernels' VOXEL_FORMAT code for each.
 #: float16 halves and unorm8 quarters the bytes the compositing kernel streams, at a
-#: quantisation error of about 2**-11 relative and 1/510 absolute.
-VOXEL_PRECISIONS = {"float32": 0, "float16": 1, "unorm8": 2}
+#: quantisation error of about 2**-11 relative and 1/510 absolute. palette8 stores an RGB
+#: voxel in two bytes as unorm8 does a gray one: its opacity as an 8-bit unorm and its colour
+#: as the index of the nearest of 256 colours along the transfer function's colour curve
+#: (:class:`~shearwarp_cl.transfer.ColorPalette`), made from the data values, so only where
+#: the voxels come straight from them (not resampled ones).
+VOXEL_PRECISIONS = {"float32": 0, "float16": 1, "unorm8": 2, "palette8": 3}
 
 
 #: Below this ``min_voxel_opacity`` "auto" storage keeps float32: voxels that faint would lose
 #: more than a fifth of their opacity to 8-bit rounding (1/510 of error on 0.01).
 AUTO_UNORM8_MIN_OPACITY = 0.01
 
+#: "auto" stores RGB voxels through the palette where its colour error
+#: (:attr:`~shearwarp_cl.transfer.ColorPalette.max_error`) is within the 1/510 that unorm8's
+#: rounding gives a premultiplied channel: any colour curve whose channels change by at most
+#: 1 in all (every preset's does).
+AUTO_PALETTE_MAX_ERROR = 1.0 / 510.0
 
-def validate_precision(precision, min_voxel_opacity=None) -> str:
-    """A storage precision; ``"auto"`` (needs ``min_voxel_opacity``) picks "unorm8" -- 8-bit
-    records, 4 bytes a shaded gray voxel as VolPack's -- unless voxels fainter than
-    :data:`AUTO_UNORM8_MIN_OPACITY` are stored, where it keeps "float32"."""
+
+def validate_precision(precision, min_voxel_opacity=None, palette=None) -> str:
+    """A storage precision; ``"auto"`` (needs ``min_voxel_opacity``) picks 8-bit records --
+    4 bytes a shaded voxel as VolPack's: "unorm8" for gray, "palette8" for colour where
+    ``palette`` (the :class:`~shearwarp_cl.transfer.ColorPalette` the voxels can be stored
+    through; None where they cannot) errs by at most :data:`AUTO_PALETTE_MAX_ERROR` -- unless
+    voxels fainter than :data:`AUTO_UNORM8_MIN_OPACITY` are stored, where it keeps
+    "float32"."""
     if precision == "auto" and min_voxel_opacity is not None:
-        return "unorm8" if min_voxel_opacity >= AUTO_UNORM8_MIN_OPACITY else "float32"
+        if min_voxel_opacity < AUTO_UNORM8_MIN_OPACITY:
+            return "float32"
+        if (palette is not None and palette.channels == 3
+                and palette.max_error <= AUTO_PALETTE_MAX_ERROR):
+            return "palette8"
+        return "unorm8"
     if precision not in VOXEL_PRECISIONS:
         raise InputError(f"voxel_precision={precision!r} is not a storage precision; use one of "
                          f"auto, {', '.join(VOXEL_PRECISIONS)}")
@@ -48,7 +67,7 @@ def validate_precision(precision, min_voxel_opacity=None) -> str:
 
 #: NumPy dtype of one stored component at each precision.
 PACKED_DTYPES = {"float32": np.dtype(np.float32), "float16": np.dtype(np.float16),
-                 "unorm8": np.dtype(np.uint8)}
+                 "unorm8": np.dtype(np.uint8), "palette8": np.dtype(np.uint8)}
 
 
 def unpack_voxels(voxels: np.ndarray) -> np.ndarray:
@@ -67,7 +86,11 @@ def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
     at ``precision`` come back as they are (no copy when contiguous), others are read as
     their values (:func:`unpack_voxels`) and stored again.
     """
-    target = PACKED_DTYPES[validate_precision(precision)]
+    if validate_precision(precision) == "palette8":
+        raise InputError("palette8 records are made from the data values, not from classified "
+                         "voxels: encode a ClassifiedVolume that has a palette "
+                         "(classify_volume's), or store these at unorm8")
+    target = PACKED_DTYPES[precision]
     if voxels.dtype == target:
         return np.ascontiguousarray(voxels)
     if voxels.dtype == np.uint8 or voxels.dtype == np.float16:
@@ -82,6 +105,27 @@ def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
 def stored_voxel_values(voxels: np.ndarray, precision: str) -> np.ndarray:
     """What a kernel reads back from ``pack_voxels(voxels, precision)``, as float32."""
     return unpack_voxels(pack_voxels(voxels, precision))
+
+
+def pack_palette_records(index: np.ndarray, alpha: np.ndarray) -> np.ndarray:
+    """palette8 records ``(..., 2)`` uint8: the palette index, then the opacity as an 8-bit
+    unorm (``rint(alpha * 255)``, as unorm8 stores it)."""
+    records = np.empty(index.shape + (2,), np.uint8)
+    records[..., 0] = index
+    records[..., 1] = np.rint(np.clip(alpha, 0.0, 1.0) * 255.0)
+    return records
+
+
+def palette_voxel_values(records: np.ndarray, colors: np.ndarray) -> np.ndarray:
+    """What a kernel reads from palette8 ``records`` ``(..., 2)`` with the palette's
+    ``colors`` ``(256, C)``: float32 ``(..., C + 1)``, the entry's colour times the opacity
+    ``q / 255``, then the opacity -- operation for operation the kernels' decode."""
+    alpha = records[..., 1].astype(np.float32) * np.float32(1.0 / 255.0)
+    colors = np.asarray(colors, np.float32)
+    values = np.empty(records.shape[:-1] + (colors.shape[1] + 1,), np.float32)
+    np.multiply(colors[records[..., 0]], alpha[..., None], out=values[..., :-1])
+    values[..., -1] = alpha
+    return values
 
 
 #: The largest early-termination threshold actually applied: float32 opacity approaching 1
@@ -148,10 +192,14 @@ class ClassifiedVolume:
         arrays were asked for. There classification and normals are part of each encoding's
         time (:attr:`shearwarp_cl.rle.RunLengthVolume.build_seconds`).
     device : DevicePreprocessor or None
+    palette : ColorPalette or None
+        The transfer function's palette, where the voxels come straight from the data values
+        (``data``, the raw volume, kept for their palette indices): None for resampled ones,
+        which cannot be stored as palette8.
     """
 
     def __init__(self, voxels=None, normals=None, normal_bits=None, spacing=(1.0, 1.0, 1.0),
-                 timings=None, *, device=None):
+                 timings=None, *, device=None, palette=None, data=None):
         if voxels is None and device is None:
             raise InputError("ClassifiedVolume needs its voxels or a device preprocessor")
         self._voxels = voxels
@@ -160,6 +208,12 @@ class ClassifiedVolume:
         self.spacing = tuple(spacing)
         self.timings = {} if timings is None else timings
         self.device = device
+        if (palette is None) != (data is None):
+            raise InputError("ClassifiedVolume needs both a palette and the data it indexes, "
+                             "or neither")
+        self.palette = palette
+        self._data = data
+        self._palette_index = None
         if device is not None:
             self._shape, self._channels = tuple(device.shape), device.channels
         else:
@@ -196,6 +250,29 @@ class ClassifiedVolume:
     def opacity(self) -> np.ndarray:
         return self.voxels[..., -1]
 
+    def check_palette(self) -> None:
+        """Refuse palette8 storage for voxels without a palette (resampled ones)."""
+        if self.palette is None:
+            raise InputError("voxel_precision='palette8' stores the data values' palette "
+                             "indices, and these voxels were resampled (slice_interpolation or "
+                             "intermediate_scale above 1): use 'unorm8'")
+
+    @property
+    def palette_index(self) -> np.ndarray:
+        """uint8 ``[z, y, x]``: every voxel's palette index (computed on first use)."""
+        self.check_palette()
+        if self._palette_index is None:
+            self._palette_index = self.palette.index(self._data)
+        return self._palette_index
+
+    def stored_values(self, precision: str) -> np.ndarray:
+        """float32 ``(nz, ny, nx, C + 1)``: the voxels as the kernels read them back when
+        stored at ``precision``."""
+        if validate_precision(precision) == "palette8":
+            records = pack_palette_records(self.palette_index, self.opacity)
+            return palette_voxel_values(records, self.palette.colors)
+        return stored_voxel_values(self.voxels, precision)
+
     def stored(self, min_voxel_opacity: float) -> np.ndarray:
         """Boolean ``[z, y, x]`` mask of the voxels above ``min_voxel_opacity``.
 
@@ -229,7 +306,8 @@ def classify_volume(volume: Volume, transfer_function: TransferFunction,
             device = DevicePreprocessor(runtime, volume.data, volume.spacing, transfer_function,
                                         bits)
         return ClassifiedVolume(normal_bits=bits, spacing=volume.spacing,
-                                timings=dict(device.timings), device=device)
+                                timings=dict(device.timings), device=device,
+                                palette=transfer_function.palette, data=volume.data)
     timings = {}
     grads = None
     if shading is not None or transfer_function.needs_gradient:
@@ -258,4 +336,5 @@ def classify_volume(volume: Volume, transfer_function: TransferFunction,
         timings["normals"] = time.perf_counter() - start
     del grads
     return ClassifiedVolume(voxels=voxels, normals=normals, normal_bits=bits,
-                            spacing=tuple(volume.spacing), timings=timings)
+                            spacing=tuple(volume.spacing), timings=timings,
+                            palette=transfer_function.palette, data=volume.data)

@@ -74,8 +74,10 @@ def _build_parser() -> argparse.ArgumentParser:
     render.add_argument("--raycast-classification", default="pre",
                         help="pre (interpolate classified voxels, like shear-warp) or post")
     render.add_argument("--voxel-precision", default="auto",
-                        help="storage of classified voxels: auto (default: unorm8, or float32 "
-                             "when --min-voxel-opacity < 0.01), float32, float16, unorm8")
+                        help="storage of classified voxels: auto (default: 8-bit records, "
+                             "palette8 for colour, or float32 when --min-voxel-opacity < 0.01), "
+                             "float32, float16, unorm8, palette8 (colour as the index of one "
+                             "of 256 colours along the transfer function's curve)")
     render.add_argument("--slice-interpolation", type=int, default=1,
                         help="samples per slice along the ray: 1 (default), 2 or 4")
     render.add_argument("--intermediate-scale", type=int, default=1,

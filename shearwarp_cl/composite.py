@@ -29,7 +29,8 @@ _ARG_SHADE, _ARG_FRAME = 5, 6
 _ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
 _ARG_BAND_QUEUE = 11
 _ARG_EXTENTS = 12
-_ARG_PATH_TABLE = 13  # perspective only: the (alpha, path length) correction table
+_ARG_PALETTE = 13  # palette8 records' colours (bound on every kernel, read by VOXEL_FORMAT 3)
+_ARG_PATH_TABLE = 14  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -95,9 +96,10 @@ class Compositor:
     skip_runs, skip_opaque : bool
         Step over transparent voxel runs / opaque intermediate pixels. Turning them off gives
         the same image more slowly; benchmarks measure what each buys.
-    voxel_precision : {"float32", "float16", "unorm8"}, optional
+    voxel_precision : {"float32", "float16", "unorm8", "palette8"}, optional
         How the classified voxels are stored on the device (see
-        :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`); by default as the encoding holds them.
+        :data:`shearwarp_cl.classify.VOXEL_PRECISIONS`); by default as the encoding holds them
+        (palette8 only from a palette8 encoding, whose records the others can be made from).
     tables : DeviceTables, optional
         The shade table to composite with (a renderer shares one between its axes); required
         for a shaded encoding, an unshaded one needs none.
@@ -111,10 +113,21 @@ class Compositor:
         self._scan_offsets = upload(encoding.scan_offsets, "the scanline offsets")
         self.voxel_precision = validate_precision(
             encoding.precision if voxel_precision is None else voxel_precision)
+        palette = None
+        if self.voxel_precision == encoding.precision:
+            records = encoding.voxels
+            if encoding.palette is not None:
+                # each entry its colour then 1: times the opacity, the premultiplied voxel
+                palette = np.concatenate(
+                    [encoding.palette, np.ones((len(encoding.palette), 1), np.float32)], axis=1)
+        elif self.voxel_precision == "palette8":
+            raise InputError("voxel_precision='palette8' needs a palette8 encoding (its records "
+                             "come from the data values); encode the axis at palette8")
+        else:
+            records = pack_voxels(encoding.voxel_values(), self.voxel_precision)
         # Padded by a group of records: the kernel's last group of a run may read past it.
         group = 4 if runtime.is_cpu else 1
-        self._voxels = upload(_pad(pack_voxels(encoding.voxels, self.voxel_precision), group),
-                              "the classified voxels")
+        self._voxels = upload(_pad(records, group), "the classified voxels")
         shaded = encoding.normals is not None
         normals = encoding.normals if shaded else np.zeros(1, np.uint16)
         self._normals = upload(_pad(normals, group), "the normal codes")
@@ -123,18 +136,21 @@ class Compositor:
                    self._occupied_rows)
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
         self.device_bytes = int(sum(b.size for b in buffers))
+        if palette is not None:
+            self.device_bytes += palette.nbytes
         self._setup(runtime, encoding.axis, encoding.counts[0], encoding.channels, shaded,
-                    buffers, tables,
+                    buffers, tables, palette=palette,
                     skip_runs=skip_runs, skip_opaque=skip_opaque,
                     VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
                     SCANLINES_PER_OFFSET=SCANLINES_PER_OFFSET)
 
     def _setup(self, runtime, axis, ni, channels, shaded, source_buffers, tables, *, skip_runs,
-               skip_opaque, rows=None, **defines):
+               skip_opaque, rows=None, palette=None, **defines):
         """Build the kernel for a voxel source (its -D ``defines`` and its five leading
         ``source_buffers``, bound once) and the state every source shares; ``rows``
         intermediate scanlines a work-item (default :meth:`~shearwarp_cl.device.Runtime.
-        rows_per_item`)."""
+        rows_per_item`); ``palette``, float32 ``(256, C + 1)``, the entries palette8 records
+        index (None for other sources)."""
         self.runtime = runtime
         self.axis, self.ni = axis, ni
         self.channels = channels
@@ -165,6 +181,8 @@ class Compositor:
                                      cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
                                      hostbuf=np.zeros(2, np.uint32))
         self._source_buffers = tuple(source_buffers)
+        self._palette = runtime.upload(
+            np.zeros(channels + 1, np.float32) if palette is None else palette, "the palette")
         # (perspective, zero fractions along i and j) -> its kernel, built on first use
         self._kernels: dict = {}
         self._kernel = self._kernel_for(False)
@@ -217,6 +235,7 @@ class Compositor:
             kernel.set_arg(index, buffer)
         kernel.set_arg(_ARG_SHADE, self.tables.shade)
         kernel.set_arg(_ARG_BAND_QUEUE, self._band_queue)
+        kernel.set_arg(_ARG_PALETTE, self._palette)
         if perspective:
             # plus a pad: the last entry's four-float load reads two floats past it
             self._path_table = self.runtime.upload(

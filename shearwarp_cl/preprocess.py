@@ -51,7 +51,10 @@ UNKNOWN_CODE = 0xFFFF
 DENSE_CODES_FRACTION = 0.25
 
 #: Storage precision -> (format code of encode_runs, NumPy dtype of one component).
-PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8)}
+#: palette8 is encoded by the preprocessor of the palette's index function (gray), whose
+#: unpremultiplied colour, as an 8-bit unorm, is the index.
+PACKED_FORMATS = {"float32": (0, np.float32), "float16": (1, np.float16), "unorm8": (2, np.uint8),
+                  "palette8": (3, np.uint8)}
 
 #: Work-group size (along x) of count_runs_lockstep on a CPU, and the step along a scanline,
 #: in bytes, from which it is used.
@@ -239,9 +242,15 @@ class DevicePreprocessor:
         other._use_transfer_function(transfer_function)
         return other
 
-    def _use_transfer_function(self, transfer_function: TransferFunction) -> None:
-        """The kernels for the transfer function's channel count and its tables on the device."""
+    def _use_transfer_function(self, transfer_function: TransferFunction,
+                               palette_records: bool = False) -> None:
+        """The kernels for the transfer function's channel count and its tables on the device
+        (``palette_records``: the transfer function is a palette's index function, and this
+        preprocessor writes palette8 records with it)."""
         runtime = self.runtime
+        self._transfer_function = transfer_function
+        self._writes_palette = palette_records
+        self._palette_encoder = None
         self.channels = transfer_function.channels
         cl_type, bias = _CL_TYPES[self._dtype]
         options = ()
@@ -283,6 +292,17 @@ class DevicePreprocessor:
                         runtime.upload(np.concatenate(blocks).astype(self._real),
                                        "the transfer function's points")]
         self.timings["upload_volume"] = time.perf_counter() - start
+
+    def _palette_preprocessor(self) -> DevicePreprocessor:
+        """The preprocessor of this transfer function's palette index function, which writes
+        the palette8 records (made on first use; the volume and normals shared)."""
+        if self._palette_encoder is None:
+            other = copy.copy(self)
+            other.timings = {}
+            other._use_transfer_function(self._transfer_function.palette.index_function,
+                                         palette_records=True)
+            self._palette_encoder = other
+        return self._palette_encoder
 
     def _rows(self):
         nz, ny, _ = self.shape
@@ -380,7 +400,12 @@ class DevicePreprocessor:
         ``normals`` (uint16 ``(n,)`` or None); and, in place of the encoding's sampled
         ``scan_offsets``, every scanline's ``run_offsets`` and ``voxel_offsets`` (int32, one
         per scanline and one past), which :func:`shearwarp_cl.rle.encode_axis` samples.
+        palette8 voxels are ``(n, 2)`` records: palette index, opacity.
         """
+        if precision == "palette8" and not self._writes_palette:
+            return self._palette_preprocessor().encode(axis, min_voxel_opacity, precision)
+        if self._writes_palette != (precision == "palette8"):
+            raise ValueError("a palette's preprocessor writes palette8 records only")
         cl = self._cl
         queue = self.runtime.queue
         nz, ny, nx = self.shape

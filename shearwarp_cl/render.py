@@ -86,10 +86,15 @@ class Renderer:
     raycast_step, raycast_classification
         The ray caster's step (voxel-index units, >= 1/64) and classification ("pre": the
         shear-warp path's classified voxels, "post": classify each sample).
-    voxel_precision : {"auto", "float32", "float16", "unorm8"}
+    voxel_precision : {"auto", "float32", "float16", "unorm8", "palette8"}
         Storage of the classified voxels on the device: less memory traffic for a
-        quantisation error. "auto" (the default) stores 8-bit records unless
-        ``min_voxel_opacity`` is below 0.01, where faint voxels keep float32.
+        quantisation error. "palette8" stores a voxel's colour as the index of the nearest
+        of 256 colours along the transfer function's colour curve (its error:
+        ``transfer_function.palette.max_error``), so an RGB voxel takes two bytes as a gray
+        one; not with resampled voxels (``slice_interpolation``, ``intermediate_scale``).
+        "auto" (the default) stores 8-bit records -- palette8 for colour where the palette
+        errs by at most 1/510, else unorm8 -- unless ``min_voxel_opacity`` is below 0.01,
+        where faint voxels keep float32.
     slice_interpolation : {1, 2, 4}
         Samples per slice along each ray: 2 and 4 insert slices interpolated between
         neighbours (first order between slices instead of zeroth), at that factor in encoding
@@ -148,10 +153,16 @@ class Renderer:
         self.background = validate_background(background)
         self.skip_runs = bool(skip_runs)
         self.skip_opaque = bool(skip_opaque)
-        self.voxel_precision = validate_precision(voxel_precision, self.min_voxel_opacity)
+        validate_precision(voxel_precision, self.min_voxel_opacity)  # validates it
         upsampling_factors(2, slice_interpolation, intermediate_scale)  # validates both
         self.slice_interpolation = int(slice_interpolation)
         self.intermediate_scale = int(intermediate_scale)
+        if voxel_precision == "palette8" and (self.slice_interpolation,
+                                              self.intermediate_scale) != (1, 1):
+            raise InputError("voxel_precision='palette8' stores the data values' palette "
+                             "indices, and slice_interpolation / intermediate_scale resample "
+                             "the voxels: use 'unorm8' (or 'auto') with them")
+        self._voxel_precision = voxel_precision
         check_render(volume.shape, transfer_function.channels,
                      shading is not None or transfer_function.needs_gradient,
                      self.slice_interpolation, self.intermediate_scale)
@@ -167,6 +178,15 @@ class Renderer:
         self._records = FrameRecords(self.runtime)
         self.preprocessing: dict[str, float] = {}
         self.timings: Mapping[str, float] = {}
+
+    @property
+    def voxel_precision(self) -> str:
+        """How the encodings store their voxels: as asked, or "auto" resolved for the
+        current transfer function (:func:`~shearwarp_cl.classify.validate_precision`; resampled
+        voxels have no palette)."""
+        resampled = (self.slice_interpolation, self.intermediate_scale) != (1, 1)
+        return validate_precision(self._voxel_precision, self.min_voxel_opacity,
+                                  None if resampled else self.transfer_function.palette)
 
     @property
     def device_name(self) -> str:

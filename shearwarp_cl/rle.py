@@ -27,7 +27,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .classify import ClassifiedVolume, pack_voxels, unpack_voxels, validate_precision
+from .classify import (ClassifiedVolume, pack_palette_records, pack_voxels, palette_voxel_values,
+                       unpack_voxels, validate_precision)
 from .errors import InputError
 from .volume import PERMUTATIONS, permuted_order
 
@@ -66,13 +67,17 @@ class RunLengthVolume:
         Per slice ``k``, the scanlines ``[first, end)`` from its first to its last that store
         a voxel (``(0, 0)`` when none does): the compositing kernel decodes no voxel row of a
         slice outside them (:func:`occupied_rows`).
-    voxels : ndarray, shape (n, C + 1)
+    voxels : ndarray, shape (n, C + 1), or (n, 2) for palette8
         The non-transparent voxels, premultiplied colour then opacity, stored at
-        ``precision``: float32, float16, or uint8 (unorm8, value ``q / 255``).
+        ``precision``: float32, float16, or uint8 (unorm8, value ``q / 255``); palette8: uint8
+        (palette index, opacity as unorm8), see
+        :func:`shearwarp_cl.classify.palette_voxel_values`.
     normals : ndarray of uint16, shape (n,), or None
     min_voxel_opacity : float
     build_seconds : float
-    precision : {"float32", "float16", "unorm8"}
+    precision : {"float32", "float16", "unorm8", "palette8"}
+    palette : ndarray, float32, shape (256, C), or None
+        palette8: the colours the records index (:class:`shearwarp_cl.transfer.ColorPalette`).
     """
 
     axis: int
@@ -85,9 +90,12 @@ class RunLengthVolume:
     min_voxel_opacity: float
     build_seconds: float = 0.0
     precision: str = "float32"
+    palette: np.ndarray | None = None
 
     @property
     def channels(self) -> int:
+        if self.palette is not None:
+            return self.palette.shape[1]
         return self.voxels.shape[1] - 1
 
     @property
@@ -96,10 +104,12 @@ class RunLengthVolume:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the encoding (runs, offsets, occupied rows, voxels and normals)."""
+        """Bytes of the encoding (runs, offsets, occupied rows, voxels, normals and the
+        palette)."""
         parts = [self.run_lengths, self.scan_offsets, self.occupied_rows, self.voxels]
-        if self.normals is not None:
-            parts.append(self.normals)
+        for optional in (self.normals, self.palette):
+            if optional is not None:
+                parts.append(optional)
         return int(sum(p.nbytes for p in parts))
 
     def stored_runs(self) -> np.ndarray:
@@ -116,6 +126,12 @@ class RunLengthVolume:
         line = before // max(self.counts[0], 1)
         return (lengths > 0) & ((np.arange(lengths.size) - line) % 2 == 1)
 
+    def voxel_values(self) -> np.ndarray:
+        """The stored voxels as the kernels read them: float32 ``(n, C + 1)``."""
+        if self.palette is not None:
+            return palette_voxel_values(self.voxels, self.palette)
+        return unpack_voxels(self.voxels)
+
     def decode(self) -> tuple[np.ndarray, np.ndarray | None]:
         """Dense ``[k, j, i]`` voxels as float32 values (and normal codes) with transparent
         voxels zeroed."""
@@ -123,7 +139,7 @@ class RunLengthVolume:
         scanlines = nk * nj
         stored = np.repeat(self.stored_runs(), self.run_lengths).reshape(scanlines, ni)
         voxels = np.zeros((scanlines, ni, self.channels + 1), dtype=np.float32)
-        voxels[stored] = unpack_voxels(self.voxels)
+        voxels[stored] = self.voxel_values()
         normals = None
         if self.normals is not None:
             normals = np.zeros((scanlines, ni), dtype=np.uint16)
@@ -137,12 +153,14 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     """Run-length encode ``classified`` for slices perpendicular to ``axis`` (0 = x, 1 = y, 2 = z).
 
     Voxels whose opacity is at or below ``min_voxel_opacity`` are not stored; the stored
-    ones are packed at ``precision`` (:func:`shearwarp_cl.classify.pack_voxels`). A classified
-    volume backed by a device is encoded on that device.
+    ones are packed at ``precision`` (:func:`shearwarp_cl.classify.pack_voxels`; palette8
+    through ``classified.palette``). A classified volume backed by a device is encoded on
+    that device.
     """
     if axis not in PERMUTATIONS:
         raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
-    validate_precision(precision)
+    if validate_precision(precision) == "palette8":
+        classified.check_palette()
     start = time.perf_counter()
     if classified.device is not None:
         fields = classified.device.encode(axis, min_voxel_opacity, precision)
@@ -150,7 +168,8 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
         fields["scan_offsets"] = sample_offsets(fields.pop("run_offsets"), voxel_offsets)
         fields["occupied_rows"] = occupied_rows(voxel_offsets, *fields["counts"][1:])
         return RunLengthVolume(axis=axis, **fields, min_voxel_opacity=float(min_voxel_opacity),
-                               build_seconds=time.perf_counter() - start, precision=precision)
+                               build_seconds=time.perf_counter() - start, precision=precision,
+                               palette=_palette_colors(classified, precision))
     return _encode_arrays(classified, axis, min_voxel_opacity, precision, start)
 
 
@@ -188,7 +207,11 @@ def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> Run
     voxel_offsets = np.concatenate(([0], np.cumsum(stored.sum(axis=1))))
 
     flat_stored = stored.reshape(nk, nj, ni)
-    packed = pack_voxels(voxels[flat_stored], precision)
+    if precision == "palette8":
+        index = classified.palette_index.transpose(order)[flat_stored]
+        packed = pack_palette_records(index, voxels[..., -1][flat_stored])
+    else:
+        packed = pack_voxels(voxels[flat_stored], precision)
     normals = None
     if classified.normals is not None:
         normals = np.ascontiguousarray(classified.normals.transpose(order)[flat_stored])
@@ -203,7 +226,13 @@ def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> Run
         min_voxel_opacity=float(min_voxel_opacity),
         build_seconds=time.perf_counter() - start,
         precision=precision,
+        palette=_palette_colors(classified, precision),
     )
+
+
+def _palette_colors(classified, precision):
+    """The colours palette8 records index (None at the other precisions)."""
+    return classified.palette.colors if precision == "palette8" else None
 
 
 def sample_offsets(run_offsets, voxel_offsets) -> np.ndarray:

@@ -27,6 +27,8 @@ import numpy as np
 from .errors import InputError
 
 __all__ = [
+    "ColorPalette",
+    "PALETTE_SIZE",
     "TransferFunction",
     "PRESETS",
     "preset",
@@ -302,6 +304,15 @@ class TransferFunction:
         """
         return self._table(dtype, "color")
 
+    @property
+    def palette(self):
+        """The colour curve as a :class:`ColorPalette` of :data:`PALETTE_SIZE` colours (built
+        on first use, cached): the colour records of ``voxel_precision="palette8"``."""
+        palette = self._tables.get("palette")
+        if palette is None:
+            palette = self._tables["palette"] = ColorPalette(self)
+        return palette
+
     # -- classification --------------------------------------------------------------------
 
     def classify(self, data, gradient_magnitude=None):
@@ -393,6 +404,89 @@ class TransferFunction:
                 "gradient_magnitude: has negative entries; a magnitude is never negative"
             )
         return gm
+
+
+#: Colours of a :class:`ColorPalette`: its index is one byte.
+PALETTE_SIZE = 256
+
+
+class ColorPalette:
+    """A transfer function's colour curve as :data:`PALETTE_SIZE` colours and, per data value,
+    the index of the nearest: VolPack's way of keeping colour out of the voxel records (its
+    material weights are an 8-bit index too), so that an RGB voxel stores one index byte
+    beside its opacity byte, two bytes as a gray one (``voxel_precision="palette8"``).
+
+    The entries are spaced evenly along the curve's *colour change* (the largest channel
+    difference, summed over the segments between control points) rather than along the
+    data values: the colour moves by the same step from entry to entry, so a value's colour
+    and its entry's differ by at most :attr:`max_error` per channel -- half a step, the total
+    change over ``2 * (PALETTE_SIZE - 1)``. A constant colour has an error of exactly zero;
+    the presets' colour curves, at most 8.2e-4 (about a fifth of an 8-bit level).
+
+    Parameters
+    ----------
+    transfer_function : TransferFunction
+
+    Attributes
+    ----------
+    colors : (PALETTE_SIZE, C) float32 ndarray, read-only
+        Unpremultiplied colours, C = ``transfer_function.channels``.
+    index_function : TransferFunction
+        Gray, with the same opacity and gradient opacity: its colour at a value, rounded as
+        an 8-bit unorm (``rint(colour * 255)``), is the value's palette index. (The device
+        preprocessor classifies with it to write the records.)
+    max_error : float
+        The bound on a channel's error of a voxel's colour through the palette (half a
+        step, and 2**-22 for float32 rounding).
+    """
+
+    def __init__(self, transfer_function):
+        tf = transfer_function
+        xs, cols = tf._color_x, tf._color_y
+        cols = cols[:, :1] if tf.is_gray else cols
+        change = np.abs(np.diff(cols, axis=0)).max(axis=1) if len(xs) > 1 else np.zeros(0)
+        total = float(change.sum())
+        # where along the colour change each control point lies, 0 .. 1
+        position = np.zeros(len(xs)) if total == 0.0 else np.concatenate(
+            ([0.0], np.cumsum(change) / total))
+        position[-1] = 1.0 if total > 0.0 else 0.0
+        entry = np.arange(PALETTE_SIZE, dtype=np.float64) / (PALETTE_SIZE - 1)
+        # Equal positions only follow a segment of no change, whose ends have one colour, so
+        # np.interp may take either.
+        colors = np.stack([np.interp(entry, position, cols[:, c])
+                           for c in range(cols.shape[1])], axis=-1).astype(np.float32)
+        colors.flags.writeable = False
+        self.colors = colors
+        # half a step of the change, and the float32 rounding of the colours and positions
+        self.max_error = total / (2 * (PALETTE_SIZE - 1)) + (2.0**-22 if total > 0.0 else 0.0)
+        self.index_function = TransferFunction(
+            opacity=tf.opacity_points, color=list(zip(xs.tolist(), position.tolist())),
+            gradient_opacity=tf.gradient_opacity_points)
+        self._tables = {}
+
+    @property
+    def channels(self):
+        return self.colors.shape[1]
+
+    def index(self, data):
+        """The palette index (uint8) of every value of ``data`` (the dtypes of
+        :meth:`TransferFunction.classify`), as the records store it."""
+        data = TransferFunction._check_data(data)
+        if data.dtype in _TABLE_DTYPES:
+            table = self._tables.get(data.dtype.str)
+            if table is None:
+                table = self._tables[data.dtype.str] = _unorm8(
+                    self.index_function.color_table(data.dtype))
+            return np.take(table, TransferFunction._table_index(data))
+        index = np.empty(data.shape, np.uint8)
+        for sl in _chunks(data.shape):
+            index[sl] = _unorm8(self.index_function._eval_color(data[sl]).astype(np.float32))
+        return index
+
+
+def _unorm8(values):
+    """float32 values in [0, 1] as 8-bit unorms, ``rint(v * 255)`` (the kernels' rounding)."""
+    return np.rint(np.clip(values, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
 def _chunks(shape):

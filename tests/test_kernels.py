@@ -63,7 +63,7 @@ def test_background_and_general_matrix_match_golden(demo):
                           0.05, 0.95, background=(0.2, 0.3, 0.4, 1.0))
 
 
-@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8"])
+@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8", "palette8"])
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
 def test_skips_change_speed_not_the_image(demo, tf, precision):
     """Bit for bit: the skips (lazy decoding, run unions, skip links) and the vector paths they
@@ -249,7 +249,7 @@ def test_real_volumes_match_golden(name, tf_name, view, shading):
     assert_matches_golden(volume, tf, Camera.orbit(*view), (160, 128), shading, 0.05, 0.95)
 
 
-@pytest.mark.parametrize("precision", ["float16", "unorm8"])
+@pytest.mark.parametrize("precision", ["float16", "unorm8", "palette8"])
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
 def test_voxel_precisions_match_golden(demo, precision, tf):
     camera, size = Camera.orbit(30, 20), (80, 80)
@@ -272,18 +272,20 @@ def test_resampled_encodings_match_golden(demo, slices, scale, view):
     assert f"resample_{renderer.timings['axis']}" in renderer.preprocessing
 
 
+@pytest.mark.parametrize("precision", ["auto", "palette8"])
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
-def test_gpu_shaped_kernels_give_the_cpu_image(demo, monkeypatch, tf):
+def test_gpu_shaped_kernels_give_the_cpu_image(demo, monkeypatch, tf, precision):
     """The kernels as a GPU gets them (one pixel at a time, one scanline a work-item, the
     driver's work-groups, no band queue), run here on PoCL: the CPU image bit for bit, in every
     variant of the compositing kernel (zero fractions along none, one or both axes)."""
     import shearwarp_cl.device as device
 
     views = [(30, 20), (60, 0), (10, 0), (0, 0)]
-    expected = [Renderer(demo, tf).render(Camera.orbit(*v), (96, 80)) for v in views]
+    expected = [Renderer(demo, tf, voxel_precision=precision).render(Camera.orbit(*v), (96, 80))
+                for v in views]
     monkeypatch.setattr(device, "_RUNTIMES", {})  # a runtime of its own, restored afterwards
     monkeypatch.setattr(device.Runtime, "is_cpu", property(lambda self: False))
-    renderer = Renderer(demo, tf)
+    renderer = Renderer(demo, tf, voxel_precision=precision)
     for view, cpu_image in zip(views, expected):
         image = renderer.render(Camera.orbit(*view), (96, 80))
         compositor = renderer._compositors[renderer.last_view.axis]

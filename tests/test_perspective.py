@@ -115,7 +115,7 @@ def test_a_volume_opaque_up_to_its_faces_matches_golden(which):
     assert_matches_golden(volume, RGB, camera, (64, 64), shading=None, rmax=1.0)
 
 
-@pytest.mark.parametrize("precision", ["float32", "unorm8"])
+@pytest.mark.parametrize("precision", ["float32", "unorm8", "palette8"])
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
 @pytest.mark.parametrize("which", ["bilinear", "tent"])
 def test_skips_change_speed_not_the_image(small, tf, precision, which):

@@ -59,7 +59,7 @@ def test_dense_classification_matches_numpy(runtime, rng, dtype, tf_name, shadin
 @pytest.mark.parametrize("dtype", DTYPES)
 @pytest.mark.parametrize("tf_name", ["gray", "rgb+gradient"])
 @pytest.mark.parametrize("axis", [0, 1, 2])
-@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8"])
+@pytest.mark.parametrize("precision", ["float32", "float16", "unorm8", "palette8"])
 def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
     volume = random_volume(rng, dtype)
     tf = transfer_functions(volume)[tf_name]
@@ -69,7 +69,14 @@ def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
         expected = encode_axis(reference, axis, threshold, precision)
         got = encode_axis(device, axis, threshold, precision)
         assert got.counts == expected.counts and got.precision == precision
-        for name in ("run_lengths", "scan_offsets", "occupied_rows", "voxels", "normals"):
+        assert got.channels == expected.channels == tf.channels
+        names = ["run_lengths", "scan_offsets", "occupied_rows", "voxels", "normals"]
+        if precision == "palette8":
+            assert got.voxels.shape[1] == 2  # (index, opacity), gray or colour
+            names.append("palette")
+        else:
+            assert got.palette is None and expected.palette is None
+        for name in names:
             a, b = getattr(got, name), getattr(expected, name)
             assert a.dtype == b.dtype, name
             np.testing.assert_array_equal(a, b, err_msg=name)
@@ -384,3 +391,27 @@ def test_overflowing_gradients_are_refused_like_the_numpy_path(runtime):
         classify_volume(volume, tf, Shading())
     with pytest.raises(InputError, match="overflow"):
         classify_volume(volume, tf, Shading(), runtime=runtime)
+
+
+def test_palette_records_come_from_data_values(rng):
+    from shearwarp_cl.classify import pack_palette_records, palette_voxel_values
+    from shearwarp_cl.resample import upsample_classified
+
+    values = rng.random((50, 4)).astype(np.float32)
+    with pytest.raises(InputError, match="palette8 records are made from the data values"):
+        pack_voxels(values, "palette8")
+    volume = random_volume(rng, np.uint8)
+    tf = transfer_functions(volume)["gray"]
+    classified = classify_volume(volume, tf, None)
+    stored = classified.stored_values("palette8")
+    records = pack_palette_records(tf.palette.index(volume.data), classified.opacity)
+    np.testing.assert_array_equal(stored, palette_voxel_values(records, tf.palette.colors))
+    # the palette's colour times the opacity as stored (q / 255)
+    alpha = np.rint(classified.opacity * 255) / 255
+    np.testing.assert_allclose(stored[..., 1], alpha, atol=1e-7)
+    np.testing.assert_allclose(stored[..., 0], classified.voxels[..., 0],
+                               atol=tf.palette.max_error + 1 / 510 + 1e-6)
+    resampled = upsample_classified(classified, (1, 1, 2))
+    assert resampled.palette is None
+    with pytest.raises(InputError, match="resampled.*unorm8"):
+        encode_axis(resampled, 2, 0.05, "palette8")

@@ -245,3 +245,61 @@ def test_render_frames_into_out_arrays_in_turn(demo):
                        ([out[0], np.empty((30, 40, 4), np.uint8)], "out must be")):
         with pytest.raises(InputError, match=words):
             list(renderer.render_frames(SWEEP, (40, 30), dtype="uint8", mode="RGB", out=bad))
+
+
+def test_auto_precision_stores_colour_through_the_palette(demo):
+    """"auto": 8-bit records, colour as a palette index where the palette errs by at most
+    1/510, so an RGB encoding takes the gray one's bytes (and its palette's)."""
+    camera, size = Camera.orbit(30, 20), (64, 64)
+    gray, rgb = Renderer(demo, GRAY), Renderer(demo, RGB)
+    assert (gray.voxel_precision, rgb.voxel_precision) == ("unorm8", "palette8")
+    gray.render(camera, size)
+    rgb.render(camera, size)
+    axis = rgb.last_view.axis
+    coloured, plain = rgb.encoding(axis), gray.encoding(axis)
+    assert coloured.channels == 3 and coloured.voxels.shape == plain.voxels.shape
+    assert coloured.nbytes == plain.nbytes + 256 * 3 * 4  # the same records, a palette more
+    # faint voxels keep float32; a colour curve that changes by more than 1 in all keeps its
+    # colour in every record; a change of transfer function resolves "auto" again
+    assert Renderer(demo, RGB, min_voxel_opacity=0.005).voxel_precision == "float32"
+    wild = TransferFunction(RGB.opacity_points, color=[(300, (1, 0, 0)), (600, (0, 1, 0)),
+                                                       (900, (1, 0, 1))])
+    assert wild.palette.max_error > 1 / 510
+    assert Renderer(demo, wild).voxel_precision == "unorm8"
+    rgb.set_transfer_function(GRAY)
+    assert rgb.voxel_precision == "unorm8"
+    # resampled voxels have no palette indices
+    assert Renderer(demo, RGB, slice_interpolation=2).voxel_precision == "unorm8"
+
+
+def test_palette_precision_is_refused_where_voxels_are_resampled(demo):
+    with pytest.raises(InputError, match="palette8.*unorm8"):
+        Renderer(demo, RGB, voxel_precision="palette8", intermediate_scale=2)
+    with pytest.raises(InputError, match="palette8.*unorm8"):
+        golden.render(demo, RGB, Camera.orbit(30, 20), (32, 32), voxel_precision="palette8",
+                      slice_interpolation=2)
+    with pytest.raises(InputError, match="voxel_precision='palette16'.*palette8"):
+        Renderer(demo, RGB, voxel_precision="palette16")
+
+
+def test_palette_encoding_composites_at_any_precision(demo, runtime):
+    """A palette8 encoding's records read as float32 values composite to the same image,
+    bit for bit; an encoding without a palette cannot be composited as palette8."""
+    from shearwarp_cl.composite import Compositor
+
+    camera, size = Camera.orbit(30, 20), (64, 64)
+    renderer = Renderer(demo, RGB, shading=None)
+    image = renderer.render(camera, size)
+    view = renderer.last_view
+    palette = renderer.encoding(view.axis)
+    assert palette.precision == "palette8"
+    results = []
+    for precision in ("palette8", "float32"):
+        compositor = Compositor(runtime, palette, voxel_precision=precision)
+        results.append(compositor.read_intermediate(compositor.composite(view,
+                                                                         max_ray_opacity=0.95)))
+    np.testing.assert_array_equal(results[0], results[1])
+    assert image[..., 3].max() > 0.5
+    unorm = Renderer(demo, RGB, shading=None, voxel_precision="unorm8").encoding(view.axis)
+    with pytest.raises(InputError, match="palette8 encoding"):
+        Compositor(runtime, unorm, voxel_precision="palette8")

@@ -2,9 +2,12 @@
 
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 from shearwarp_cl.errors import InputError
-from shearwarp_cl.transfer import PRESETS, TransferFunction, auto_transfer_function, preset
+from shearwarp_cl.transfer import (PALETTE_SIZE, PRESETS, TransferFunction,
+                                   auto_transfer_function, preset)
 
 from conftest import data_file
 
@@ -328,3 +331,74 @@ def test_mri_presets_on_real_data():
     skin = preset("mri-skin").classify(sub)[0]
     assert 0.35 < (skin > 0).mean() < 0.6       # the head fills about half of the MNI box
     assert (preset("mri-skin").classify(np.zeros(1, np.uint8))[0] == 0).all()  # background clear
+
+
+# -- the colour palette (voxel_precision="palette8") ------------------------------------------
+
+def _palette_errors(tf):
+    """Per channel, the largest error of a colour through the palette over every value of the
+    integer dtypes and a dense sweep of float values."""
+    palette = tf.palette
+    worst = 0.0
+    for dtype in (np.uint8, np.uint16, np.int16):
+        info = np.iinfo(dtype)
+        values = np.arange(info.min, info.max + 1).astype(dtype)
+        _, color = tf.classify(values)
+        got = palette.colors[palette.index(values)].reshape(color.shape)
+        worst = max(worst, float(np.abs(got - color).max()))
+    values = np.linspace(-1200.0, 1400.0, 200001)
+    _, color = tf.classify(values)
+    got = palette.colors[palette.index(values)].reshape(color.shape)
+    return max(worst, float(np.abs(got - color).max()))
+
+
+@pytest.mark.parametrize("color", [GRAY, RGB], ids=["gray", "rgb"])
+def test_palette_colors_within_their_bound(color):
+    tf = TransferFunction(OPACITY, color=color)
+    palette = tf.palette
+    assert palette.colors.shape == (PALETTE_SIZE, tf.channels)
+    assert palette.colors.dtype == np.float32 and not palette.colors.flags.writeable
+    # spaced along the colour's change, each segment's largest channel step: GRAY changes by
+    # 0.8, RGB by 0.5 to its gray middle point and 0.5 from it
+    change = 0.8 if color is GRAY else 0.5 + 0.5
+    assert palette.max_error == pytest.approx(change / (2 * (PALETTE_SIZE - 1)), abs=3e-7)
+    error = _palette_errors(tf)
+    assert 0.5 * palette.max_error < error <= palette.max_error
+    # the curve's ends are entries of their own, exactly
+    np.testing.assert_array_equal(palette.colors[palette.index(np.array([-1000.0, 5000.0]))]
+                                  .reshape(2, -1), _interp_rgb([-1000.0, 5000.0], color)
+                                  [:, :tf.channels].astype(np.float32))
+    assert tf.palette is palette  # cached
+
+
+def test_palette_of_a_constant_colour_is_exact():
+    tf = preset("mri-skin-color")
+    assert tf.palette.max_error == 0.0
+    assert _palette_errors(tf) == 0.0
+    assert np.all(tf.palette.index(np.arange(256, dtype=np.uint8)) == 0)
+
+
+@settings(max_examples=25, deadline=None)
+@given(st.lists(st.tuples(st.floats(-1000, 1000), st.tuples(*[st.floats(0, 1)] * 3)),
+                min_size=1, max_size=7, unique_by=lambda p: p[0]))
+def test_any_palette_within_its_bound(points):
+    """Curves that turn back, flat stretches, close control points: the bound holds."""
+    points = sorted(points)
+    if np.any(np.diff([p[0] for p in points]) < 1e-3):
+        points = points[:1]
+    tf = TransferFunction(OPACITY, color=points)
+    assert _palette_errors(tf) <= tf.palette.max_error
+
+
+def test_palette_index_function_keeps_the_opacity():
+    tf = TransferFunction(OPACITY, color=RGB, gradient_opacity=[(0.0, 0.2), (50.0, 1.0)])
+    index_function = tf.palette.index_function
+    assert index_function.is_gray
+    assert index_function.opacity_points == tf.opacity_points
+    assert index_function.gradient_opacity_points == tf.gradient_opacity_points
+    values = np.arange(-32768, 32768).astype(np.int16)
+    np.testing.assert_array_equal(index_function.opacity_table(np.int16), tf.opacity_table(np.int16))
+    # its colour, as an 8-bit unorm, is the index
+    _, position = index_function.classify(values, np.ones(values.shape))
+    np.testing.assert_array_equal(np.rint(position * 255.0).astype(np.uint8),
+                                  tf.palette.index(values))

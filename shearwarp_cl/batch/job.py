@@ -53,7 +53,7 @@ RENDER_KEYS = {
     "min_voxel_opacity": "0 ... 1", "max_ray_opacity": "0 ... 1",
     "method": "shear-warp or raycast", "raycast_step": "ray-cast step in voxels",
     "classification": "pre or post (ray caster)",
-    "voxel_precision": "float32, float16 or unorm8",
+    "voxel_precision": "float32, float16, unorm8 or palette8",
     "slice_interpolation": "1, 2 or 4", "intermediate_scale": "1 or 2",
     "perspective_filter": "auto, bilinear or tent (perspective slices' resampling)",
     "perspective_unit_depth": "0 ... 1: where the perspective slice of scale 1 lies",

@@ -109,10 +109,12 @@ def _estimate(volume, tf: TransferFunction, shading, knobs, axes, size) -> int:
         total += n * 3 * 4
     if shading is not None:
         total += n * 2
-    bytes_per_voxel = {"float32": 4, "float16": 2, "unorm8": 1}[knobs.get("voxel_precision",
-                                                                          "float32")]
+    precision = knobs.get("voxel_precision", "float32")
+    # a stored voxel's record: its channels at the precision, or palette8's index and opacity
+    record = 2 if precision == "palette8" else channels * {"float32": 4, "float16": 2,
+                                                             "unorm8": 1}[precision]
     factor = knobs.get("slice_interpolation", 1) * knobs.get("intermediate_scale", 1) ** 2
-    per_axis = stored * n * factor * (channels * bytes_per_voxel + (2 if shading else 0) + 4)
+    per_axis = stored * n * factor * (record + (2 if shading else 0) + 4)
     total += int(per_axis * max(len(axes), 1 if knobs.get("method") == "raycast" else 0))
     total += 2 * size[0] * size[1] * 16
     return int(total)

@@ -30,7 +30,7 @@ from __future__ import annotations
 import numpy as np
 
 from ..camera import Camera, validate_size
-from ..classify import classify_volume, stored_voxel_values, validate_precision, validate_thresholds
+from ..classify import classify_volume, validate_precision, validate_thresholds
 from ..errors import InputError
 from ..factor import MINIFY_BELOW, UNIT_SLICE_DEPTH, factorize_view, permuted_order
 from ..resample import resampled_view, upsample_classified, upsampling_factors
@@ -197,8 +197,8 @@ def render(volume, transfer_function, camera: Camera, size=(512, 512), shading=S
         classified = upsample_classified(classified, factors)
         view = resampled_view(matrix, view, classified.shape, classified.spacing, factors)
 
-    voxels = stored_voxel_values(classified.voxels,
-                                 validate_precision(voxel_precision, min_voxel_opacity))
+    voxels = classified.stored_values(
+        validate_precision(voxel_precision, min_voxel_opacity, classified.palette))
     voxels = shaded_voxels(voxels, classified.normals, shading, view.normal_to_eye)
     voxels[~classified.stored(min_voxel_opacity)] = 0.0
     if view.perspective:
