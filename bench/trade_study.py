@@ -8,9 +8,10 @@ reason printed): ``ct_head.nrrd`` with preset "ct-bone", ``mri_head_colin27.nii.
 preset "mri-skin", ``hydrogen.nrrd`` (float32 orbital density, values 0..1) with the hand-made
 *translucent* gray transfer function :data:`HYDROGEN_TF` (``auto_transfer_function`` would make
 the brightest 3 % an opaque surface, a third opaque-surface case; a translucent one is what
-exercises ``min_voxel_opacity`` and ``max_ray_opacity``). Shaded gray with the default
-``Shading()`` (Phong 0.15 / 0.75 / 0.3, shininess 20, one directional light); square images,
-``--size`` pixels a side (default 256).
+exercises ``min_voxel_opacity`` and ``max_ray_opacity``), and the CT head again with preset
+"ct-bone-color" (colour: what ``voxel_precision`` "palette8" stores through its palette).
+Shaded with the default ``Shading()`` (Phong 0.15 / 0.75 / 0.3, shininess 20, one directional
+light); square images, ``--size`` pixels a side (default 256).
 
 Views: from :func:`shearwarp_cl.metrics.worst_case_views` the principal-axis view (0, 0), 45°
 about one axis (45, 0) and (0, 45), 45° about two (45, 45) and the body diagonal
@@ -110,6 +111,8 @@ CASES = [
     ("ct_head", "ct_head.nrrd", "ct-bone", 'preset "ct-bone"'),
     ("mri_colin27", "mri_head_colin27.nii.gz", "mri-skin", 'preset "mri-skin"'),
     ("hydrogen", "hydrogen.nrrd", HYDROGEN_TF, HYDROGEN_TF_DESC),
+    # colour, for the palette8 storage (the default's for colour): the CT head again
+    ("ct_head_color", "ct_head.nrrd", "ct-bone-color", 'preset "ct-bone-color"'),
 ]
 
 _WCV = worst_case_views()
@@ -126,7 +129,7 @@ KNOBS = [
     ("normal_bits", [8, 10, 12, 14]),
     ("intermediate_scale", [1, 2]),
     ("slice_interpolation", [1, 2, 4]),
-    ("voxel_precision", ["float32", "float16", "unorm8"]),
+    ("voxel_precision", ["float32", "float16", "unorm8", "palette8"]),
 ]
 #: The ray caster's steps: the study's 1, 1/2, 1/4, 1/8, and the coarser 4 and 2, so that the
 #: matched-quality comparison can find a crossing where shear-warp is below even step 1.
@@ -566,7 +569,7 @@ def markdown(results) -> str:
         "# Shear-warp trade study (`bench/trade_study.py`)",
         "",
         f"Device: {env['device']} ({env['compute_units']} compute units; {env['cpu']}). "
-        f"{c['size']}×{c['size']} images, shaded gray (`Shading()` defaults), views "
+        f"{c['size']}×{c['size']} images, shaded (`Shading()` defaults; gray but for the colour case), views "
         f"{', '.join(_fmt_view(v) for v in c['views'])} (azimuth/elevation). "
         f"Frame time: median (p10–p90) of ≥ {c['frames']} frames per view (more until "
         f"{c['min_time_per_view_s']:g} s), all views pooled, wall clock incl. read-back; Δ time: "
@@ -783,7 +786,7 @@ def main(argv=None) -> int:
             # the device line before the first case's numbers (a Renderer classifies lazily: cheap)
             env_holder["env"] = environment(Renderer(volume, tf))
             print_environment(env_holder["env"])
-            print(f"conditions  {args.size}x{args.size}, shaded gray (Shading() defaults), views "
+            print(f"conditions  {args.size}x{args.size}, shaded (Shading() defaults; gray but for the colour case), views "
                   f"{', '.join(_fmt_view(v) for v in views)}; 1 warm-up + {frames} timed frames per "
                   f"view (more until {min_time:g} s, at most {MAX_FRAMES}); load average {' '.join(f'{x:.2f}' for x in env_holder['env']['loadavg_start'])}",
                   flush=True)

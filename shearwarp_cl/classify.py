@@ -22,7 +22,7 @@ from .volume import Volume
 __all__ = ["ClassifiedVolume", "check_scene", "classify_volume", "validate_thresholds",
            "VOXEL_PRECISIONS", "PACKED_DTYPES", "AUTO_PALETTE_MAX_ERROR",
            "validate_precision", "pack_voxels", "unpack_voxels", "stored_voxel_values",
-           "pack_palette_records", "palette_voxel_values"]
+           "pack_palette_records", "palette_voxel_values", "require_palette"]
 
 #: Storage of classified voxels on the device, and the kernels' VOXEL_FORMAT code for each.
 #: float16 halves and unorm8 quarters the bytes the compositing kernel streams, at a
@@ -105,6 +105,14 @@ def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
 def stored_voxel_values(voxels: np.ndarray, precision: str) -> np.ndarray:
     """What a kernel reads back from ``pack_voxels(voxels, precision)``, as float32."""
     return unpack_voxels(pack_voxels(voxels, precision))
+
+
+def require_palette(palette) -> None:
+    """Refuse palette8 storage where the voxels have no ``palette`` (None: resampled ones)."""
+    if palette is None:
+        raise InputError("voxel_precision='palette8' stores the data values' palette indices, "
+                         "and slice_interpolation or intermediate_scale above 1 resample the "
+                         "voxels: use 'unorm8' (or 'auto') with them")
 
 
 def pack_palette_records(index: np.ndarray, alpha: np.ndarray) -> np.ndarray:
@@ -252,10 +260,7 @@ class ClassifiedVolume:
 
     def check_palette(self) -> None:
         """Refuse palette8 storage for voxels without a palette (resampled ones)."""
-        if self.palette is None:
-            raise InputError("voxel_precision='palette8' stores the data values' palette "
-                             "indices, and these voxels were resampled (slice_interpolation or "
-                             "intermediate_scale above 1): use 'unorm8'")
+        require_palette(self.palette)
 
     @property
     def palette_index(self) -> np.ndarray:

@@ -231,15 +231,17 @@ class DevicePreprocessor:
             if scale is None:
                 self.timings["gradients"] = time.perf_counter() - start
 
-    def with_transfer_function(self, transfer_function: TransferFunction) -> DevicePreprocessor:
+    def with_transfer_function(self, transfer_function: TransferFunction, *,
+                               palette_records: bool = False) -> DevicePreprocessor:
         """A preprocessor of the same volume for ``transfer_function``: the raw volume, its
         geometry and the normals' scale stay on the device, shared; only the transfer
         function's tables are uploaded (and, for another channel count, other kernels looked
         up). This one is unchanged. Its ``timings`` hold ``build_preprocess`` and
-        ``upload_volume`` (the tables alone)."""
+        ``upload_volume`` (the tables alone). ``palette_records``: the transfer function is
+        a palette's index function, and the new preprocessor writes palette8 records."""
         other = copy.copy(self)
         other.timings = {}
-        other._use_transfer_function(transfer_function)
+        other._use_transfer_function(transfer_function, palette_records)
         return other
 
     def _use_transfer_function(self, transfer_function: TransferFunction,
@@ -297,11 +299,8 @@ class DevicePreprocessor:
         """The preprocessor of this transfer function's palette index function, which writes
         the palette8 records (made on first use; the volume and normals shared)."""
         if self._palette_encoder is None:
-            other = copy.copy(self)
-            other.timings = {}
-            other._use_transfer_function(self._transfer_function.palette.index_function,
-                                         palette_records=True)
-            self._palette_encoder = other
+            self._palette_encoder = self.with_transfer_function(
+                self._transfer_function.palette.index_function, palette_records=True)
         return self._palette_encoder
 
     def _rows(self):

@@ -13,8 +13,8 @@ from collections.abc import Mapping
 import numpy as np
 
 from .camera import Camera, is_perspective, validate_size
-from .classify import (ClassifiedVolume, check_scene, classify_volume, validate_precision,
-                       validate_thresholds)
+from .classify import (ClassifiedVolume, check_scene, classify_volume, require_palette,
+                       validate_precision, validate_thresholds)
 from .composite import Compositor
 from .device import get_runtime
 from .errors import InputError
@@ -157,12 +157,9 @@ class Renderer:
         upsampling_factors(2, slice_interpolation, intermediate_scale)  # validates both
         self.slice_interpolation = int(slice_interpolation)
         self.intermediate_scale = int(intermediate_scale)
-        if voxel_precision == "palette8" and (self.slice_interpolation,
-                                              self.intermediate_scale) != (1, 1):
-            raise InputError("voxel_precision='palette8' stores the data values' palette "
-                             "indices, and slice_interpolation / intermediate_scale resample "
-                             "the voxels: use 'unorm8' (or 'auto') with them")
         self._voxel_precision = voxel_precision
+        if voxel_precision == "palette8":
+            require_palette(self._palette())
         check_render(volume.shape, transfer_function.channels,
                      shading is not None or transfer_function.needs_gradient,
                      self.slice_interpolation, self.intermediate_scale)
@@ -184,9 +181,13 @@ class Renderer:
         """How the encodings store their voxels: as asked, or "auto" resolved for the
         current transfer function (:func:`~shearwarp_cl.classify.validate_precision`; resampled
         voxels have no palette)."""
-        resampled = (self.slice_interpolation, self.intermediate_scale) != (1, 1)
-        return validate_precision(self._voxel_precision, self.min_voxel_opacity,
-                                  None if resampled else self.transfer_function.palette)
+        return validate_precision(self._voxel_precision, self.min_voxel_opacity, self._palette())
+
+    def _palette(self):
+        """The palette the encodings' voxels could be stored through (None when resampled)."""
+        if (self.slice_interpolation, self.intermediate_scale) != (1, 1):
+            return None
+        return self.transfer_function.palette
 
     @property
     def device_name(self) -> str:

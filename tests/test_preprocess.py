@@ -413,5 +413,5 @@ def test_palette_records_come_from_data_values(rng):
                                atol=tf.palette.max_error + 1 / 510 + 1e-6)
     resampled = upsample_classified(classified, (1, 1, 2))
     assert resampled.palette is None
-    with pytest.raises(InputError, match="resampled.*unorm8"):
+    with pytest.raises(InputError, match="resample.*unorm8"):
         encode_axis(resampled, 2, 0.05, "palette8")
