@@ -472,13 +472,16 @@ class ColorPalette:
         """The palette index (uint8) of every value of ``data`` (the dtypes of
         :meth:`TransferFunction.classify`), as the records store it."""
         data = TransferFunction._check_data(data)
+        index = np.empty(data.shape, np.uint8)
         if data.dtype in _TABLE_DTYPES:
             table = self._tables.get(data.dtype.str)
             if table is None:
                 table = self._tables[data.dtype.str] = _unorm8(
                     self.index_function.color_table(data.dtype))
-            return np.take(table, TransferFunction._table_index(data))
-        index = np.empty(data.shape, np.uint8)
+            # in chunks: the gather widens its indices to 8 bytes a voxel
+            for sl in _chunks(data.shape):
+                np.take(table, TransferFunction._table_index(data[sl]), out=index[sl])
+            return index
         for sl in _chunks(data.shape):
             index[sl] = _unorm8(self.index_function._eval_color(data[sl]).astype(np.float32))
         return index

@@ -66,6 +66,23 @@ def test_json_reports_device_timings_and_encoding(tmp_path, capsys):
     assert report["view"]["principal_axis"] in "xyz"
 
 
+def test_colour_is_stored_through_the_palette(tmp_path, capsys):
+    """A colour preset's encodings are palette8 records by default (2 bytes a voxel beside the
+    normal code, as gray's), and --voxel-precision unorm8 keeps 4 colour bytes: same image
+    within 8-bit rounding, larger encoding."""
+    reports, images = {}, {}
+    for precision in ("auto", "unorm8"):
+        out = tmp_path / f"{precision}.png"
+        code, stdout, stderr = run(capsys, "render", "-o", str(out), "--size", "64", "64",
+                                   "--preset", "ct-bone-color", "--voxel-precision", precision,
+                                   "--json")
+        assert code == 0, stderr
+        reports[precision], images[precision] = json.loads(stdout), read_image(out)
+    palette, unorm = (sum(reports[p]["encoding_bytes"].values()) for p in ("auto", "unorm8"))
+    assert palette < 0.75 * unorm
+    assert np.abs(images["auto"] - images["unorm8"]).max() <= 3 / 255
+
+
 def test_custom_opacity_no_shading_and_matrix(tmp_path, capsys):
     out = tmp_path / "m.tif"
     matrix = ",".join(str(v) for v in [0.5, 0, 0, 0, 0, 0.5, 0, 0, 0, 0, 1, 0, 0, 0, 0, 1])
@@ -190,13 +207,17 @@ def hostile_inputs(tmp_path, npy, out):
         ("float64 beyond float32", ["render", npy("huge.npy", huge), "-o", out],
          ["float32 range"]),
         ("NIfTI infinite slope", ["render", str(slope), "-o", out], ["scl_slope"]),
+        ("palette8 with resampled voxels", ["render", "-o", out, "--preset", "ct-bone-color",
+                                            "--voxel-precision", "palette8",
+                                            "--slice-interpolation", "2"],
+         ["voxel_precision='palette8'", "'unorm8'"]),
     ]
 
 
-@pytest.mark.parametrize("index", range(42))
+@pytest.mark.parametrize("index", range(43))
 def test_bad_input_gives_one_clear_line(tmp_path, capsys, index):
     cases = bad_inputs(tmp_path)
-    assert len(cases) == 42
+    assert len(cases) == 43
     name, argv, words = cases[index]
     existing = tmp_path / "out.png"
     existing.write_bytes(b"previous result")
