@@ -6,7 +6,8 @@
 static void composite_band_perspective(
     __global const uchar *run_lengths, __global const int2 *scan_offsets,
     __global const int2 *occupied_rows, __global const voxel_t *voxels,
-    __global const sample_t *palette, __global const ushort *normals, __global const float2 *shade,
+    __global const sample_t *palette, __global const ushort *normals,
+    __global const float2 *shade,
     __global const frame_t *frame, __global sample_t *image, __global int *skip,
     __global uint *opaque_bits, int bit_words,  /* the rows' opaque bits, bit_words a row */
     __global sample_t *dense, __global int2 *spans, int *span_count,

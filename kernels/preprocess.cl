@@ -505,8 +505,9 @@ __kernel void count_runs8(__global const DTYPE *data, const geometry_t g, const 
 #endif
 
 /* Per scanline: its run lengths, stored voxels (packed as `format`: 0 float32, 1 float16,
- * 2 unorm8, 3 palette8 with a gray palette index function) and, when `shaded`, their normal codes, at the offsets the counts implied. Only
- * the stretch between the first and the last stored voxel is classified again.
+ * 2 unorm8, 3 palette8 with a gray palette index function) and, when `shaded`, their normal
+ * codes, at the offsets the counts implied. Only the stretch between the first and the last
+ * stored voxel is classified again.
  *
  * A normal code depends on the volume alone, while computing it (the gradient, then the
  * nearest of four octahedral cells) was most of this kernel's time: on the MRI head 85 % of
