@@ -40,9 +40,9 @@ AUTO_UNORM8_MIN_OPACITY = 0.01
 
 #: "auto" stores RGB voxels through the palette where its colour error
 #: (:attr:`~shearwarp_cl.transfer.ColorPalette.max_error`) is within the 1/510 that unorm8's
-#: rounding gives a premultiplied channel: any colour curve whose channels change by at most
-#: 1 in all (every preset's does).
-AUTO_PALETTE_MAX_ERROR = 1.0 / 510.0
+#: rounding gives a premultiplied channel (and the bound's float32 allowance, 2**-22): any
+#: colour curve whose channels change by at most 1 in all (every preset's does).
+AUTO_PALETTE_MAX_ERROR = 1.0 / 510.0 + 2.0**-22
 
 
 def validate_precision(precision, min_voxel_opacity=None, palette=None) -> str:

@@ -266,6 +266,9 @@ def test_auto_precision_stores_colour_through_the_palette(demo):
                                                        (900, (1, 0, 1))])
     assert wild.palette.max_error > 1 / 510
     assert Renderer(demo, wild).voxel_precision == "unorm8"
+    # a change of exactly 1 in all still qualifies
+    ramp = TransferFunction(RGB.opacity_points, color=[(300, (1, 0, 0)), (900, (0, 1, 0))])
+    assert Renderer(demo, ramp).voxel_precision == "palette8"
     rgb.set_transfer_function(GRAY)
     assert rgb.voxel_precision == "unorm8"
     # resampled voxels have no palette indices
