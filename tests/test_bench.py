@@ -222,3 +222,33 @@ def test_run_record_names_commit_and_date():
 
 def test_md_table():
     assert benchlib.md_table(["a", "b"], [[1, 2]]) == "| a | b |\n|---|---|\n| 1 | 2 |\n"
+
+
+def test_gpu_check_picks_the_first_gpu_or_the_named_device():
+    import gpu_check
+
+    devices = [("Portable Computing Language", "pthread-AMD EPYC", False),
+               ("NVIDIA CUDA", "NVIDIA H100 80GB HBM3", True)]
+    assert gpu_check.pick_device(None, devices) == "NVIDIA H100 80GB HBM3"
+    assert gpu_check.pick_device("pthread", devices) == "pthread"
+    assert gpu_check.pick_device(None, devices[:1]) is None
+
+
+def test_gpu_check_runs_on_the_cpu_device(tmp_path, monkeypatch):
+    """The prepared GPU check, on PoCL's CPU device at its smallest: every golden case passes
+    and the speed rows and both results files are written."""
+    import json
+
+    import gpu_check
+
+    monkeypatch.setattr(gpu_check, "CHECK_VIEWS", gpu_check.CHECK_VIEWS[:1])
+    monkeypatch.setattr(gpu_check, "CHECK_SIDE", 32)
+    assert gpu_check.main(["--device", "pthread", "--quick", "--out", str(tmp_path)]) == 0
+    results = json.loads((tmp_path / "gpu_check.json").read_text())
+    assert len(results["golden"]) == 4 and all(r["passed"] for r in results["golden"])
+    assert {r["precision"] for r in results["golden"]} == {"unorm8", "palette8"}
+    assert len(results["speed"]) == 2 and all(r["frame_ms"] > 0 for r in results["speed"])
+    assert "| rgb | palette8 |" in (tmp_path / "gpu_check.md").read_text()
+    # a frame beyond the golden's tolerance fails the run
+    monkeypatch.setattr(gpu_check, "TOLERANCE", 0.0)
+    assert gpu_check.main(["--device", "pthread", "--quick", "--out", str(tmp_path)]) == 1
