@@ -295,6 +295,9 @@ def _render(args) -> int:
             "size": list(args.size),
             "min_voxel_opacity": renderer.min_voxel_opacity,
             "max_ray_opacity": renderer.max_ray_opacity,
+            # what "auto" chose (the ray caster stores no encoding: null)
+            "voxel_precision": (renderer.voxel_precision if renderer.method == "shear-warp"
+                                else None),
             "timings": {
                 "load_s": load_s,
                 "preprocessing_s": renderer.preprocessing,

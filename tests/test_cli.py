@@ -78,6 +78,7 @@ def test_colour_is_stored_through_the_palette(tmp_path, capsys):
                                    "--json")
         assert code == 0, stderr
         reports[precision], images[precision] = json.loads(stdout), read_image(out)
+    assert [reports[p]["voxel_precision"] for p in ("auto", "unorm8")] == ["palette8", "unorm8"]
     palette, unorm = (sum(reports[p]["encoding_bytes"].values()) for p in ("auto", "unorm8"))
     assert palette < 0.75 * unorm
     assert np.abs(images["auto"] - images["unorm8"]).max() <= 3 / 255
