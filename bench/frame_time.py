@@ -156,11 +156,12 @@ def case_available(case: Case) -> str | None:
     return None if path.exists() else f"{path} not found"
 
 
-def make_renderer(volume, tf, skip_runs=True, skip_opaque=True):
+def make_renderer(volume, tf, skip_runs=True, skip_opaque=True, device=None):
     from shearwarp_cl import Renderer, Shading
 
     return Renderer(volume, tf, shading=Shading(), min_voxel_opacity=MIN_VOXEL_OPACITY,
-                    max_ray_opacity=MAX_RAY_OPACITY, skip_runs=skip_runs, skip_opaque=skip_opaque)
+                    max_ray_opacity=MAX_RAY_OPACITY, skip_runs=skip_runs, skip_opaque=skip_opaque,
+                    device=device)
 
 
 def supports_dtype(renderer) -> bool:

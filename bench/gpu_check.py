@@ -40,8 +40,8 @@ import numpy as np
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 from benchlib import environment, md_table, run_line, run_record, write_json, write_text  # noqa: E402
-from frame_time import (MAX_RAY_OPACITY, MIN_VOXEL_OPACITY, SIZES, STEP_DEG, VIEWS,  # noqa: E402
-                        prepare_axes, sweep_ours)
+from frame_time import (MAX_RAY_OPACITY, MIN_VOXEL_OPACITY, SIZES, VIEWS,  # noqa: E402
+                        _sweep_cameras, make_renderer, prepare_axes, sweep_ours)
 
 TOLERANCE = 1e-3  # per premultiplied channel: tests/test_kernels.py's
 CHECK_SIZE = (96, 80)
@@ -79,13 +79,12 @@ def pick_device(name, devices) -> str | None:
 
 def check_golden(device, volume, log) -> list:
     """Every correctness case: its worst difference from the golden and whether it passes."""
-    from shearwarp_cl import Camera, Renderer, Shading, golden, preset
+    from shearwarp_cl import Camera, Shading, golden, preset
 
     rows = []
     for color, name in PRESETS.items():
         tf = preset(name)
-        renderer = Renderer(volume, tf, shading=Shading(), min_voxel_opacity=MIN_VOXEL_OPACITY,
-                            max_ray_opacity=MAX_RAY_OPACITY, device=device)
+        renderer = make_renderer(volume, tf, device=device)
         for fov in CHECK_FOVS:
             for azimuth, elevation in CHECK_VIEWS:
                 camera = Camera.orbit(azimuth, elevation, fov=fov)
@@ -107,17 +106,14 @@ def check_golden(device, volume, log) -> list:
 
 def time_rows(device, volume, sizes, views, frames, sweeps, log) -> list:
     """The speed rows: medians over every frame of ``sweeps`` sweeps per row."""
-    from shearwarp_cl import Camera, Renderer, Shading, preset
+    from shearwarp_cl import preset
 
     rows = []
     for color, name in PRESETS.items():
-        renderer = Renderer(volume, preset(name), shading=Shading(),
-                            min_voxel_opacity=MIN_VOXEL_OPACITY, max_ray_opacity=MAX_RAY_OPACITY,
-                            device=device)
+        renderer = make_renderer(volume, preset(name), device=device)
         for size in sizes:
             for azimuth, elevation in views:
-                cameras = [Camera.orbit(azimuth=azimuth + f * STEP_DEG, elevation=elevation)
-                           for f in range(frames)]
+                cameras = _sweep_cameras(azimuth, elevation, frames)
                 axes = prepare_axes(renderer, cameras, size, "uint8")
                 runs = [sweep_ours(renderer, cameras, size, "uint8") for _ in range(sweeps)]
                 frames_all = [f for run in runs for f in run["frames"]]
@@ -167,7 +163,7 @@ def main(argv=None) -> int:
     ap.add_argument("--commit", default=None, help="the commit, where the copy has no git")
     args = ap.parse_args(argv)
 
-    from shearwarp_cl import Renderer, demo_volume, preset
+    from shearwarp_cl import demo_volume, preset
 
     devices = list_devices()
     for platform, name, gpu in devices:
@@ -182,7 +178,7 @@ def main(argv=None) -> int:
     if args.commit:
         run["git_commit"] = args.commit
     check_volume = demo_volume(CHECK_SIDE)
-    env = environment(Renderer(check_volume, preset("ct-bone"), device=device))
+    env = environment(make_renderer(check_volume, preset("ct-bone"), device=device))
     print(f"device: {env['device']} ({env['device_version']}, driver {env['driver_version']})",
           flush=True)
 

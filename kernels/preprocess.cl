@@ -557,12 +557,13 @@ __kernel void encode_runs(__global const DTYPE *data, const geometry_t g, const 
         length++;
         if (!keep)
             continue;
-        voxel_t v = voxel_value(data, index, &tf, alpha);
 #if CHANNELS == 1
-        /* palette8 records (format 3, a palette's index function): its colour unpremultiplied,
-         * the index, stored as unorm8 beside the opacity */
-        if (format == 3)
-            v.x = voxel_value(data, index, &tf, 1.0f).x;
+        /* palette8 records (format 3, a palette's index function): its colour unpremultiplied
+         * (times 1, exactly), the index, stored as unorm8 beside the opacity */
+        const voxel_t v = format == 3 ? (voxel_t)(voxel_value(data, index, &tf, 1.0f).x, alpha)
+                                      : voxel_value(data, index, &tf, alpha);
+#else
+        const voxel_t v = voxel_value(data, index, &tf, alpha);
 #endif
         if (format == 0) {
             ((__global voxel_t *)voxels)[out] = v;

@@ -15,7 +15,7 @@ import numpy as np
 
 from .preprocess import DevicePreprocessor
 from .shading import Shading, gradient_magnitude, gradients, quantize_normals
-from .transfer import TransferFunction
+from .transfer import TransferFunction, unorm8
 from .errors import InputError
 from .volume import Volume
 
@@ -99,7 +99,7 @@ def pack_voxels(voxels: np.ndarray, precision: str) -> np.ndarray:
         return np.ascontiguousarray(voxels, dtype=np.float32)
     if precision == "float16":
         return np.ascontiguousarray(voxels, dtype=np.float16)
-    return np.ascontiguousarray(np.rint(np.clip(voxels, 0.0, 1.0) * 255.0), dtype=np.uint8)
+    return np.ascontiguousarray(unorm8(voxels))
 
 
 def stored_voxel_values(voxels: np.ndarray, precision: str) -> np.ndarray:
@@ -120,7 +120,7 @@ def pack_palette_records(index: np.ndarray, alpha: np.ndarray) -> np.ndarray:
     unorm (``rint(alpha * 255)``, as unorm8 stores it)."""
     records = np.empty(index.shape + (2,), np.uint8)
     records[..., 0] = index
-    records[..., 1] = np.rint(np.clip(alpha, 0.0, 1.0) * 255.0)
+    records[..., 1] = unorm8(alpha)
     return records
 
 

@@ -31,6 +31,7 @@ __all__ = [
     "PALETTE_SIZE",
     "TransferFunction",
     "PRESETS",
+    "unorm8",
     "preset",
     "auto_transfer_function",
 ]
@@ -476,19 +477,20 @@ class ColorPalette:
         if data.dtype in _TABLE_DTYPES:
             table = self._tables.get(data.dtype.str)
             if table is None:
-                table = self._tables[data.dtype.str] = _unorm8(
+                table = self._tables[data.dtype.str] = unorm8(
                     self.index_function.color_table(data.dtype))
             # in chunks: the gather widens its indices to 8 bytes a voxel
             for sl in _chunks(data.shape):
                 np.take(table, TransferFunction._table_index(data[sl]), out=index[sl])
             return index
         for sl in _chunks(data.shape):
-            index[sl] = _unorm8(self.index_function._eval_color(data[sl]).astype(np.float32))
+            index[sl] = unorm8(self.index_function._eval_color(data[sl]).astype(np.float32))
         return index
 
 
-def _unorm8(values):
-    """float32 values in [0, 1] as 8-bit unorms, ``rint(v * 255)`` (the kernels' rounding)."""
+def unorm8(values):
+    """Values in [0, 1] as 8-bit unorms, ``rint(clip(v, 0, 1) * 255)``: the kernels' rounding
+    of every 8-bit record (voxels, opacities, palette indices)."""
     return np.rint(np.clip(values, 0.0, 1.0) * 255.0).astype(np.uint8)
 
 
