@@ -80,6 +80,26 @@
 #define REACH_I (!ZERO_FRAC_I)
 #define FEEDS_J0 (!ZERO_FRAC_J)
 
+/* Pixel i's bilinear blend of its four taps, each read by LOAD_AT(pointer): d[i] is voxel
+ * i - 1 (weight w.x in row j0's d0, w.z in row j1's d1), d[i + 1] voxel i (w.y, w.w). A tap
+ * whose weight is exactly zero is left out, which is the same sum (0 * s is +0 and +0 + s is
+ * s): ZERO_FRAC_I drops the left taps, ZERO_FRAC_J row j0's, which it does not decode for
+ * this band row (before, its two taps were loaded and multiplied by zero). */
+#if ZERO_FRAC_I && ZERO_FRAC_J
+#define BLEND(LOAD_AT, d0, d1, i, w) ((w).w * LOAD_AT((d1) + (i) + 1))
+#elif ZERO_FRAC_J
+#define BLEND(LOAD_AT, d0, d1, i, w) \
+    ((w).z * LOAD_AT((d1) + (i)) + (w).w * LOAD_AT((d1) + (i) + 1))
+#elif ZERO_FRAC_I
+#define BLEND(LOAD_AT, d0, d1, i, w) \
+    ((w).y * LOAD_AT((d0) + (i) + 1) + (w).w * LOAD_AT((d1) + (i) + 1))
+#else
+#define BLEND(LOAD_AT, d0, d1, i, w) \
+    ((w).x * LOAD_AT((d0) + (i)) + (w).y * LOAD_AT((d0) + (i) + 1) \
+     + (w).z * LOAD_AT((d1) + (i)) + (w).w * LOAD_AT((d1) + (i) + 1))
+#endif
+#define AT(p) (*(p))
+
 #include "sample.h"
 #include "plain_builtins.h"
 
@@ -494,13 +514,7 @@ static void composite_group(int i, __global const sample_t *d0, __global const s
                             __global uint *bits, int x,
                             __global const float *correction, float max_ray_opacity)
 {
-#if ZERO_FRAC_I
-    /* the left taps' weights are zero: the same sum without them */
-    const group_t v = w.y * VLOAD_GROUP(d0 + i + 1) + w.w * VLOAD_GROUP(d1 + i + 1);
-#else
-    const group_t v = w.x * VLOAD_GROUP(d0 + i) + w.y * VLOAD_GROUP(d0 + i + 1)
-                    + w.z * VLOAD_GROUP(d1 + i) + w.w * VLOAD_GROUP(d1 + i + 1);
-#endif
+    const group_t v = BLEND(VLOAD_GROUP, d0, d1, i, w);
     const float4 a = GROUP_ALPHA(v);
     group_t acc = VLOAD_GROUP(pixels);
     const float4 acc_a = GROUP_ALPHA(acc);
@@ -581,11 +595,7 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 #endif
         /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). As in the group path, no
          * branch on the data: a pixel that gains nothing gets a gain of exactly zero. */
-#if ZERO_FRAC_I
-        const sample_t v = w.y * d0[i + 1] + w.w * d1[i + 1];
-#else
-        const sample_t v = w.x * d0[i] + w.y * d0[i + 1] + w.z * d1[i] + w.w * d1[i + 1];
-#endif
+        const sample_t v = BLEND(AT, d0, d1, i, w);
         ++i;
         const float a = ALPHA(v);
         sample_t acc = row[x];
