@@ -46,6 +46,12 @@
  *   PREFETCH_RECORDS   0 (default): no prefetching; N (CPUs; a compiler of clang's only): as
  *                      the decoding walks a scanline's runs, it asks the cache for the voxel
  *                      records and normal codes N records past each run's first
+ *   WALK_BITS          1 (the default where it applies: four-pixel groups, both skips,
+ *                      parallel, SOURCE 0): walk a band row 32 pixels a mask, by bits of
+ *                      its voxel rows' decoded voxels and of its opaque pixels
+ *                      (composite_row_bits), with no skip links; 0: over the union of the
+ *                      rows' decoded runs, following the links (the other configurations'
+ *                      walk). The same image.
  *   ZERO_FRAC_I/_J     0 (default); 1 (parallel): every slice's fraction along i (j) is
  *                      exactly zero -- views along a volume axis, turntables at elevation 0
  *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
@@ -74,6 +80,18 @@
 #endif
 #ifndef PREFETCH_RECORDS
 #define PREFETCH_RECORDS 0
+#endif
+#ifndef PERSPECTIVE
+#define PERSPECTIVE 0
+#endif
+/* WALK_BITS 1: walk a band row's pixels by bit masks (composite_row_bits) instead of the union
+ * of its voxel rows' runs and the skip links; for four-pixel groups over a run-length encoding
+ * in parallel views with both skips (the default there), else 0. */
+#ifndef WALK_BITS
+#define WALK_BITS (PIXEL_GROUP == 4 && SKIP_RUNS && SKIP_OPAQUE && !PERSPECTIVE && SOURCE == 0)
+#endif
+#if WALK_BITS && (PIXEL_GROUP != 4 || !SKIP_RUNS || !SKIP_OPAQUE || PERSPECTIVE || SOURCE != 0)
+#error "WALK_BITS walks four-pixel groups of a run-length encoding in parallel views, both skips on"
 #endif
 /* Voxel i feeds pixels i .. i + REACH_I (voxel-index terms); voxel row j_low + t feeds band
  * row t - 1, and band row t too where FEEDS_J0. */
@@ -111,10 +129,6 @@ typedef uchar2 unorm8_t;
 #define VLOAD_HALF vload_half4
 typedef uchar4 unorm8_t;
 #define CONVERT_UNORM8 convert_float4
-#endif
-
-#ifndef PERSPECTIVE
-#define PERSPECTIVE 0
 #endif
 
 #include "shade_voxel.h"
@@ -247,7 +261,7 @@ static int bits_all_set(__global const uint *bits, int x, int end)
     return (bits_from(bits, x) & need) == need;
 }
 
-/* Mark pixels x + l opaque for each bit l of `lanes` (at most 4 bits). */
+/* Set bits x + l of a row for each bit l of `lanes`. */
 static void set_bits(__global uint *bits, int x, uint lanes)
 {
     const int word = x >> 5, shift = x & 31;
@@ -260,7 +274,9 @@ static void set_bits(__global uint *bits, int x, uint lanes)
  * opaque. */
 static void mark_opaque(__global int *links, __global uint *bits, int x, int opaque)
 {
+#if !WALK_BITS  /* the bit walk reads no links */
     links[x] = opaque ? x + 1 : 0;
+#endif
     set_bits(bits, x, (uint)opaque);
 }
 
@@ -269,7 +285,9 @@ static void mark_opaque(__global int *links, __global uint *bits, int x, int opa
  * surface turns opaque. */
 static void mark_opaque4(__global int *links, __global uint *bits, int x, int4 opaque)
 {
+#if !WALK_BITS
     STORE(int4, opaque & (int4)(x + 1, x + 2, x + 3, x + 4), links + x);
+#endif
     set_bits(bits, x, SIGN_BITS4(opaque));
 }
 
@@ -290,6 +308,20 @@ static int next_open_from(__global int *links, __global const uint *bits, int x)
 {
     const uint open = ~bits_from(bits, x) & ~1u;
     return open != 0 ? x + LOWEST_BIT(open) : next_open(links, x);
+}
+
+/* The voxels a row decoded, as bits for the bit walk: bit i + 1 for voxel i, as its dense
+ * sample (bit 0, voxel -1, stays clear), OCCUPIED_WORDS(ni) words a scratch row (even, so
+ * that the int2 spans after them stay aligned; the windows read one word past bit ni + 1). */
+#define OCCUPIED_WORDS(ni) (((ni) / 32 + 4) & ~1)
+
+/* Set the bits of decoded voxels [a, b) (a < b). */
+static void set_occupied(__global uint *occupied, int a, int b)
+{
+    int bit = a + 1;
+    for (; b + 1 - bit > 32; bit += 32)  /* long stretches; most are a few voxels */
+        set_bits(occupied, bit, 0xffffffffu);
+    set_bits(occupied, bit, 0xffffffffu >> (32 - (b + 1 - bit)));
 }
 
 #if PERSPECTIVE
@@ -437,7 +469,8 @@ static int needed_end(FEED_PARAMS, int i, int end)
 static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
                       __global const voxel_t *voxels, __global const sample_t *palette,
                       __global const ushort *normals, __global const float2 *shade,
-                      __global sample_t *dense, __global int2 *spans, FEED_PARAMS)
+                      __global sample_t *dense, __global int2 *spans,
+                      __global uint *occupied, FEED_PARAMS)
 {
     int count = 0;
     int run = cursor->x, voxel = cursor->y;
@@ -459,6 +492,9 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
             const int b = needed_end(FEED_ARGS, a, end);
             decode_stretch(voxels, palette, normals, shade, dense, voxel + (a - i), a, b);
             spans[count++] = (int2)(a, b);
+#if WALK_BITS
+            set_occupied(occupied, a, b);
+#endif
             a = first_needed(FEED_ARGS, b, end);
         }
 #else
@@ -561,6 +597,27 @@ static void clear_span(__global sample_t *dense, int first, int end)
         dense[v + 1] = ZERO_SAMPLE;
 }
 
+/* Composite pixel i (voxel-index terms) of one intermediate row, at `pixel` (its x). d[i] is
+ * voxel i - 1 (left), d[i + 1] voxel i (right). As in the group path, no branch on the data: a
+ * pixel that gains nothing gets a gain of exactly zero. */
+static void composite_pixel(int i, __global const sample_t *d0, __global const sample_t *d1,
+                            float4 w, __global sample_t *pixel, __global int *links,
+                            __global uint *bits, int x, __global const float *correction,
+                            float max_ray_opacity)
+{
+    const sample_t v = BLEND(AT, d0, d1, i, w);
+    const float a = ALPHA(v);
+    sample_t acc = *pixel;
+    const float acc_a = ALPHA(acc);
+    const float gain = a > 0.0f && acc_a < max_ray_opacity
+                     ? (1.0f - acc_a) * correction_ratio(correction, a) : 0.0f;
+    acc += gain * v;
+    *pixel = acc;
+#if SKIP_OPAQUE
+    mark_opaque(links, bits, x, ALPHA(acc) >= max_ray_opacity);
+#endif
+}
+
 /* Composite pixels whose right voxel i lies in [first, last] into one intermediate row;
  * returns one past the last pixel index (voxel-index terms) it reached. */
 static int composite_span(int first, int last, int ni, __global const sample_t *d0,
@@ -593,23 +650,76 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
             continue;
         }
 #endif
-        /* d[i] is voxel i - 1 (left), d[i + 1] voxel i (right). As in the group path, no
-         * branch on the data: a pixel that gains nothing gets a gain of exactly zero. */
-        const sample_t v = BLEND(AT, d0, d1, i, w);
+        composite_pixel(i, d0, d1, w, row + x, links, bits, x, correction, max_ray_opacity);
         ++i;
-        const float a = ALPHA(v);
-        sample_t acc = row[x];
-        const float acc_a = ALPHA(acc);
-        const float gain = a > 0.0f && acc_a < max_ray_opacity
-                         ? (1.0f - acc_a) * correction_ratio(correction, a) : 0.0f;
-        acc += gain * v;
-        row[x] = acc;
-#if SKIP_OPAQUE
-        mark_opaque(links, bits, x, ALPHA(acc) >= max_ray_opacity);
-#endif
     }
     return i;
 }
+
+#if WALK_BITS
+/* Bit l: whether pixel base + l (voxel-index terms) of a band row needs compositing -- one of
+ * its taps decoded (`has` rows of `occupied`) and the pixel open -- for pixels below `end`. */
+static uint pixels_to_composite(__global const uint *occupied0, int has0,
+                                __global const uint *occupied1, int has1,
+                                __global const uint *bits, int base, int shift_i, int end)
+{
+    const ulong taps = (has0 ? bits_window(occupied0, base) : 0ul)
+                     | (has1 ? bits_window(occupied1, base) : 0ul);
+    /* pixel i reads the samples of bits i (its left voxel) and i + 1 (its right) */
+    const uint needed = REACH_I ? (uint)(taps | (taps >> 1)) : (uint)(taps >> 1);
+    const uint todo = needed & ~bits_from(bits, base + shift_i);
+    return end - base < 32 ? todo & (0xffffffffu >> (32 - (end - base))) : todo;
+}
+
+/* Composite the pixels [first, end) of one band row that need it: a group of four from each
+ * lowest bit of pixels_to_composite, 32 pixels a mask, so that a stretch of opaque or empty
+ * pixels costs one test a word and no branch waits on a run's or a link's length (the union
+ * of the two rows' runs and the span loop's link tests and exits were a third of the CT head's
+ * mispredicted branches). A group's other pixels gain nothing where they need nothing (zero
+ * samples) or are opaque (a gain of zero). Returns one past the last pixel composited (first
+ * when none was). */
+static int composite_row_bits(int first, int end, int ni, __global const sample_t *d0,
+                              __global const sample_t *d1, float4 w,
+                              __global const uint *occupied0, int has0,
+                              __global const uint *occupied1, int has1,
+                              __global sample_t *row, __global int *links, __global uint *bits,
+                              int shift_i, __global const float *correction,
+                              float max_ray_opacity)
+{
+    int base = first, reached = first;
+    uint todo = pixels_to_composite(occupied0, has0, occupied1, has1, bits, base, shift_i, end);
+    for (;;) {
+        if (todo == 0) {
+            base += 32;
+            if (base >= end)
+                return reached;
+            todo = pixels_to_composite(occupied0, has0, occupied1, has1, bits, base, shift_i,
+                                       end);
+            continue;
+        }
+        const int l = LOWEST_BIT(todo);
+        const int i = base + l, x = i + shift_i;
+        if (i + 3 <= ni) {
+            composite_group(i, d0, d1, w, row + x, links, bits, x, correction, max_ray_opacity);
+            reached = i + 4;
+            if (l <= 28) {
+                todo &= ~(0xfu << l);
+            } else {  /* the group ran into the next mask's pixels */
+                base = i + 4;
+                if (base >= end)
+                    return reached;
+                todo = pixels_to_composite(occupied0, has0, occupied1, has1, bits, base,
+                                           shift_i, end);
+            }
+        } else {  /* the row's last three pixels, one at a time */
+            composite_pixel(i, d0, d1, w, row + x, links, bits, x, correction,
+                            max_ray_opacity);
+            reached = i + 1;
+            todo &= todo - 1;
+        }
+    }
+}
+#endif
 
 /* The voxel rows [first, end) of slice k that can hold anything: its occupied rows, or every
  * row for the dense reference (SKIP_RUNS 0), which visits every pixel. */
@@ -666,7 +776,8 @@ __kernel void composite(
                                              then OPAQUE_WORDS(width) * height opaque bits */
     __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
                                              then PIXEL_GROUP samples of padding */
-    __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs */
+    __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs,
+                                             then (ROWS + 1) * OCCUPIED_WORDS(ni) words */
     volatile __global uint *band_queue    /* BAND_QUEUE: (bands taken, work-items finished),
                                              zero between frames */
     , __global int2 *extents              /* per EXTENT_ROWS rows, the pixels [lo, hi)
@@ -712,7 +823,11 @@ __kernel void composite(
     /* A group may run three samples past a row's end: padding keeps that off the next
      * work-item's rows. */
     __global sample_t *dense = scratch + (size_t)item * (band_rows * row_stride + PIXEL_GROUP);
-    __global int2 *spans = scratch_spans + (size_t)item * band_rows * span_stride;
+    const int occupied_words = OCCUPIED_WORDS(ni);
+    __global int2 *spans = scratch_spans
+                         + (size_t)item * band_rows * (span_stride + occupied_words / 2);
+    /* the rows' decoded voxels as bits, after their runs (WALK_BITS) */
+    __global uint *decoded_bits = (__global uint *)(spans + band_rows * span_stride);
 
     /* The image's layout follows the frame's size, so each frame clears its own border too:
      * the first work-item the row above the image, the last the row below, every work-item
@@ -727,9 +842,11 @@ __kernel void composite(
     __global uint *opaque_bits = (__global uint *)(skip + (size_t)height * (width + 1));
     const int bit_words = OPAQUE_WORDS(width);
     for (int t = 0; t < rows; ++t) {
+#if !WALK_BITS
         __global int *links = skip + (size_t)(y_first + t) * (width + 1);
         for (int x = 0; x <= width; ++x)
             links[x] = 0;
+#endif
         __global uint *bits = opaque_bits + (size_t)(y_first + t) * bit_words;
         for (int b = 0; b < bit_words; ++b)
             bits[b] = 0;
@@ -745,6 +862,10 @@ __kernel void composite(
         for (; p < band_rows * row_stride; ++p)
             dense[p] = ZERO_SAMPLE;
     }
+#if WALK_BITS
+    for (int b = 0; b < band_rows * occupied_words; ++b)
+        decoded_bits[b] = 0;
+#endif
 
     /* Per EXTENT_ROWS rows of the band, the pixels composited so far: the warp samples only
      * within them (everything else stayed zero). */
@@ -793,6 +914,7 @@ __kernel void composite(
 #if SOURCE == 0
             span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade,
                                        dense + t * row_stride, spans + t * span_stride,
+                                       decoded_bits + t * occupied_words,
                                        opaque_bits + (size_t)above_row * bit_words, has_above,
                                        opaque_bits + (size_t)below_row * bit_words, has_below,
                                        shift_i);
@@ -821,7 +943,17 @@ __kernel void composite(
             __global uint *bits = opaque_bits + (size_t)(y_first + t) * bit_words;
             __global const sample_t *d0 = dense + t * row_stride;
             __global const sample_t *d1 = d0 + row_stride;
-#if SKIP_RUNS
+#if WALK_BITS
+            /* the pixels from the rows' first decoded voxel to one past the last one's reach */
+            __global const int2 *s0 = spans + t * span_stride, *s1 = s0 + span_stride;
+            int lo = n0 > 0 ? s0[0].x : ni, end = n0 > 0 ? s0[n0 - 1].y : 0;
+            lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
+            end = n1 > 0 && s1[n1 - 1].y > end ? s1[n1 - 1].y : end;
+            __global const uint *o0 = decoded_bits + t * occupied_words;
+            const int reached = composite_row_bits(lo, end + REACH_I, ni, d0, d1, w, o0, n0 > 0,
+                                                   o0 + occupied_words, n1 > 0, row, links,
+                                                   bits, shift_i, correction, max_ray_opacity);
+#elif SKIP_RUNS
             /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
              * a .. b - 1 + REACH_I. */
             __global const int2 *s0 = spans + t * span_stride, *s1 = s0 + span_stride;
@@ -853,6 +985,13 @@ __kernel void composite(
             __global const int2 *sp = spans + t * span_stride;
             for (int n = 0; n < span_count[t]; ++n)
                 clear_span(d, sp[n].x, sp[n].y);
+#if WALK_BITS
+            if (span_count[t] > 0) {  /* the words of bits sp[0].x + 1 .. sp[last].y */
+                __global uint *o = decoded_bits + t * occupied_words;
+                for (int b = (sp[0].x + 1) >> 5; b <= sp[span_count[t] - 1].y >> 5; ++b)
+                    o[b] = 0;
+            }
+#endif
         }
     }
 #endif

@@ -50,7 +50,7 @@ static void composite_band_perspective(
             row_lo = row_lo > 0 ? row_lo : 0;
             row_hi = row_hi < rows - 1 ? row_hi : rows - 1;
             span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade,
-                                       dense + t * row_stride, spans + t * span_stride,
+                                       dense + t * row_stride, spans + t * span_stride, 0,
                                        opaque_bits, y_first, bit_words, row_lo, row_hi,
                                        scale, t_i, reach, width);
         }

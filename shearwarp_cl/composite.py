@@ -72,6 +72,13 @@ BAND_QUEUE_CPU = True
 #: +-3 %; the same at 32, 128 and 256 records ahead. GPUs get none (the builtin is clang's).
 PREFETCH_RECORDS_CPU = 64
 
+#: On CPUs, the compositing kernel walks each band row's pixels by bit masks (``WALK_BITS`` of
+#: kernels/composite_parallel.cl: the rows' decoded voxels and the opaque pixels as bits, a
+#: four-pixel group from each lowest bit of 32) instead of the union of its two voxel rows'
+#: runs and the skip links, whose data-dependent loop exits mispredicted. False builds the
+#: run walk (the same image, bit for bit). Measured: see the README's performance notes.
+WALK_BITS_CPU = True
+
 
 #: Intermediate rows per entry of the compositing kernel's row extents (its EXTENT_ROWS; a
 #: divisor of the rows a work-item composites), by which the warp samples only where the
@@ -84,6 +91,13 @@ def opaque_words(width: int) -> int:
     """32-bit words of opaque bits per intermediate row (``OPAQUE_WORDS`` of
     ``kernels/composite_parallel.cl``: a bit per pixel and the sentinel, and a spare word)."""
     return (width + 1) // 32 + 2
+
+
+def occupied_words(ni: int) -> int:
+    """32-bit words of decoded-voxel bits per scratch row of ``ni`` voxels (``OCCUPIED_WORDS``
+    of ``kernels/composite_parallel.cl``: a bit per dense sample, a spare word, rounded up to
+    an even count)."""
+    return (ni // 32 + 4) & ~1
 
 
 class Compositor:
@@ -173,6 +187,8 @@ class Compositor:
             self._defines["BAND_QUEUE"] = 1
         if runtime.is_cpu and PREFETCH_RECORDS_CPU:
             self._defines["PREFETCH_RECORDS"] = PREFETCH_RECORDS_CPU
+        if not WALK_BITS_CPU:  # else the kernel walks by bits wherever it can
+            self._defines["WALK_BITS"] = 0
         import pyopencl as cl
 
         # (bands taken, work-items finished): zero, and left zero by every launch; bound on
@@ -274,7 +290,9 @@ class Compositor:
                          "the skip links"),
             self._buffer("scratch", items * (band_rows * (ni + 2) + self.pixel_group)
                          * pixel_bytes, "the compositing scratch rows"),
-            self._buffer("spans", items * band_rows * (ni // 2 + 1) * 8,
+            # each scratch row's runs, then the work-item's rows' decoded voxels as bits
+            self._buffer("spans",
+                         items * band_rows * (ni // 2 + 1 + occupied_words(ni) // 2) * 8,
                          "the compositing scratch runs"),
             self._buffer("extents", -(-height // self.extent_rows) * 8, "the row extents"),
         )

@@ -115,6 +115,30 @@ def test_prefetching_changes_speed_not_the_image(demo, monkeypatch, tf):
     assert "PREFETCH_RECORDS" not in plain._compositors[plain.last_view.axis]._defines
 
 
+@pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
+def test_bit_walk_changes_speed_not_the_image(demo, monkeypatch, tf):
+    """The CPU kernel walks a band row's pixels by bit masks of decoded voxels and opaque
+    pixels (WALK_BITS): bit for bit the image of the walk over the runs' union and the skip
+    links, in general views, views with a zero fraction, and translucent ones whose rays
+    stay open (every pixel of a row composited)."""
+    import shearwarp_cl.composite as composite
+
+    cameras = [Camera.orbit(30, 20), Camera.orbit(60, 0), Camera.orbit(10, 0),
+               Camera.orbit(-140, 35)]
+    colors = [(-200, (0.9, 0.6, 0.5)), (400, (1.0, 1.0, 0.9)), (1300, (0.5, 0.7, 1.0))]
+    translucent = TransferFunction([(-200, 0.0), (300, 0.01), (1000, 0.04)],
+                                   color=colors if tf is RGB else None)
+    renderers = [Renderer(demo, tf, shading=Shading()), Renderer(demo, translucent)]
+    images = [[r.render(camera, (96, 80)) for camera in cameras] for r in renderers]
+    assert "WALK_BITS" not in renderers[0]._compositors[renderers[0].last_view.axis]._defines
+    monkeypatch.setattr(composite, "WALK_BITS_CPU", False)
+    plains = [Renderer(demo, tf, shading=Shading()), Renderer(demo, translucent)]
+    for plain, expected in zip(plains, images):
+        for camera, image in zip(cameras, expected):
+            np.testing.assert_array_equal(plain.render(camera, (96, 80)), image)
+    assert plains[0]._compositors[plains[0].last_view.axis]._defines["WALK_BITS"] == 0
+
+
 @pytest.mark.parametrize("view", [(0, 0), (25, 15), (-30, -20)])
 @pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
 def test_runs_longer_than_a_byte_match_golden(view, shading):
