@@ -75,8 +75,11 @@ PREFETCH_RECORDS_CPU = 64
 #: On CPUs, the compositing kernel walks each band row's pixels by bit masks (``WALK_BITS`` of
 #: kernels/composite_parallel.cl: the rows' decoded voxels and the opaque pixels as bits, a
 #: four-pixel group from each lowest bit of 32) instead of the union of its two voxel rows'
-#: runs and the skip links, whose data-dependent loop exits mispredicted. False builds the
-#: run walk (the same image, bit for bit). Measured: see the README's performance notes.
+#: runs and the skip links, whose data-dependent loop exits mispredicted; False builds the
+#: run walk (the same image, bit for bit). Callgrind, 512^2 gray, compositing: mispredicted
+#: branches -17 % on the CT and MRI heads, -8.5 % on the 256^3 phantom, instructions +2.4 /
+#: -2.5 / +2.2 %; interleaved A/B, 2-vCPU AMD EPYC VM: MRI head -3 %, phantom -1 to -6 %, CT
+#: head within +-1 %.
 WALK_BITS_CPU = True
 
 
