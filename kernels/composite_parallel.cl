@@ -20,8 +20,8 @@
  *   SKIP_RUNS          0/1: composite only where either voxel row has decoded voxels
  *                      (0: every pixel of the rows' span, the dense reference)
  *   SKIP_OPAQUE        0/1: step over opaque intermediate pixels (by their bits, or skip
- *                      links for long stretches), and decode no voxel (in perspective, no
- *                      run) whose pixels are all opaque
+ *                      links for long stretches where the walk follows runs: not WALK_BITS),
+ *                      and decode no voxel (in perspective, no run) whose pixels are all opaque
  *   CORRECTION_SIZE    intervals of the opacity-correction ratio table
  *   ROWS               intermediate scanlines per work-item
  *   PIXEL_GROUP        4: composite four neighbouring pixels as one vector where none is
@@ -116,7 +116,7 @@
     ((w).x * LOAD_AT((d0) + (i)) + (w).y * LOAD_AT((d0) + (i) + 1) \
      + (w).z * LOAD_AT((d1) + (i)) + (w).w * LOAD_AT((d1) + (i) + 1))
 #endif
-#define AT(p) (*(p))
+#define DEREF(p) (*(p))
 
 #include "sample.h"
 #include "plain_builtins.h"
@@ -605,7 +605,7 @@ static void composite_pixel(int i, __global const sample_t *d0, __global const s
                             __global uint *bits, int x, __global const float *correction,
                             float max_ray_opacity)
 {
-    const sample_t v = BLEND(AT, d0, d1, i, w);
+    const sample_t v = BLEND(DEREF, d0, d1, i, w);
     const float a = ALPHA(v);
     sample_t acc = *pixel;
     const float acc_a = ALPHA(acc);
@@ -772,8 +772,9 @@ __kernel void composite(
     __global sample_t *image,             /* (width + 2) * (height + 2) intermediate pixels:
                                              a zero border (the warp's padding) around the
                                              width * height composited */
-    __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque,
-                                             then OPAQUE_WORDS(width) * height opaque bits */
+    __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque
+                                             (unused by WALK_BITS), then OPAQUE_WORDS(width)
+                                             * height opaque bits */
     __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
                                              then PIXEL_GROUP samples of padding */
     __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs,
