@@ -78,7 +78,7 @@ PREFETCH_RECORDS_CPU = 64
 #: runs and the skip links, whose data-dependent loop exits mispredicted; False builds the
 #: run walk (the same image, bit for bit). Callgrind, 512^2 gray, compositing: mispredicted
 #: branches -17 % on the CT and MRI heads, -8.5 % on the 256^3 phantom, instructions +2.4 /
-#: -2.5 / +2.2 %; interleaved A/B, 2-vCPU AMD EPYC VM: MRI head -3 %, phantom -1 to -6 %, CT
+#: -2.5 / +2.2 %; interleaved A/B, 2-vCPU AMD EPYC VM: MRI head -3 %, phantom -3 to -6 %, CT
 #: head within +-1 %.
 WALK_BITS_CPU = True
 
