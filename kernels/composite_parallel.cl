@@ -487,15 +487,35 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
         __builtin_prefetch(normals + voxel + PREFETCH_RECORDS);
 #endif
 #if SKIP_OPAQUE && !PERSPECTIVE
-        for (int a = first_needed(FEED_ARGS, i, end);
-             a < end;) {
-            const int b = needed_end(FEED_ARGS, a, end);
-            decode_stretch(voxels, palette, normals, shade, dense, voxel + (a - i), a, b);
-            spans[count++] = (int2)(a, b);
+        if (end - i <= 32) {
+            /* A run within one window (most are: 53 % of the CT head's stored runs are 1-4
+             * voxels): all its needed stretches from one mask, where first_needed and
+             * needed_end took a window each. An empty run needs none (OpenCL masks a shift
+             * count of 32 to 0). */
+            uint needed = end > i ? ~hidden_voxels(FEED_ARGS, i) & (0xffffffffu >> (32 - (end - i)))
+                                  : 0u;
+            while (needed != 0) {
+                const int first = LOWEST_BIT(needed);
+                const uint gaps = ~(needed >> first);  /* zero only when all 32 are needed */
+                const int length = gaps != 0 ? LOWEST_BIT(gaps) : 32;
+                const int a = i + first, b = a + length;
+                decode_stretch(voxels, palette, normals, shade, dense, voxel + first, a, b);
+                spans[count++] = (int2)(a, b);
 #if WALK_BITS
-            set_occupied(occupied, a, b);
+                set_occupied(occupied, a, b);
 #endif
-            a = first_needed(FEED_ARGS, b, end);
+                needed = first + length < 32 ? needed & (0xffffffffu << (first + length)) : 0u;
+            }
+        } else {
+            for (int a = first_needed(FEED_ARGS, i, end); a < end;) {
+                const int b = needed_end(FEED_ARGS, a, end);
+                decode_stretch(voxels, palette, normals, shade, dense, voxel + (a - i), a, b);
+                spans[count++] = (int2)(a, b);
+#if WALK_BITS
+                set_occupied(occupied, a, b);
+#endif
+                a = first_needed(FEED_ARGS, b, end);
+            }
         }
 #else
 #if SKIP_OPAQUE
