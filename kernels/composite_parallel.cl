@@ -84,9 +84,7 @@
 #ifndef PERSPECTIVE
 #define PERSPECTIVE 0
 #endif
-/* WALK_BITS 1: walk a band row's pixels by bit masks (composite_row_bits) instead of the union
- * of its voxel rows' runs and the skip links; for four-pixel groups over a run-length encoding
- * in parallel views with both skips (the default there), else 0. */
+/* WALK_BITS (see the list above): on by default wherever it applies */
 #ifndef WALK_BITS
 #define WALK_BITS (PIXEL_GROUP == 4 && SKIP_RUNS && SKIP_OPAQUE && !PERSPECTIVE && SOURCE == 0)
 #endif
@@ -459,6 +457,22 @@ static int needed_end(FEED_PARAMS, int i, int end)
 }
 #endif
 
+/* Decode stored voxels [a, b) of a scanline (voxel a's record at `record`) into its dense
+ * row and record them: span `count` of the row, and for the bit walk its decoded-voxel bits.
+ * Returns the row's span count. */
+static int decode_span(__global const voxel_t *voxels, __global const sample_t *palette,
+                       __global const ushort *normals, __global const float2 *shade,
+                       __global sample_t *dense, __global int2 *spans, int count,
+                       __global uint *occupied, int record, int a, int b)
+{
+    decode_stretch(voxels, palette, normals, shade, dense, record, a, b);
+    spans[count] = (int2)(a, b);
+#if WALK_BITS
+    set_occupied(occupied, a, b);
+#endif
+    return count + 1;
+}
+
 /* Decode and shade the stored runs of the scanline at `cursor` into its dense row (voxel i at
  * dense[i + 1]), leaving the cursor at the next scanline; record the stretches decoded in
  * `spans` and return their count. Parallel views decode only the stretches of a run that
@@ -487,34 +501,27 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
         __builtin_prefetch(normals + voxel + PREFETCH_RECORDS);
 #endif
 #if SKIP_OPAQUE && !PERSPECTIVE
-        if (end - i <= 32) {
+        if (end - i > 32) {
+            for (int a = first_needed(FEED_ARGS, i, end); a < end;) {
+                const int b = needed_end(FEED_ARGS, a, end);
+                count = decode_span(voxels, palette, normals, shade, dense, spans, count,
+                                    occupied, voxel + (a - i), a, b);
+                a = first_needed(FEED_ARGS, b, end);
+            }
+        } else if (end > i) {
             /* A run within one window (most are: 53 % of the CT head's stored runs are 1-4
              * voxels): all its needed stretches from one mask, where first_needed and
-             * needed_end took a window each. An empty run needs none (OpenCL masks a shift
-             * count of 32 to 0). */
-            uint needed = end > i ? ~hidden_voxels(FEED_ARGS, i) & (0xffffffffu >> (32 - (end - i)))
-                                  : 0u;
+             * needed_end took a window each. (Only within one: a stretch cut at a window's
+             * end would be two touching spans, and a row's room for spans, ni / 2 + 1,
+             * counts on a gap between any two.) */
+            uint needed = ~hidden_voxels(FEED_ARGS, i) & (0xffffffffu >> (32 - (end - i)));
             while (needed != 0) {
                 const int first = LOWEST_BIT(needed);
                 const uint gaps = ~(needed >> first);  /* zero only when all 32 are needed */
                 const int length = gaps != 0 ? LOWEST_BIT(gaps) : 32;
-                const int a = i + first, b = a + length;
-                decode_stretch(voxels, palette, normals, shade, dense, voxel + first, a, b);
-                spans[count++] = (int2)(a, b);
-#if WALK_BITS
-                set_occupied(occupied, a, b);
-#endif
+                count = decode_span(voxels, palette, normals, shade, dense, spans, count,
+                                    occupied, voxel + first, i + first, i + first + length);
                 needed = first + length < 32 ? needed & (0xffffffffu << (first + length)) : 0u;
-            }
-        } else {
-            for (int a = first_needed(FEED_ARGS, i, end); a < end;) {
-                const int b = needed_end(FEED_ARGS, a, end);
-                decode_stretch(voxels, palette, normals, shade, dense, voxel + (a - i), a, b);
-                spans[count++] = (int2)(a, b);
-#if WALK_BITS
-                set_occupied(occupied, a, b);
-#endif
-                a = first_needed(FEED_ARGS, b, end);
             }
         }
 #else
@@ -523,10 +530,8 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
 #else
         if (end > i)
 #endif
-        {
-            decode_stretch(voxels, palette, normals, shade, dense, voxel, i, end);
-            spans[count++] = (int2)(i, end);
-        }
+            count = decode_span(voxels, palette, normals, shade, dense, spans, count, occupied,
+                                voxel, i, end);
 #endif
         voxel += end - i;
         i = end + run_lengths[run++];

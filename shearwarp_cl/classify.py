@@ -258,14 +258,10 @@ class ClassifiedVolume:
     def opacity(self) -> np.ndarray:
         return self.voxels[..., -1]
 
-    def check_palette(self) -> None:
-        """Refuse palette8 storage for voxels without a palette (resampled ones)."""
-        require_palette(self.palette)
-
     @property
     def palette_index(self) -> np.ndarray:
         """uint8 ``[z, y, x]``: every voxel's palette index (computed on first use)."""
-        self.check_palette()
+        require_palette(self.palette)
         if self._palette_index is None:
             self._palette_index = self.palette.index(self._data)
         return self._palette_index

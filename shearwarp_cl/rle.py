@@ -28,7 +28,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from .classify import (ClassifiedVolume, pack_palette_records, pack_voxels, palette_voxel_values,
-                       unpack_voxels, validate_precision)
+                       require_palette, unpack_voxels, validate_precision)
 from .errors import InputError
 from .volume import PERMUTATIONS, permuted_order
 
@@ -160,7 +160,7 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     if axis not in PERMUTATIONS:
         raise InputError(f"axis={axis!r} must be 0 (x), 1 (y) or 2 (z)")
     if validate_precision(precision) == "palette8":
-        classified.check_palette()
+        require_palette(classified.palette)
     start = time.perf_counter()
     if classified.device is not None:
         fields = classified.device.encode(axis, min_voxel_opacity, precision)
