@@ -459,11 +459,12 @@ static int needed_end(FEED_PARAMS, int i, int end)
 
 /* Decode stored voxels [a, b) of a scanline (voxel a's record at `record`) into its dense
  * row and record them: span `count` of the row, and for the bit walk its decoded-voxel bits.
- * Returns the row's span count. */
-static int decode_span(__global const voxel_t *voxels, __global const sample_t *palette,
-                       __global const ushort *normals, __global const float2 *shade,
-                       __global sample_t *dense, __global int2 *spans, int count,
-                       __global uint *occupied, int record, int a, int b)
+ * Returns the row's span count. Inlined by force: called from three places, clang kept it out
+ * of line, and the call cost the CT head's compositing 5 % more instructions. */
+static __attribute__((always_inline)) int decode_span(
+    __global const voxel_t *voxels, __global const sample_t *palette,
+    __global const ushort *normals, __global const float2 *shade, __global sample_t *dense,
+    __global int2 *spans, int count, __global uint *occupied, int record, int a, int b)
 {
     decode_stretch(voxels, palette, normals, shade, dense, record, a, b);
     spans[count] = (int2)(a, b);
@@ -501,20 +502,15 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
         __builtin_prefetch(normals + voxel + PREFETCH_RECORDS);
 #endif
 #if SKIP_OPAQUE && !PERSPECTIVE
-        if (end - i > 32) {
-            for (int a = first_needed(FEED_ARGS, i, end); a < end;) {
-                const int b = needed_end(FEED_ARGS, a, end);
-                count = decode_span(voxels, palette, normals, shade, dense, spans, count,
-                                    occupied, voxel + (a - i), a, b);
-                a = first_needed(FEED_ARGS, b, end);
-            }
-        } else if (end > i) {
+        if (end - i <= 32) {
             /* A run within one window (most are: 53 % of the CT head's stored runs are 1-4
              * voxels): all its needed stretches from one mask, where first_needed and
              * needed_end took a window each. (Only within one: a stretch cut at a window's
              * end would be two touching spans, and a row's room for spans, ni / 2 + 1,
-             * counts on a gap between any two.) */
-            uint needed = ~hidden_voxels(FEED_ARGS, i) & (0xffffffffu >> (32 - (end - i)));
+             * counts on a gap between any two. An empty run needs no mask, which OpenCL's
+             * shift count of 32, taken as 0, would fill.) */
+            uint needed = end > i ? ~hidden_voxels(FEED_ARGS, i) & (0xffffffffu >> (32 - (end - i)))
+                                  : 0u;
             while (needed != 0) {
                 const int first = LOWEST_BIT(needed);
                 const uint gaps = ~(needed >> first);  /* zero only when all 32 are needed */
@@ -522,6 +518,13 @@ static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
                 count = decode_span(voxels, palette, normals, shade, dense, spans, count,
                                     occupied, voxel + first, i + first, i + first + length);
                 needed = first + length < 32 ? needed & (0xffffffffu << (first + length)) : 0u;
+            }
+        } else {
+            for (int a = first_needed(FEED_ARGS, i, end); a < end;) {
+                const int b = needed_end(FEED_ARGS, a, end);
+                count = decode_span(voxels, palette, normals, shade, dense, spans, count,
+                                    occupied, voxel + (a - i), a, b);
+                a = first_needed(FEED_ARGS, b, end);
             }
         }
 #else
