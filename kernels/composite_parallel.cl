@@ -52,6 +52,9 @@
  *                      (composite_row_bits), with no skip links; 0: over the union of the
  *                      rows' decoded runs, following the links (the other configurations'
  *                      walk). The same image.
+ *   SLICES_IN_FLOAT    0 (default): a slice's place from the frame's translation in double
+ *                      where the device has doubles; 1: in float, as on devices without
+ *                      (slice_position)
  *   ZERO_FRAC_I/_J     0 (default); 1 (parallel): every slice's fraction along i (j) is
  *                      exactly zero -- views along a volume axis, turntables at elevation 0
  *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
@@ -83,6 +86,12 @@
 #endif
 #ifndef PERSPECTIVE
 #define PERSPECTIVE 0
+#endif
+#ifndef SLICES_IN_FLOAT
+#define SLICES_IN_FLOAT 0
+#endif
+#if defined(cl_khr_fp64) && !SLICES_IN_FLOAT
+#pragma OPENCL EXTENSION cl_khr_fp64 : enable
 #endif
 /* WALK_BITS (see the list above): on by default wherever it applies */
 #ifndef WALK_BITS
@@ -777,6 +786,30 @@ static void leave_band_queue(volatile __global uint *band_queue)
 #endif
 }
 
+/* Slice k's (floor t_i, floor t_j, frac t_i, frac t_j), t = k * shear + offset its place in the
+ * intermediate image: in double where the device has it, bit for bit the host's factorisation
+ * (shearwarp_cl.factor.ViewFactorization.slice_translation, float64, rounded to float32 here
+ * as there); else in float (t within a few ulp). Per slice, not a table the host writes every
+ * frame: a hundred slices' table cost a frame 50-60 us of host Python. */
+static float4 slice_position(__global const frame_t *frame, int k)
+{
+#if defined(cl_khr_fp64) && !SLICES_IN_FLOAT
+    const double ti = (double)k * as_double(frame->translation_bits[0])
+                    + as_double(frame->translation_bits[2]);
+    const double tj = (double)k * as_double(frame->translation_bits[1])
+                    + as_double(frame->translation_bits[3]);
+    /* floor without the builtin's call (plain_builtins.h): the image stays within 2^31 */
+    const int si = (int)ti, sj = (int)tj;
+    const double wi = (double)si > ti ? si - 1 : si, wj = (double)sj > tj ? sj - 1 : sj;
+    return (float4)((float)wi, (float)wj, (float)(ti - wi), (float)(tj - wj));
+#else
+    const float ti = (float)k * frame->translation[0] + frame->translation[2];
+    const float tj = (float)k * frame->translation[1] + frame->translation[3];
+    const float wi = (float)ifloor(ti), wj = (float)ifloor(tj);
+    return (float4)(wi, wj, ti - wi, tj - wj);
+#endif
+}
+
 __kernel void composite(
 #if SOURCE == 0
     __global const uchar *run_lengths,    /* all scanlines' runs (scanline k * nj + j) */
@@ -813,6 +846,11 @@ __kernel void composite(
                                              composited (lo >= hi: none) */
     , __global const sample_t *palette    /* VOXEL_FORMAT 3: 256 entries, the colour then 1
                                              (unread otherwise) */
+    , __global const float *correction    /* CORRECTION_SIZE + 1 ratios alpha'/alpha, alpha in
+                                             [0, 1], then the last once more (a pad: the
+                                             interpolation reads one past alpha = 1); built
+                                             per frame by kernels/frame_tables.cl (unread in
+                                             perspective) */
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -822,8 +860,6 @@ __kernel void composite(
     const int k_first = frame->k_first, k_step = frame->k_step;
     const int width = frame->width, height = frame->height;
     const float max_ray_opacity = frame->max_ray_opacity;
-    __global const float4 *slices = FRAME_SLICES(frame);
-    __global const float *correction = FRAME_CORRECTION(frame);  /* alpha'/alpha, alpha in [0, 1] */
     const int item = get_global_id(0);  /* the scratch rows' owner */
 #if BAND_QUEUE
     /* PoCL's CPU scheduler hands the work-groups (one work-item each) to its threads in
@@ -910,7 +946,7 @@ __kernel void composite(
 #else
     for (int s = 0; s < nk; ++s) {
         const int k = k_first + s * k_step;
-        const float4 slice = slices[s];  /* floor t_i, floor t_j, frac t_i, frac t_j */
+        const float4 slice = slice_position(frame, k);
         const int shift_i = (int)slice.x, shift_j = (int)slice.y;
         const float wl = slice.z, wr = 1.0f - slice.z;   /* left (i - 1), right (i) */
         const float w0 = slice.w, w1 = 1.0f - slice.w;   /* row j0, row j1 */

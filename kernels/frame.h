@@ -1,7 +1,7 @@
 /* The parameters of one frame, for every kernel of it, in one record the host writes once a
  * frame (no by-value kernel arguments: on PoCL each costs more than a small kernel). Field
- * order and types match shearwarp_cl.frame.FRAME_DTYPE; the slice table and the
- * opacity-correction table follow the record. */
+ * order and types match shearwarp_cl.frame.FRAME_DTYPE; a perspective view's slice table
+ * follows the record. */
 
 typedef struct {
     int ni, nj, nk;               /* voxels along i, j and k of the principal axis */
@@ -21,17 +21,19 @@ typedef struct {
     int extent_rows;              /* intermediate rows per entry of the compositing kernel's
                                      row extents (EXTENT_ROWS), 0 where the warp must not
                                      read them (a warp on its own) */
-    int unused[2];
-} frame_t;                        /* 144 bytes, so the float4 slice table after it is aligned */
+    int correction_row;           /* the opacity-correction table for path_length: the
+                                     precomputed tables correction_row .. + 3 (path lengths
+                                     1/64 apart) weighted by correction_weights
+                                     (kernels/frame_tables.cl); -1 where the host computed
+                                     it (a path length outside 1 to sqrt(3)) */
+    int unused;
+    float correction_weights[4];
+    ulong translation_bits[4];    /* parallel: slice k lies at t = k * shear + offset in the
+                                     intermediate image; (shear_i, shear_j, offset_i,
+                                     offset_j) as the bits of doubles (slice_position) */
+    float translation[4];         /* the same in float, for devices without doubles */
+} frame_t;                        /* 208 bytes, so the float4 slice table after it is aligned */
 
-#ifndef PERSPECTIVE
-#define PERSPECTIVE 0
-#endif
-/* Per slice, in compositing order: parallel (floor t_i, floor t_j, frac t_i, frac t_j);
- * perspective two float4s, (s, 1/s, t_i, t_j) and (reach, 1/reach, 0, 0). */
-#define FRAME_SLICE_QUADS (PERSPECTIVE ? 2 : 1)
+/* Perspective, per slice in compositing order, two float4s: (s, 1/s, t_i, t_j) and
+ * (reach, 1/reach, 0, 0). (A parallel view's slices need no table: slice_position.) */
 #define FRAME_SLICES(frame) ((__global const float4 *)((frame) + 1))
-/* Then the opacity-correction table: CORRECTION_SIZE + 1 ratios alpha'/alpha, and the last
- * once more (a pad: the kernel's interpolation reads one entry past alpha = 1). */
-#define FRAME_CORRECTION(frame) \
-    ((__global const float *)(FRAME_SLICES(frame) + FRAME_SLICE_QUADS * (frame)->nk))

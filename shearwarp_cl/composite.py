@@ -3,7 +3,7 @@
 The kernel (``kernels/composite_parallel.cl``) gives each band of intermediate-image scanlines
 to its own work-item; this module owns the device copy of an encoding, the work-items' scratch
 rows and the image buffers. A frame's numbers come in its record
-(:class:`~shearwarp_cl.frame.FrameRecords`); a frame enqueues the shade-table kernel
+(:class:`~shearwarp_cl.frame.FrameRecords`); a frame enqueues the tables' kernel
 (:class:`~shearwarp_cl.tables.DeviceTables`) and the compositing launch, and waits for neither.
 """
 
@@ -30,7 +30,8 @@ _ARG_IMAGE = 7  # image, skip, scratch, scratch_spans
 _ARG_BAND_QUEUE = 11
 _ARG_EXTENTS = 12
 _ARG_PALETTE = 13  # palette8 records' colours (bound on every kernel, read by VOXEL_FORMAT 3)
-_ARG_PATH_TABLE = 14  # perspective only: the (alpha, path length) correction table
+_ARG_CORRECTION = 14  # the frame's opacity-correction table (DeviceTables.correction)
+_ARG_PATH_TABLE = 15  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -48,7 +49,7 @@ class CompositeResult:
     size: tuple            # (width, height)
     channels: int
     event: object          # the compositing kernel
-    tables_event: object = None   # the shade table's kernel (None when unshaded)
+    tables_event: object = None   # the tables' kernel (None when the frame kept them)
     extents: object = None # cl.Buffer: per extent_rows intermediate rows, the pixels [lo, hi)
                            # (int2) outside of which the image is zero
     extent_rows: int = 0   # 0: no extents (images from elsewhere)
@@ -255,6 +256,7 @@ class Compositor:
         kernel.set_arg(_ARG_SHADE, self.tables.shade)
         kernel.set_arg(_ARG_BAND_QUEUE, self._band_queue)
         kernel.set_arg(_ARG_PALETTE, self._palette)
+        kernel.set_arg(_ARG_CORRECTION, self.tables.correction)
         if perspective:
             # plus a pad: the last entry's four-float load reads two floats past it
             self._path_table = self.runtime.upload(
@@ -329,7 +331,9 @@ class Compositor:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
             frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
-        tables_event = self.tables.build(frame, normal_to_eye=view.normal_to_eye)
+        tables_event = self.tables.build(
+            frame, normal_to_eye=view.normal_to_eye,
+            path_length=None if view.perspective else view.path_length)
         kernel.set_arg(_ARG_FRAME, frame)
         event = cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, launch, local)
         if own:

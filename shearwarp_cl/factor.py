@@ -4,7 +4,8 @@
 viewing direction -- becomes the slice axis ``k``; ``S`` translates slice ``k`` by
 ``(k * shear_i + offset_i, k * shear_j + offset_j)`` so that every viewing ray runs along ``k``;
 ``M_warp2d`` maps the resulting intermediate image to the final image. Everything here is a few
-dozen floating-point operations per frame on the host; the kernels consume the per-slice tables.
+dozen floating-point operations per frame on the host; the kernels place each slice from the
+shear and offset themselves (a perspective view's slices from a table).
 
 Perspective views (last row of ``M`` not ``(0, 0, 0, 1)``) factor the same way with the eye
 ``e`` moved into permuted coordinates: slice ``k`` is scaled by ``s_k = (k_unit - e_k) / (k - e_k)``
@@ -265,7 +266,9 @@ class ViewFactorization:
         return np.sqrt(1.0 + ((x - xe) ** 2 + (y - ye) ** 2) / self.unit_distance ** 2)
 
     def slice_tables(self) -> tuple[np.ndarray, np.ndarray]:
-        """Per-slice integer shifts and bilinear weights, in compositing (front-to-back) order.
+        """Per-slice integer shifts and bilinear weights, in compositing (front-to-back) order:
+        what the compositing kernel computes per slice (``slice_position`` in
+        kernels/composite_parallel.cl, in double: bit for bit these).
 
         Returns ``shift`` (int32, (nk, 2)): ``floor(t_i), floor(t_j)``, and ``frac`` (float32,
         (nk, 2)): ``t - floor(t)``. Intermediate pixel ``x`` of slice ``k`` blends voxel
@@ -276,15 +279,6 @@ class ViewFactorization:
         t = np.stack([ti, tj], axis=1)
         shift = np.floor(t)
         return shift.astype(np.int32), (t - shift).astype(np.float32)
-
-    def write_slice_table(self, out: np.ndarray) -> None:
-        """:meth:`slice_tables` as the compositing kernel reads them, written into ``out``
-        (float32, (nk, 4)): ``floor(t_i), floor(t_j), frac(t_i), frac(t_j)`` per slice, in
-        compositing order. The same values without the intermediate arrays (it runs every frame)."""
-        for column, t in enumerate(self.slice_translation(self.slice_order)):
-            whole = np.floor(t)
-            out[:, column] = whole
-            out[:, column + 2] = t - whole
 
     def object_to_intermediate(self, points_xyz) -> np.ndarray:
         """Intermediate-image ``(x, y)`` and slice ``k`` of object points ``(..., 3)`` (x, y, z)."""

@@ -2,10 +2,12 @@
 
 Setting a by-value kernel argument costs about 12 us on PoCL 3.0 here (a blocking write, 60 us;
 a map, 100 us), more than the frame's table kernel. So every per-frame number -- sizes, slice
-order, thresholds, the shading frame, the inverse warp, the slice table and the
-opacity-correction table -- goes into one record (``kernels/frame.h``) that the kernels read:
-in fine-grained shared virtual memory where the device has it (CPUs through PoCL: the host
-writes it in place, nothing is enqueued), else in a buffer written once a frame without waiting.
+order and placement, thresholds, the shading frame, the inverse warp, the stencil of the
+opacity-correction table and a perspective view's slice table -- goes into one record
+(``kernels/frame.h``) that the kernels read: in fine-grained shared virtual memory where the
+device has it (CPUs through PoCL: the host writes it in place, nothing is enqueued), else in a
+buffer written once a frame without waiting. (The tables a parallel frame needs are the
+device's to build: the record holds the few numbers they come from.)
 """
 
 from __future__ import annotations
@@ -15,7 +17,7 @@ import math
 import numpy as np
 
 from .factor import ViewFactorization
-from .tables import CORRECTION_SIZE, interpolated_correction_table
+from .tables import correction_stencil
 
 __all__ = ["FRAME_DTYPE", "FrameRecords", "dense_rows"]
 
@@ -26,12 +28,17 @@ FRAME_DTYPE = np.dtype([
     ("max_ray_opacity", "<f4"), ("path_length", "<f4"),
     ("normal_to_eye", "<f4", (9,)), ("inverse", "<f4", (6,)),
     ("inverse_q", "<f4", (3,)), ("eye_x", "<f4"), ("eye_y", "<f4"), ("inverse_d2", "<f4"),
-    ("dense_rows", "<i4"), ("extent_rows", "<i4"), ("unused", "<i4", (2,)),
+    ("dense_rows", "<i4"), ("extent_rows", "<i4"), ("correction_row", "<i4"), ("unused", "<i4"),
+    ("correction_weights", "<f4", (4,)),
+    ("translation64", "<f8", (4,)), ("translation", "<f4", (4,)),
 ])
-assert FRAME_DTYPE.itemsize == 144
+assert FRAME_DTYPE.itemsize == 208
 assert FRAME_DTYPE.fields["inverse_q"][1] == FRAME_DTYPE.fields["inverse"][1] + 24
-#: Each field's first 4-byte word in the record (every field is made of 4-byte words).
+assert FRAME_DTYPE.fields["translation64"][1] % 8 == 0
+#: Each field's first 4-byte word in the record (every field but translation64 is made of
+#: 4-byte words; that one's first 8-byte word is _DOUBLE).
 _WORD = {name: FRAME_DTYPE.fields[name][1] // 4 for name in FRAME_DTYPE.names}
+_DOUBLE = FRAME_DTYPE.fields["translation64"][1] // 8
 
 
 def dense_rows(view: ViewFactorization, rows: int) -> int:
@@ -45,13 +52,12 @@ def dense_rows(view: ViewFactorization, rows: int) -> int:
 class _Record:
     """One record's host view, its device handle and the last work that read it."""
 
-    def __init__(self, runtime, slices: int, shared: bool, quads: int = 1):
+    def __init__(self, runtime, slices: int, shared: bool):
         import pyopencl as cl
 
-        # the correction table and one pad entry (kernels/frame.h)
-        nbytes = FRAME_DTYPE.itemsize + 16 * quads * slices + 4 * (CORRECTION_SIZE + 2)
+        # a perspective view's slice table after the header: two float4s a slice
+        nbytes = FRAME_DTYPE.itemsize + 32 * slices
         self.slices = slices
-        self.quads = quads
         if shared:
             flags = cl.svm_mem_flags.READ_ONLY | cl.svm_mem_flags.SVM_FINE_GRAIN_BUFFER
             self.host = cl.svm_empty(runtime.context, flags, nbytes, np.uint8)
@@ -64,11 +70,8 @@ class _Record:
         # (a structured field at a time cost 3x as much).
         self.ints = self.host[:FRAME_DTYPE.itemsize].view(np.int32)
         self.floats = self.host[:FRAME_DTYPE.itemsize].view(np.float32)
-        tail = self.host[FRAME_DTYPE.itemsize:].view(np.float32)
-        self.table = tail[:4 * quads * slices].reshape(slices, 4 * quads)
-        self.correction = tail[4 * quads * slices:]  # the table, then its pad entry
-        self.correction[-1] = 1.0  # the table's last entry, alpha' / alpha at alpha = 1
-        self.path_length = None  # that the correction table holds
+        self.doubles = self.host[:FRAME_DTYPE.itemsize].view(np.float64)
+        self.table = self.host[FRAME_DTYPE.itemsize:].view(np.float32).reshape(slices, 8)
         self.last_use = None
 
 
@@ -105,11 +108,10 @@ class FrameRecords:
 
         side = self._turn
         self._turn ^= 1
-        nk = view.counts[2] if view is not None else 0
-        quads = 2 if view is not None and view.perspective else 1
+        slices = view.counts[2] if view is not None and view.perspective else 0
         record = self._records[side]
-        if record is None or record.slices != nk or record.quads != quads:
-            record = self._records[side] = _Record(self.runtime, nk, self.shared, quads)
+        if record is None or record.slices != slices:
+            record = self._records[side] = _Record(self.runtime, slices, self.shared)
         elif record.last_use is not None:
             record.last_use.wait()  # the frame before last: long finished in a render loop
         ints, floats = record.ints, record.floats
@@ -123,8 +125,10 @@ class FrameRecords:
                 floats[_WORD["eye_x"]:_WORD["eye_y"] + 1] = view.eye_foot
                 floats[_WORD["inverse_d2"]] = 1.0 / view.unit_distance ** 2
                 ints[_WORD["dense_rows"]] = dense_rows(view, self.runtime.rows_per_item())
-            else:
-                view.write_slice_table(record.table)
+            else:  # the kernel places each slice itself (slice_position)
+                translation = (*view.shear, *view.offset)
+                record.doubles[_DOUBLE:_DOUBLE + 4] = translation
+                floats[_WORD["translation"]:_WORD["translation"] + 4] = translation
             intermediate_size = intermediate_size or view.intermediate_size
         if intermediate_size is not None:
             ints[_WORD["width"]:_WORD["height"] + 1] = intermediate_size
@@ -143,9 +147,14 @@ class FrameRecords:
             path_length = view.path_length
         if path_length is not None:
             floats[_WORD["path_length"]] = path_length
-            if record.path_length != path_length:  # a view that keeps its shear keeps the table
-                interpolated_correction_table(path_length, out=record.correction[:-1])
-                record.path_length = path_length
+            # the correction table's stencil, for the device to build the table from
+            stencil = correction_stencil(path_length)
+            if stencil is None:  # the host's to compute (tables.DeviceTables)
+                ints[_WORD["correction_row"]] = -1
+            else:
+                ints[_WORD["correction_row"]] = stencil[0]
+                at = _WORD["correction_weights"]
+                floats[at:at + 4] = stencil[1]
         if not self.shared:
             cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)
         self._current = record

@@ -340,8 +340,9 @@ class Renderer:
         a sweep).
 
         ``self.timings`` then holds (a read-only mapping, read off the profiling events when
-        first looked at) this frame's ``composite_ms``, ``tables_ms`` (0 when unshaded, or
-        when the frame kept the last frame's shade table: the same shading frame) and
+        first looked at) this frame's ``composite_ms``, ``tables_ms`` (the shade and
+        opacity-correction tables' kernel; 0 when the frame kept the last frame's tables: the
+        same path length per slice and, when shaded, the same shading frame) and
         ``warp_ms`` (OpenCL profiling events), ``frame_ms`` (wall clock, including any
         preprocessing the frame triggered), ``host_ms`` (the part of the frame the device spent
         on none of its kernels: factorization, enqueueing, launch latency, the final wait) and

@@ -2,12 +2,12 @@
 
 A frame needs two tables: the shade table (Phong per quantised normal, for the frame's view of
 the lights) and the opacity-correction table (``alpha'/alpha`` for the frame's path length per
-slice). The shade table (16385 entries at 14 bits) is computed by a small kernel
-(``kernels/frame_tables.cl``) into a buffer that stays on the device; the correction table
-(4097 entries) on the host into the frame record, interpolated between tables precomputed per
-path length (:func:`interpolated_correction_table`; PoCL's expm1/log1p cost ten times the
-host's). The float64 definitions are :func:`shearwarp_cl.shading.shade_table` and
-:func:`correction_table`.
+slice). Both are built on the device by one small kernel (``kernels/frame_tables.cl``) into
+buffers that stay there: the shade table's 16385 entries (at 14 bits) from the frame's
+shading frame, the correction table's 4097 by cubic interpolation between tables precomputed
+per path length (:func:`interpolated_correction_table` defines it in float64; PoCL's
+expm1/log1p cost ten times the host's, and on the host the table cost a frame 40-60 us). The
+float64 definitions are :func:`shearwarp_cl.shading.shade_table` and :func:`correction_table`.
 """
 
 from __future__ import annotations
@@ -19,7 +19,8 @@ import numpy as np
 
 from .shading import VIEW_DIRECTION, Shading, normal_table
 
-__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_table", "interpolated_correction_table",
+__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_stencil", "correction_table",
+           "interpolated_correction_table",
            "path_correction_table", "paired_path_table", "PATH_ALPHA_SIZE", "PATH_Q_STEP",
            "PATH_Q_MAX"]
 
@@ -58,9 +59,10 @@ def correction_table(path_length: float, size: int = CORRECTION_SIZE, out=None) 
 #: A frame's correction table is interpolated between tables precomputed every
 #: ``1 / PATH_ROWS_PER_UNIT`` of path length over the parallel views' range, 1 to sqrt(3)
 #: (cubic, across four neighbouring rows): the 4097 expm1 of :func:`correction_table` cost a
-#: frame 70-90 us of host time here, the interpolation a tenth of that. The ratio is smooth in
-#: the path length, so the interpolation errs by under 1e-8 (its float32 rounding, 1e-7, is
-#: the table's); frames of other path lengths (resampled volumes) compute their own.
+#: frame 70-90 us of host time here, the interpolation a tenth of that, and on the device
+#: (:class:`DeviceTables`) none. The ratio is smooth in the path length, so the interpolation
+#: errs by under 1e-8 (its float32 rounding, 1e-7, is the table's; the device's float32 blend
+#: adds 2 ulp); frames of other path lengths (resampled volumes) get the host's own.
 PATH_ROWS_PER_UNIT = 64
 _PATH_FIRST = 1.0 - 1.0 / PATH_ROWS_PER_UNIT   # one row below the range, for the stencil
 _PATH_ROWS = math.ceil((math.sqrt(3.0) - 1.0) * PATH_ROWS_PER_UNIT) + 3
@@ -80,23 +82,41 @@ def _path_rows(size: int) -> np.ndarray:
     return rows
 
 
+def correction_stencil(path_length: float) -> tuple[int, tuple] | None:
+    """The precomputed tables :func:`interpolated_correction_table` blends for ``path_length``:
+    ``(first, weights)``, tables ``first .. first + 3`` (float64 ``[rows, size + 1]`` of
+    :func:`_path_rows`) with cubic Lagrange ``weights``; None where ``path_length`` lies outside
+    1 to sqrt(3) (+ 1e-9), whose table is computed in closed form instead."""
+    t = (path_length - _PATH_FIRST) * PATH_ROWS_PER_UNIT
+    r = int(t)  # the stencil's second row: rows r - 1 .. r + 2
+    if not 1.0 - 1e-9 <= path_length <= math.sqrt(3.0) + 1e-9 or r + 2 >= _PATH_ROWS:
+        return None
+    f = t - r
+    # Lagrange weights of rows r - 1, r, r + 1, r + 2 at fraction f past row r
+    return r - 1, (-f * (f - 1.0) * (f - 2.0) / 6.0, (f + 1.0) * (f - 1.0) * (f - 2.0) / 2.0,
+                   -(f + 1.0) * f * (f - 2.0) / 2.0, (f + 1.0) * f * (f - 1.0) / 6.0)
+
+
 def interpolated_correction_table(path_length: float, out: np.ndarray,
                                   size: int = CORRECTION_SIZE) -> np.ndarray:
     """:func:`correction_table` written into ``out`` (float32, ``size + 1``), by cubic
     interpolation between precomputed path lengths (:data:`PATH_ROWS_PER_UNIT`) where
-    ``path_length`` lies within 1 to sqrt(3) (+ 1e-9), else computed as there."""
-    t = (path_length - _PATH_FIRST) * PATH_ROWS_PER_UNIT
-    r = int(t)  # the stencil's second row: rows r - 1 .. r + 2
-    if not 1.0 - 1e-9 <= path_length <= math.sqrt(3.0) + 1e-9 or r + 2 >= _PATH_ROWS:
+    ``path_length`` lies within 1 to sqrt(3) (+ 1e-9), else computed as there. In float64:
+    the definition of what the device builds in float32 every frame
+    (:class:`DeviceTables`)."""
+    stencil = correction_stencil(path_length)
+    if stencil is None:
         return correction_table(path_length, size, out=out)
-    f = t - r
-    # Lagrange weights of rows r - 1, r, r + 1, r + 2 at fraction f past row r
-    weights = np.array([-f * (f - 1.0) * (f - 2.0) / 6.0, (f + 1.0) * (f - 1.0) * (f - 2.0) / 2.0,
-                        -(f + 1.0) * f * (f - 2.0) / 2.0, (f + 1.0) * f * (f - 1.0) / 6.0])
-    out[:] = weights @ _path_rows(size)[r - 1:r + 3]
+    first, weights = stencil
+    out[:] = np.array(weights) @ _path_rows(size)[first:first + 4]
     out[0] = path_length  # exact, as correction_table's
     out[-1] = 1.0
     return out
+
+
+#: Floats per precomputed table as the device holds them (kernels/frame_tables.cl's
+#: PATH_ROW_STRIDE): the table's entries and the pad, rounded up to whole work-items.
+PATH_ROW_STRIDE = -(-(CORRECTION_SIZE + 2) // TABLE_LANES) * TABLE_LANES
 
 
 #: Perspective: every ray has its own path length p per slice, so its correction comes from a
@@ -145,13 +165,14 @@ def _light_records(shading: Shading) -> np.ndarray:
 
 
 class DeviceTables:
-    """The shade table of one renderer's frames, on one device.
+    """The per-frame tables of one renderer's frames, on one device: the shade table (when
+    shaded) and the opacity-correction table, built by one small kernel a frame.
 
     Parameters
     ----------
     runtime : shearwarp_cl.device.Runtime
     shading : Shading or None
-        None builds no table: an unshaded frame has none (``shade`` is then a one-entry
+        None builds no shade table: an unshaded frame has none (``shade`` is then a one-entry
         placeholder the unshaded kernels never read).
     """
 
@@ -161,64 +182,105 @@ class DeviceTables:
         self.runtime = runtime
         self.shading = shading
         self.codes = 0
-        self._kernel = None
+        shade_items = 0
+        defines = dict(SHADED=shading is not None, CORRECTION_SIZE=CORRECTION_SIZE,
+                       PATH_ROW_STRIDE=PATH_ROW_STRIDE)
         if shading is not None:
             integer = float(shading.shininess).is_integer() and shading.shininess <= 1024
-            program = runtime.program("frame_tables.cl", TWO_SIDED=shading.two_sided,
-                                      SHININESS=int(shading.shininess) if integer else 0,
-                                      LIGHTS=len(shading.lights))
-            # Own kernel object: its arguments are set once here and stay set.
-            self._kernel = cl.Kernel(program, "shade_table")
+            defines.update(TWO_SIDED=shading.two_sided,
+                           SHININESS=int(shading.shininess) if integer else 0,
+                           LIGHTS=len(shading.lights))
             table = normal_table(shading.normal_bits)[:-1]
             self.codes = table.shape[0]
             # Three planes (x, y, z) for the kernel's vector loads, each codes + 1 entries
             # rounded up to whole work-items; "no normal" and the padding hold (0, 0, 1).
-            self._items = -(-(self.codes + 1) // TABLE_LANES)
-            plane = self._items * TABLE_LANES
-            planes = np.zeros((3, plane), np.float32)
+            shade_items = -(-(self.codes + 1) // TABLE_LANES)
+            planes = np.zeros((3, shade_items * TABLE_LANES), np.float32)
             planes[:, :self.codes] = table.T
             planes[2, self.codes:] = 1.0
-            self._normals = runtime.upload(planes, "the normal table")
-            self._lights = runtime.upload(_light_records(shading), "the lights")
+            normals = runtime.upload(planes, "the normal table")
+            lights = runtime.upload(_light_records(shading), "the lights")
+            coefficients = np.array([shading.ambient, shading.diffuse, shading.specular,
+                                     shading.shininess], np.float32)
+        else:  # the kernel reads none of these
+            normals = lights = runtime.upload(np.zeros(8, np.float32), "a placeholder")
+            coefficients = np.zeros(4, np.float32)
         #: (D, S) per normal code, the frame's shade table.
         self.shade = cl.Buffer(runtime.context, cl.mem_flags.READ_WRITE, (self.codes + 1) * 8)
-        if self._kernel is not None:
-            k = self._kernel
-            k.set_arg(0, self._normals)
-            k.set_arg(1, np.int32(self.codes))
-            k.set_arg(2, self._lights)
-            k.set_arg(3, np.array([shading.ambient, shading.diffuse, shading.specular,
-                                   shading.shininess], np.float32))
-            k.set_arg(5, self.shade)
-            k.set_arg(6, np.int32(plane))
-        self._frame = None
+        #: alpha'/alpha at alpha = 0, 1/CORRECTION_SIZE, ..., 1 for the frame's path length,
+        #: then the last once more (the compositing kernel's pad).
+        self.correction = cl.Buffer(runtime.context, cl.mem_flags.READ_WRITE,
+                                    4 * (CORRECTION_SIZE + 2))
+        rows = np.zeros((_PATH_ROWS, PATH_ROW_STRIDE), np.float32)
+        rows[:, :CORRECTION_SIZE + 1] = _path_rows(CORRECTION_SIZE)
+        path_rows = runtime.upload(rows, "the precomputed correction tables")
+        # kept: a kernel argument does not hold its buffer
+        self._inputs = (normals, lights, path_rows)
+        program = runtime.program("frame_tables.cl", **defines)
+        correction_items = -(-(CORRECTION_SIZE + 2) // TABLE_LANES)
+        # One kernel object per combination, its arguments set once here and kept: by-value
+        # arguments cost PoCL more than the tables' work.
+        self._kernels = {}
+        for shade, correct in ((True, True), (True, False), (False, True)):
+            if shade and shading is None:
+                continue
+            kernel = cl.Kernel(program, "frame_tables")
+            for index, value in enumerate((
+                    normals, np.int32(self.codes), lights, coefficients, None, self.shade,
+                    np.int32(shade_items * TABLE_LANES), path_rows, self.correction,
+                    np.int32(shade_items if shade else 0),
+                    np.int32(correction_items if correct else 0))):
+                if value is not None:  # 4: the frame, set per frame
+                    kernel.set_arg(index, value)
+            self._kernels[shade, correct] = [kernel, None,  # its frame argument
+                                             (shade_items if shade else 0)
+                                             + (correction_items if correct else 0)]
         self._built_for = None  # the shading frame the table in `shade` was built for
+        self._path_length = None  # that the table in `correction` holds
+        self._upload = None  # a table the host computed: kept until its copy is done
 
-    def build(self, frame, wait_for=None, normal_to_eye=None):
-        """Enqueue the shade table for the frame whose record
-        (:class:`~shearwarp_cl.frame.FrameRecords`) is ``frame``; returns its event, or None
-        when unshaded. Nothing waits.
+    def build(self, frame, wait_for=None, normal_to_eye=None, path_length=None):
+        """Enqueue the tables for the frame whose record
+        (:class:`~shearwarp_cl.frame.FrameRecords`) is ``frame``; returns the kernel's event,
+        or None when nothing needed building. Nothing waits.
 
-        ``normal_to_eye``, the record's shading frame, lets a frame keep the table: when it
-        is the one the table was last built for, nothing is enqueued and None is returned
-        (frames of one view with other transfer functions, thresholds or image sizes)."""
+        ``normal_to_eye``, the record's shading frame, lets a frame keep the shade table: when
+        it is the one the table was last built for, the table is not rebuilt (frames of one
+        view with other transfer functions, thresholds or image sizes); None always rebuilds
+        it. ``path_length``, the record's, builds the correction table unless it holds that
+        path length already (a view that keeps its shear); None builds none (perspective
+        frames correct each ray with their own table). A path length outside 1 to sqrt(3)
+        (resampled views) gets its table from the host, copied without waiting."""
         import pyopencl as cl
 
-        if self._kernel is None:
-            return None
-        if normal_to_eye is not None:
+        shade = self.shading is not None
+        if shade and normal_to_eye is not None:
             key = np.asarray(normal_to_eye, np.float64).tobytes()
-            if key == self._built_for:
-                return None
+            shade = key != self._built_for
             self._built_for = key
-        else:
+        elif shade:
             self._built_for = None
-        if frame is not self._frame:  # buffer arguments are cheap to set, but not free
-            self._kernel.set_arg(4, frame)
-            self._frame = frame
+        correct = path_length is not None and path_length != self._path_length
+        if correct:
+            self._path_length = path_length
+            if correction_stencil(path_length) is None:
+                table = np.empty(CORRECTION_SIZE + 2, np.float32)
+                correction_table(path_length, out=table[:-1])
+                table[-1] = table[-2]
+                self._upload = table, cl.enqueue_copy(self.runtime.queue, self.correction,
+                                                      table, is_blocking=False,
+                                                      wait_for=wait_for)
+                correct = False
+        if not (shade or correct):
+            return None
+        entry = self._kernels[shade, correct]
+        kernel, bound, items = entry
+        if frame is not bound:  # buffer arguments are cheap to set, but not free
+            kernel.set_arg(4, frame)
+            entry[1] = frame
         local = self.runtime.local_size("tables")
-        return cl.enqueue_nd_range_kernel(self.runtime.queue, self._kernel,
-                                          self.runtime.launch_size((self._items,), local),
+        return cl.enqueue_nd_range_kernel(self.runtime.queue, kernel,
+                                          self.runtime.launch_size((items,), local),
                                           local, wait_for=wait_for)
 
     def read(self):
@@ -228,3 +290,12 @@ class DeviceTables:
         shade = np.empty((self.codes + 1, 2), np.float32)
         cl.enqueue_copy(self.runtime.queue, shade, self.shade)
         return shade[:, 0], shade[:, 1]
+
+    def read_correction(self) -> np.ndarray:
+        """The correction table as the compositing kernel reads it, pad entry included
+        (float32, ``CORRECTION_SIZE + 2``; for tests)."""
+        import pyopencl as cl
+
+        table = np.empty(CORRECTION_SIZE + 2, np.float32)
+        cl.enqueue_copy(self.runtime.queue, table, self.correction)
+        return table

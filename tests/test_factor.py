@@ -127,27 +127,16 @@ def test_slice_tables_are_floor_and_fraction():
     assert frac.min() >= 0 and frac.max() < 1
 
 
-@pytest.mark.parametrize("angles", [(31, 22), (-140, 60), (45, 0), (200, -35)])
-def test_write_slice_table_matches_slice_tables(angles):
-    # The frame record's slice table (written every frame) holds exactly slice_tables().
-    view = factorize_view(Camera.orbit(*angles).matrix(SHAPE, SPACING, SIZE), SHAPE, SPACING)
-    out = np.full((view.counts[2], 4), np.nan, np.float32)
-    view.write_slice_table(out)
-    shift, frac = view.slice_tables()
-    np.testing.assert_array_equal(out[:, :2], shift.astype(np.float32))
-    np.testing.assert_array_equal(out[:, 2:], frac)
-
-
 @pytest.mark.parametrize("angles", [(0, 0), (10, 0), (60, 0), (90, 0), (0, 30), (31, 22),
                                     (45, 0), (-140, 60)])
 def test_zero_fractions_say_which_slice_fractions_are_all_zero(angles):
     """The compositing kernel drops the tap of weight zero along an axis where the view says
-    every slice's fraction is zero: the claim must hold for the table the kernel reads, and
-    views along a volume axis or at elevation 0 must make it."""
+    every slice's fraction is zero: the claim must hold for the fractions the kernel computes
+    (slice_tables' float32 ones, bit for bit), and views along a volume axis or at elevation
+    0 must make it."""
     view = factorize_view(Camera.orbit(*angles).matrix(SHAPE, SPACING, SIZE), SHAPE, SPACING)
-    out = np.full((view.counts[2], 4), np.nan, np.float32)
-    view.write_slice_table(out)
-    assert view.zero_fractions == tuple(bool((out[:, c] == 0).all()) for c in (2, 3))
+    _, frac = view.slice_tables()
+    assert view.zero_fractions == tuple(bool((frac[:, c] == 0).all()) for c in (0, 1))
     if angles[1] == 0 and angles[0] % 90 == 0:
         assert view.zero_fractions == (True, True)
     elif angles[1] == 0:  # rotation about the vertical axis only: the y scanlines stay put

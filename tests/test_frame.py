@@ -6,7 +6,7 @@ import pytest
 from shearwarp_cl import Camera
 from shearwarp_cl.factor import factorize_view
 from shearwarp_cl.frame import FrameRecords, dense_rows
-from shearwarp_cl.tables import CORRECTION_SIZE, interpolated_correction_table
+from shearwarp_cl.tables import correction_stencil
 from shearwarp_cl.warp import inverse_warp
 
 SHAPE = (40, 52, 64)
@@ -43,13 +43,14 @@ def test_record_fields(runtime, camera):
         assert h["dense_rows"] == dense_rows(view, runtime.rows_per_item())
         np.testing.assert_array_equal(record.table, view.perspective_slice_table())
     else:
-        shift, frac = view.slice_tables()
-        np.testing.assert_array_equal(record.table[:, :2], shift)
-        np.testing.assert_array_equal(record.table[:, 2:], frac)
-    want = interpolated_correction_table(view.path_length,
-                                         np.empty(CORRECTION_SIZE + 1, np.float32))
-    np.testing.assert_array_equal(record.correction[:-1], want)
-    assert record.correction[-1] == 1.0
+        # the kernel places slice k at k * shear + offset (slice_position): the doubles exactly
+        translation = (*view.shear, *view.offset)
+        np.testing.assert_array_equal(h["translation64"], translation)
+        np.testing.assert_array_equal(h["translation"], np.float32(translation))
+        assert record.table.shape == (0, 8)  # no slice table
+    first, weights = correction_stencil(view.path_length)
+    assert h["correction_row"] == first
+    np.testing.assert_array_equal(h["correction_weights"], np.float32(weights))
 
 
 def test_record_extent_rows_default_to_none(runtime):
@@ -61,3 +62,14 @@ def test_record_extent_rows_default_to_none(runtime):
     for _ in range(2):
         records.write(out_size=(8, 8))
         assert records._current.header[0]["extent_rows"] == 0
+
+
+@pytest.mark.parametrize("path", [0.5, 2.0])
+def test_record_leaves_other_path_lengths_to_the_host(runtime, path):
+    """A path length outside the precomputed correction tables (resampled volumes) gets no
+    stencil: correction_row -1, and DeviceTables writes that table from the host."""
+    records = FrameRecords(runtime)
+    records.write(normal_to_eye=np.eye(3), path_length=1.5)
+    records.write(normal_to_eye=np.eye(3), path_length=1.5)
+    records.write(normal_to_eye=np.eye(3), path_length=path)  # the first record again
+    assert records._current.header[0]["correction_row"] == -1

@@ -139,6 +139,30 @@ def test_bit_walk_changes_speed_not_the_image(demo, monkeypatch, tf):
     assert plains[0]._compositors[plains[0].last_view.axis]._defines["WALK_BITS"] == 0
 
 
+def test_slices_placed_in_float_where_a_device_has_no_doubles(demo, monkeypatch):
+    """A device without doubles places each slice in float (SLICES_IN_FLOAT, as the kernel
+    does there): within float rounding of the double placement, which is the host's bit for
+    bit. Views of large slice counts and shears in both directions, and zero fractions."""
+    import shearwarp_cl.device as device
+
+    cameras = [Camera.orbit(30, 20), Camera.orbit(-140, 35), Camera.orbit(60, 0),
+               Camera.orbit(0, 0)]
+    images = [Renderer(demo, GRAY).render(camera, (96, 80)) for camera in cameras]
+    program = device.Runtime.program
+
+    def in_float(self, name, options=(), **defines):
+        if name == "composite_parallel.cl":
+            defines["SLICES_IN_FLOAT"] = 1
+        return program(self, name, options, **defines)
+
+    monkeypatch.setattr(device.Runtime, "program", in_float)
+    floats = [Renderer(demo, GRAY).render(camera, (96, 80)) for camera in cameras]
+    for image, placed in zip(images, floats):
+        np.testing.assert_allclose(placed, image, rtol=0, atol=2e-5)
+    # along an axis every place is whole in float too
+    np.testing.assert_array_equal(floats[-1], images[-1])
+
+
 @pytest.mark.parametrize("view", [(0, 0), (25, 15), (-30, -20)])
 @pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
 def test_runs_longer_than_a_byte_match_golden(view, shading):

@@ -1,5 +1,5 @@
-"""The per-frame tables -- the shade table built on the device, the correction table in the
-frame record -- against their float64 definitions."""
+"""The per-frame tables -- the shade table and the correction table, both built on the device --
+against their float64 definitions."""
 
 import math
 
@@ -9,16 +9,26 @@ import pytest
 from shearwarp_cl import Shading
 from shearwarp_cl.frame import FrameRecords
 from shearwarp_cl.shading import Light, shade_table
-from shearwarp_cl.tables import (CORRECTION_SIZE, DeviceTables, correction_table,
-                                 interpolated_correction_table)
+from shearwarp_cl.tables import (CORRECTION_SIZE, DeviceTables, correction_stencil,
+                                 correction_table, interpolated_correction_table)
 
-def build(runtime, tables, normal_to_eye, path_length):
-    """Build the tables for a frame record holding only what they read."""
-    records = FrameRecords(runtime)
+def build(runtime, tables, normal_to_eye, path_length, records=None):
+    """Build the tables for a frame record holding only what they read; returns the event
+    (None when the tables were kept)."""
+    records = FrameRecords(runtime) if records is None else records
     frame = records.write(normal_to_eye=normal_to_eye, path_length=path_length)
-    event = tables.build(frame)
-    records.used(event)
-    event.wait()
+    event = tables.build(frame, normal_to_eye=normal_to_eye, path_length=path_length)
+    if event is not None:
+        records.used(event)
+        event.wait()
+    return event
+
+
+def device_correction(runtime, tables):
+    """The device's correction table once the queue has finished (a host-written one is
+    copied without a kernel)."""
+    runtime.queue.finish()
+    return tables.read_correction()
 
 
 ROTATION = np.array([[0.36, 0.48, -0.8], [-0.8, 0.6, 0.0], [0.48, 0.64, 0.6]])
@@ -50,21 +60,26 @@ def test_device_shade_table_matches_the_definition(runtime, name, matrix):
     assert diffuse[-1] == np.float32(shading.ambient) and specular[-1] == 0.0
 
 
-@pytest.mark.parametrize("path", [1.0, 1.07, 1.4, math.sqrt(3.0)])
-def test_frame_record_correction_table_is_the_closed_form(runtime, path):
-    records = FrameRecords(runtime)
-    records.write(normal_to_eye=np.eye(3), path_length=path)
-    padded = records._current.correction
+@pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
+@pytest.mark.parametrize("path", [1.0, 1.07, 1.4, math.sqrt(3.0), 0.5, 2.0])
+def test_device_correction_table_is_the_closed_form(runtime, shading, path):
+    """The device's table (cubic interpolation in float32 between tables 1/64 apart, or the
+    host's closed form outside 1 to sqrt(3)) within a few ulp of the float64 ratio."""
+    tables = DeviceTables(runtime, shading)
+    build(runtime, tables, np.eye(3), path)
+    padded = device_correction(runtime, tables)
     assert padded.shape == (CORRECTION_SIZE + 2,)
     # the kernel's interpolation reads one entry past alpha = 1: the last entry repeated
-    assert padded[-1] == padded[-2]
+    assert padded[-1] == padded[-2] == 1.0
     correction = padded[:-1]
     alpha = np.linspace(0.0, 1.0, CORRECTION_SIZE + 1)[1:]
     exact = (1.0 - (1.0 - alpha) ** path) / alpha  # the plain formula: fine away from alpha = 0
     np.testing.assert_allclose(correction[1:], exact, rtol=2e-7 if path == 1.0 else 1e-6)
-    assert correction[0] == np.float32(path) and correction[-1] == 1.0
-    # interpolated between precomputed path lengths: within an ulp of the closed form
-    np.testing.assert_allclose(correction, correction_table(path), rtol=0, atol=1.2e-7)
+    assert correction[0] == np.float32(path)
+    # the float32 blend against its float64 definition: within 3 ulp (of ratios up to 1.8)
+    want = interpolated_correction_table(path, np.empty(CORRECTION_SIZE + 1, np.float32))
+    np.testing.assert_allclose(correction, want, rtol=0, atol=3.6e-7)
+    np.testing.assert_allclose(correction, correction_table(path), rtol=0, atol=4e-7)
 
 
 def test_interpolated_correction_table_matches_the_closed_form_across_paths():
@@ -91,12 +106,37 @@ def test_tables_follow_each_frame(runtime):
     build(runtime, tables, SKEWED, 1.5)
     diffuse, _ = tables.read()
     np.testing.assert_allclose(diffuse, shade_table(shading, SKEWED)[0], atol=2e-6)
+    np.testing.assert_allclose(device_correction(runtime, tables)[:-1], correction_table(1.5),
+                               atol=4e-7)
 
 
-def test_unshaded_builds_no_table(runtime):
+@pytest.mark.parametrize("shading", [None, Shading()], ids=["unshaded", "shaded"])
+def test_correction_table_kept_while_the_path_length_stays(runtime, shading):
+    """Frames of one path length (a view that keeps its shear) keep the correction table;
+    any other rebuilds it, from the device's stencil or from the host, through both records."""
+    tables = DeviceTables(runtime, shading)
+    records = FrameRecords(runtime)
+    for path in (1.0, 1.5, 1.5, 2.0, 2.0, 1.3, 0.7, 1.0, math.sqrt(3.0)):
+        kept = path == tables._path_length
+        event = build(runtime, tables, np.eye(3), path, records)
+        if shading is None:  # nothing else to build; a host-written table needs no kernel
+            assert (event is None) == (kept or correction_stencil(path) is None)
+        np.testing.assert_allclose(device_correction(runtime, tables)[:-1],
+                                   correction_table(path), rtol=0, atol=4e-7)
+
+
+def test_unshaded_builds_no_shade_table(runtime):
+    """Unshaded, the kernel builds the correction table alone, and nothing without a path
+    length (a perspective frame's own table corrects each ray)."""
     tables = DeviceTables(runtime, None)
     records = FrameRecords(runtime)
-    assert tables.build(records.write(normal_to_eye=np.eye(3), path_length=1.0)) is None
+    frame = records.write(normal_to_eye=np.eye(3), path_length=1.2)
+    assert tables.build(frame, normal_to_eye=np.eye(3)) is None
+    assert tables.codes == 0
+    event = tables.build(frame, normal_to_eye=np.eye(3), path_length=1.2)
+    records.used(event)
+    event.wait()
+    np.testing.assert_allclose(tables.read_correction()[:-1], correction_table(1.2), atol=4e-7)
 
 
 def test_interpolated_correction_error_is_below_its_bound():
@@ -122,16 +162,6 @@ def test_frame_records_without_shared_memory_upload_once_a_frame(runtime, demo):
     renderer._records._records = [None, None]
     copied = renderer.render(camera, (64, 64))
     np.testing.assert_array_equal(shared, copied)
-
-
-def test_frame_records_keep_each_frames_correction_table(runtime):
-    """The two records reuse their correction table only while the path length stays."""
-    records = FrameRecords(runtime)
-    for path in (1.0, 1.5, 1.5, 1.3, 1.3, 1.0, math.sqrt(3.0)):
-        records.write(normal_to_eye=np.eye(3), path_length=path)
-        want = interpolated_correction_table(path, np.empty(CORRECTION_SIZE + 1, np.float32))
-        np.testing.assert_array_equal(records._current.correction[:-1], want)
-        assert records._current.correction[-1] == 1.0
 
 
 def test_shade_table_kept_while_the_view_stays(runtime, demo):
