@@ -571,12 +571,12 @@ static float4 correction_ratio4(__global const float *correction, float4 a)
 {
     const float4 t = a * (float)CORRECTION_SIZE;
     const int4 entry = convert_int4(t);
-    /* each lane's two neighbouring entries in one load */
-    const float8 pairs = (float8)(LOAD(float2, correction + entry.x),
-                                  LOAD(float2, correction + entry.y),
-                                  LOAD(float2, correction + entry.z),
-                                  LOAD(float2, correction + entry.w));
-    const float4 lo = pairs.even, hi = pairs.odd;
+    /* each lane's two neighbouring entries in one load, two lanes' pairs a vector (lanes
+     * gathered across four pairs took three more shuffles, two of them across halves) */
+    const uint4 e = as_uint4(entry);  /* unsigned: an index without a sign extension */
+    const float4 p01 = (float4)(LOAD(float2, correction + e.x), LOAD(float2, correction + e.y));
+    const float4 p23 = (float4)(LOAD(float2, correction + e.z), LOAD(float2, correction + e.w));
+    const float4 lo = (float4)(p01.s02, p23.s02), hi = (float4)(p01.s13, p23.s13);
     return lo + (t - convert_float4(entry)) * (hi - lo);
 }
 #endif
