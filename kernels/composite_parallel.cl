@@ -789,8 +789,9 @@ static void leave_band_queue(volatile __global uint *band_queue)
 /* Slice k's (floor t_i, floor t_j, frac t_i, frac t_j), t = k * shear + offset its place in the
  * intermediate image: in double where the device has it, bit for bit the host's factorisation
  * (shearwarp_cl.factor.ViewFactorization.slice_translation, float64, rounded to float32 here
- * as there); else in float (t within a few ulp). Per slice, not a table the host writes every
- * frame: a hundred slices' table cost a frame 50-60 us of host Python. */
+ * as there); else in float (t within a few ulp, about 1e-4 of a voxel where t nears 1000;
+ * the floor can differ only where t lies that close to a whole number). Per slice, not a table
+ * the host writes every frame: a hundred slices' table cost a frame 50-60 us of host Python. */
 static float4 slice_position(__global const frame_t *frame, int k)
 {
 #if defined(cl_khr_fp64) && !SLICES_IN_FLOAT
