@@ -252,3 +252,66 @@ def test_gpu_check_runs_on_the_cpu_device(tmp_path, monkeypatch):
     # a frame beyond the golden's tolerance fails the run
     monkeypatch.setattr(gpu_check, "TOLERANCE", 0.0)
     assert gpu_check.main(["--device", "pthread", "--quick", "--out", str(tmp_path)]) == 1
+
+
+# --------------------------------------------------------------------------------------------
+# ab_commits: the working tree against another commit, in one process
+
+import ab_commits  # noqa: E402
+
+
+def _is_git_checkout() -> bool:
+    import subprocess
+
+    done = subprocess.run(["git", "rev-parse", "HEAD"], cwd=benchlib.REPO, capture_output=True)
+    return done.returncode == 0
+
+
+@pytest.mark.skipif(not _is_git_checkout(), reason="needs the project's git checkout")
+def test_ab_commits_imports_a_commit_beside_the_working_tree(tmp_path):
+    """The base commit's package imports under its own name and reads its own kernels."""
+    import subprocess
+
+    import shearwarp_cl
+
+    worktree = tmp_path / "base"
+    commit = ab_commits.checkout("HEAD", worktree)
+    try:
+        assert len(commit) == 40 and (worktree / "kernels" / "composite_parallel.cl").exists()
+        base = ab_commits.import_base(worktree, tmp_path / "packages")
+        device = sys.modules[f"{ab_commits.BASE_PACKAGE}.device"]
+        assert base.Renderer is not shearwarp_cl.Renderer
+        assert base.__file__.startswith(str(tmp_path / "packages"))
+        assert device.kernel_directory() == str(worktree / "kernels")
+        marked = (worktree / "kernels" / "warp.cl")  # the base's own text, not the tree's
+        marked.write_text(marked.read_text() + "/* the base's */\n")
+        assert device.kernel_source("warp.cl").endswith("/* the base's */\n")
+    finally:
+        for name in [m for m in sys.modules if m.split(".")[0] == ab_commits.BASE_PACKAGE]:
+            del sys.modules[name]
+        sys.path.remove(str(tmp_path / "packages"))
+        subprocess.run(["git", "worktree", "remove", "--force", str(worktree)],
+                       cwd=benchlib.REPO, capture_output=True)
+
+
+def test_ab_commits_refuses_what_is_not_a_commit(tmp_path):
+    with pytest.raises(SystemExit, match="is not a commit"):
+        ab_commits.checkout("no-such-revision-anywhere", tmp_path / "base")
+
+
+def test_ab_commits_interleaves_both_sides_and_summarises(demo):
+    """Every frame renders once a side (the order flipping), the first frames compared; the
+    summary's B - A and B / A are of the medians."""
+    import shearwarp_cl
+
+    sides = {name: (shearwarp_cl, *ab_commits.make(shearwarp_cl, demo, "ct-bone", (32, 24),
+                                                   "uint8")) for name in ("A", "B")}
+    timings, difference = ab_commits.interleave(sides, (30.0, 20.0), (32, 24), 3, "uint8")
+    assert difference == 0.0  # one package on both sides: the same images
+    assert all(len(timings[n][k]) == 3 for n in "AB" for k in ab_commits.KEYS)
+    timings["A"]["frame_ms"] = [1.0, 2.0, 3.0]
+    timings["B"]["frame_ms"] = [3.0, 3.0, 3.0]
+    result = ab_commits.summary(timings)
+    assert result["B-A"]["frame_ms"] == pytest.approx(1.0)
+    assert result["B/A"]["frame_ms"] == pytest.approx(1.5)
+    assert result["A"]["frame_ms"]["median"] == 2.0
