@@ -33,7 +33,7 @@ import numpy as np
 
 from benchlib import REPO, environment, run_record, stats, write_json
 from frame_time import (CASES, MAX_RAY_OPACITY, MIN_VOXEL_OPACITY, case_available,
-                        load_case_volume, output_array, render_into)
+                        load_case_volume, make_renderer, output_array, render_into)
 
 CASE_NAMES = {case.name: case for case in CASES}
 
@@ -71,9 +71,7 @@ def import_base(worktree: Path, packages: Path):
 
 def make(package, volume, preset_name: str, size, dtype: str):
     """A renderer of ``package`` as the frame-time benchmark makes one, and its output array."""
-    renderer = package.Renderer(volume, package.preset(preset_name), shading=package.Shading(),
-                                min_voxel_opacity=MIN_VOXEL_OPACITY,
-                                max_ray_opacity=MAX_RAY_OPACITY)
+    renderer = make_renderer(volume, package.preset(preset_name), package=package)
     return renderer, output_array(size, dtype, renderer)
 
 

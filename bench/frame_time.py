@@ -156,12 +156,15 @@ def case_available(case: Case) -> str | None:
     return None if path.exists() else f"{path} not found"
 
 
-def make_renderer(volume, tf, skip_runs=True, skip_opaque=True, device=None):
-    from shearwarp_cl import Renderer, Shading
+def make_renderer(volume, tf, skip_runs=True, skip_opaque=True, device=None, package=None):
+    """The benchmark's renderer: shaded, its thresholds; of ``package`` (a shearwarp-cl
+    package, another commit's for bench/ab_commits.py; default this one)."""
+    if package is None:
+        import shearwarp_cl as package
 
-    return Renderer(volume, tf, shading=Shading(), min_voxel_opacity=MIN_VOXEL_OPACITY,
-                    max_ray_opacity=MAX_RAY_OPACITY, skip_runs=skip_runs, skip_opaque=skip_opaque,
-                    device=device)
+    return package.Renderer(volume, tf, shading=package.Shading(),
+                            min_voxel_opacity=MIN_VOXEL_OPACITY, max_ray_opacity=MAX_RAY_OPACITY,
+                            skip_runs=skip_runs, skip_opaque=skip_opaque, device=device)
 
 
 def supports_dtype(renderer) -> bool:

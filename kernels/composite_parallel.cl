@@ -90,8 +90,12 @@
 #ifndef SLICES_IN_FLOAT
 #define SLICES_IN_FLOAT 0
 #endif
+/* slice_position in double: where the device has doubles, unless asked for float */
 #if defined(cl_khr_fp64) && !SLICES_IN_FLOAT
 #pragma OPENCL EXTENSION cl_khr_fp64 : enable
+#define SLICES_IN_DOUBLE 1
+#else
+#define SLICES_IN_DOUBLE 0
 #endif
 /* WALK_BITS (see the list above): on by default wherever it applies */
 #ifndef WALK_BITS
@@ -794,7 +798,7 @@ static void leave_band_queue(volatile __global uint *band_queue)
  * the host writes every frame: a hundred slices' table cost a frame 50-60 us of host Python. */
 static float4 slice_position(__global const frame_t *frame, int k)
 {
-#if defined(cl_khr_fp64) && !SLICES_IN_FLOAT
+#if SLICES_IN_DOUBLE
     const double ti = (double)k * as_double(frame->translation_bits[0])
                     + as_double(frame->translation_bits[2]);
     const double tj = (double)k * as_double(frame->translation_bits[1])

@@ -125,13 +125,12 @@ static void shade_entries(__global const float *normals, int codes, __global con
 }
 #endif
 
-/* Correction-table entries e .. e + TABLE_LANES - 1 (those below CORRECTION_SIZE + 2). */
+/* Correction-table entries e .. e + TABLE_LANES - 1 (the buffer holds whole work-items'
+ * worth, PATH_ROW_STRIDE, as each precomputed row does). */
 static void correction_entries(__global const frame_t *frame, __global const float *path_rows,
                                __global float *correction, int e)
 {
 #pragma OPENCL FP_CONTRACT OFF
-    if (e >= CORRECTION_SIZE + 2)
-        return;
     __global const float *row = path_rows + (size_t)frame->correction_row * PATH_ROW_STRIDE + e;
     __global const float *weight = frame->correction_weights;
     float8 ratio = weight[0] * LOAD(float8, row)
@@ -141,14 +140,7 @@ static void correction_entries(__global const frame_t *frame, __global const flo
     const int8 entry = (int8)(0, 1, 2, 3, 4, 5, 6, 7) + e;
     ratio = entry == 0 ? (float8)(frame->path_length) : ratio;
     ratio = entry >= CORRECTION_SIZE ? (float8)(1.0f) : ratio;
-    if (e + TABLE_LANES <= CORRECTION_SIZE + 2) {
-        STORE(float8, ratio, correction + e);
-    } else {  /* the last work-item: only the entries that exist */
-        const float r[8] = {ratio.s0, ratio.s1, ratio.s2, ratio.s3,
-                            ratio.s4, ratio.s5, ratio.s6, ratio.s7};
-        for (int q = 0; e + q < CORRECTION_SIZE + 2; ++q)
-            correction[e + q] = r[q];
-    }
+    STORE(float8, ratio, correction + e);
 }
 
 __kernel void frame_tables(
@@ -163,7 +155,8 @@ __kernel void frame_tables(
     __global float2 *shade,            /* codes + 1 entries: (D, S) */
     const int plane,                   /* floats per plane: codes + 1 rounded up to lanes */
     __global const float *path_rows,   /* the precomputed correction tables */
-    __global float *correction,        /* CORRECTION_SIZE + 2 entries */
+    __global float *correction,        /* CORRECTION_SIZE + 2 entries, PATH_ROW_STRIDE
+                                          written (the rest 1, unread) */
     const int shade_items,             /* this launch's work-items of each table (0: none) */
     const int correction_items)
 {

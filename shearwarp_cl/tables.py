@@ -208,19 +208,21 @@ class DeviceTables:
         #: (D, S) per normal code, the frame's shade table.
         self.shade = cl.Buffer(runtime.context, cl.mem_flags.READ_WRITE, (self.codes + 1) * 8)
         #: alpha'/alpha at alpha = 0, 1/CORRECTION_SIZE, ..., 1 for the frame's path length,
-        #: then the last once more (the compositing kernel's pad).
+        #: then the last once more (the compositing kernel's pad), in a buffer of whole
+        #: work-items (PATH_ROW_STRIDE floats).
         self.correction = cl.Buffer(runtime.context, cl.mem_flags.READ_WRITE,
-                                    4 * (CORRECTION_SIZE + 2))
+                                    4 * PATH_ROW_STRIDE)
         rows = np.zeros((_PATH_ROWS, PATH_ROW_STRIDE), np.float32)
         rows[:, :CORRECTION_SIZE + 1] = _path_rows(CORRECTION_SIZE)
         path_rows = runtime.upload(rows, "the precomputed correction tables")
         # kept: a kernel argument does not hold its buffer
         self._inputs = (normals, lights, path_rows)
         program = runtime.program("frame_tables.cl", **defines)
-        correction_items = -(-(CORRECTION_SIZE + 2) // TABLE_LANES)
+        correction_items = PATH_ROW_STRIDE // TABLE_LANES
         # One kernel object per combination, its arguments set once here and kept: by-value
         # arguments cost PoCL more than the tables' work.
-        self._kernels = {}
+        self._kernels = {}  # (shade, correct) -> (kernel, work-items)
+        self._bound = {}    # (shade, correct) -> the frame record set on that kernel
         for shade, correct in ((True, True), (True, False), (False, True)):
             if shade and shading is None:
                 continue
@@ -232,9 +234,8 @@ class DeviceTables:
                     np.int32(correction_items if correct else 0))):
                 if value is not None:  # 4: the frame, set per frame
                     kernel.set_arg(index, value)
-            self._kernels[shade, correct] = [kernel, None,  # its frame argument
-                                             (shade_items if shade else 0)
-                                             + (correction_items if correct else 0)]
+            self._kernels[shade, correct] = (kernel, (shade_items if shade else 0)
+                                             + (correction_items if correct else 0))
         self._built_for = None  # the shading frame the table in `shade` was built for
         self._path_length = None  # that the table in `correction` holds
         self._upload = None  # a table the host computed: kept until its copy is done
@@ -273,11 +274,10 @@ class DeviceTables:
                 correct = False
         if not (shade or correct):
             return None
-        entry = self._kernels[shade, correct]
-        kernel, bound, items = entry
-        if frame is not bound:  # buffer arguments are cheap to set, but not free
+        kernel, items = self._kernels[shade, correct]
+        if self._bound.get((shade, correct)) is not frame:  # cheap to set, but not free
             kernel.set_arg(4, frame)
-            entry[1] = frame
+            self._bound[shade, correct] = frame
         local = self.runtime.local_size("tables")
         return cl.enqueue_nd_range_kernel(self.runtime.queue, kernel,
                                           self.runtime.launch_size((items,), local),
