@@ -55,6 +55,12 @@
  *   SLICES_IN_FLOAT    0 (default): a slice's place from the frame's translation in double
  *                      where the device has doubles; 1: in float, as on devices without
  *                      (slice_position)
+ *   BUILD_TABLES       0 (default): the frame's shade and correction tables come built
+ *                      (kernels/frame_tables.cl, a kernel of their own); 1 (BAND_QUEUE): the
+ *                      launch's work-items build the ones the frame record asks for
+ *                      (frame->tables) before taking a band (build_tables; SHADE_ITEMS,
+ *                      CORRECTION_ITEMS, CODES, PLANE and the shading options of
+ *                      kernels/frame_tables.h say their size and kind)
  *   ZERO_FRAC_I/_J     0 (default); 1 (parallel): every slice's fraction along i (j) is
  *                      exactly zero -- views along a volume axis, turntables at elevation 0
  *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
@@ -80,6 +86,12 @@
 #endif
 #ifndef ZERO_FRAC_J
 #define ZERO_FRAC_J 0
+#endif
+#ifndef BUILD_TABLES
+#define BUILD_TABLES 0
+#endif
+#if BUILD_TABLES && !BAND_QUEUE
+#error "BUILD_TABLES shares out the tables' work through the band queue's counters"
 #endif
 #ifndef PREFETCH_RECORDS
 #define PREFETCH_RECORDS 0
@@ -777,18 +789,93 @@ static int2 slice_rows(__global const int2 *occupied_rows, int k, int nj)
 #include "composite_perspective.h"
 #endif
 
-/* A work-item done with its band: the last of the launch to finish empties the queue for the
- * next frame (every other work-item has taken its band by then, and the next launch starts
- * after this one ends). */
+/* A work-item done with its band: the last of the launch to finish empties the queue (and
+ * the tables' counters) for the next frame (every other work-item has taken its band by then,
+ * and the next launch starts after this one ends). */
 static void leave_band_queue(volatile __global uint *band_queue)
 {
 #if BAND_QUEUE
     if (atomic_inc(band_queue + 1) == (uint)get_global_size(0) - 1u) {
         atomic_xchg(band_queue, 0u);
         atomic_xchg(band_queue + 1, 0u);
+#if BUILD_TABLES
+        atomic_xchg(band_queue + 2, 0u);
+        atomic_xchg(band_queue + 3, 0u);
+#endif
     }
 #endif
 }
+
+#if BUILD_TABLES
+#include "frame_tables.h"
+/* Table work-items (TABLE_LANES entries each) a share: small enough that the wait for the
+ * last share is short, large enough that the counters are touched rarely. */
+#define TABLE_SHARE 128
+#define SHADE_SHARES ((SHADE_ITEMS + TABLE_SHARE - 1) / TABLE_SHARE)
+#define CORRECTION_SHARES ((CORRECTION_ITEMS + TABLE_SHARE - 1) / TABLE_SHARE)
+
+/* The tables the record asks for, built by the launch's work-items together before any
+ * composites: each takes shares of the tables' work from a counter (band_queue[2]) until none
+ * is left, then clears its band, then waits until every share is done (band_queue[3];
+ * wait_for_tables). Returns the count of shares. A separate tables kernel, its launch, its
+ * wake-up of the threads and the hand-over to this kernel, cost a frame 80-110 us; building
+ * them here, 20-60 us of this kernel's time. Waiting is safe where OpenCL promises nothing
+ * about work-groups running together, because a work-item waits only for shares already
+ * taken, and a share is taken only by a work-item that is running and builds it before
+ * anything else; on one thread the first work-item takes every share. */
+static uint build_tables(volatile __global uint *band_queue, __global const frame_t *frame,
+                         __global const float *normals, __global const float8 *lights,
+                         float4 coefficients, __global float2 *shade,
+                         __global const float *path_rows, __global float *correction)
+{
+    const int asked = frame->tables;
+    if (asked == 0)
+        return 0u;
+    const uint shade_shares = (asked & 1) && SHADED ? SHADE_SHARES : 0u;
+    const uint shares = shade_shares + ((asked & 2) ? CORRECTION_SHARES : 0u);
+    for (uint share = atomic_inc(band_queue + 2); share < shares;
+         share = atomic_inc(band_queue + 2)) {
+        if (share < shade_shares) {
+#if SHADED
+            const int first = (int)share * TABLE_SHARE;
+            const int end = first + TABLE_SHARE < SHADE_ITEMS ? first + TABLE_SHARE : SHADE_ITEMS;
+            const float unit = rotation_scale(frame);
+            /* Two work-items' entries at a time, both computed before either is stored: the
+             * entries' work is a long dependent chain, and two of them side by side took a
+             * quarter less time than one after the other (SHADE_ITEMS is even). */
+            for (int item = first; item < end; item += 2) {
+                const int n = item * TABLE_LANES;
+                const shade8_t a = shade_values(normals, CODES, lights, coefficients, frame,
+                                               PLANE, n, unit);
+                const shade8_t b = shade_values(normals, CODES, lights, coefficients, frame,
+                                               PLANE, n + TABLE_LANES, unit);
+                store_shade(shade, CODES, n, a);
+                if (n + TABLE_LANES <= CODES)
+                    store_shade(shade, CODES, n + TABLE_LANES, b);
+            }
+#endif
+        } else {
+            const int first = (int)(share - shade_shares) * TABLE_SHARE;
+            const int end = first + TABLE_SHARE < CORRECTION_ITEMS ? first + TABLE_SHARE
+                                                                   : CORRECTION_ITEMS;
+            for (int item = first; item < end; ++item)
+                correction_entries(frame, path_rows, correction, item * TABLE_LANES);
+        }
+        /* the entries before the count that says they are there */
+        mem_fence(CLK_GLOBAL_MEM_FENCE);
+        atomic_inc(band_queue + 3);
+    }
+    return shares;
+}
+
+/* Until all `shares` of the tables are built. */
+static void wait_for_tables(volatile __global uint *band_queue, uint shares)
+{
+    while (atomic_or(band_queue + 3, 0u) < shares)
+        ;
+    mem_fence(CLK_GLOBAL_MEM_FENCE);
+}
+#endif
 
 /* Slice k's (floor t_i, floor t_j, frac t_i, frac t_j), t = k * shear + offset its place in the
  * intermediate image: in double where the device has it, bit for bit the host's factorisation
@@ -832,7 +919,8 @@ __kernel void composite(
     __global const int2 *occupied_rows,   /* per slice k: the voxel rows [first, end) from its
                                              first to its last that hold anything ((0, 0):
                                              none); no band decodes a slice's rows outside */
-    __global const float2 *shade,         /* per normal code: (diffuse factor, specular) */
+    __global float2 *shade,               /* per normal code: (diffuse factor, specular);
+                                             written only by build_tables */
     __global const frame_t *frame,        /* sizes, slice order, threshold, slice and
                                              opacity-correction tables */
     __global sample_t *image,             /* (width + 2) * (height + 2) intermediate pixels:
@@ -851,11 +939,15 @@ __kernel void composite(
                                              composited (lo >= hi: none) */
     , __global const sample_t *palette    /* VOXEL_FORMAT 3: 256 entries, the colour then 1
                                              (unread otherwise) */
-    , __global const float *correction    /* CORRECTION_SIZE + 1 ratios alpha'/alpha, alpha in
+    , __global float *correction          /* CORRECTION_SIZE + 1 ratios alpha'/alpha, alpha in
                                              [0, 1], then the last once more (a pad: the
                                              interpolation reads one past alpha = 1); built
-                                             per frame by kernels/frame_tables.cl (unread in
-                                             perspective) */
+                                             per frame by kernels/frame_tables.cl or
+                                             build_tables (unread in perspective) */
+    , __global const float *table_normals /* BUILD_TABLES (unread otherwise): the inputs of */
+    , __global const float8 *table_lights /* kernels/frame_tables.cl's kernel of the same */
+    , const float4 table_coefficients     /* names */
+    , __global const float *path_rows
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -866,6 +958,10 @@ __kernel void composite(
     const int width = frame->width, height = frame->height;
     const float max_ray_opacity = frame->max_ray_opacity;
     const int item = get_global_id(0);  /* the scratch rows' owner */
+#if BUILD_TABLES
+    const uint table_shares = build_tables(band_queue, frame, table_normals, table_lights,
+                                           table_coefficients, shade, path_rows, correction);
+#endif
 #if BAND_QUEUE
     /* PoCL's CPU scheduler hands the work-groups (one work-item each) to its threads in
      * static chunks, while the bands' work differs several-fold between the image's top,
@@ -951,6 +1047,9 @@ __kernel void composite(
     int2 extent[ROWS / EXTENT_ROWS];
     for (int b = 0; b < ROWS / EXTENT_ROWS; ++b)
         extent[b] = (int2)(width, 0);
+#if BUILD_TABLES
+    wait_for_tables(band_queue, table_shares);  /* the band is cleared meanwhile */
+#endif
 
 #if PERSPECTIVE
     composite_band_perspective(run_lengths, scan_offsets, occupied_rows, voxels, palette,

@@ -3,6 +3,9 @@
  * order and types match shearwarp_cl.frame.FRAME_DTYPE; a perspective view's slice table
  * follows the record. */
 
+#ifndef SHEARWARP_FRAME_H
+#define SHEARWARP_FRAME_H
+
 typedef struct {
     int ni, nj, nk;               /* voxels along i, j and k of the principal axis */
     int k_first, k_step;          /* slices in compositing (front-to-back) order */
@@ -26,7 +29,10 @@ typedef struct {
                                      1/64 apart) weighted by correction_weights
                                      (kernels/frame_tables.cl); -1 where the host computed
                                      it (a path length outside 1 to sqrt(3)) */
-    int unused;
+    int tables;                   /* BUILD_TABLES (kernels/composite_parallel.cl): the
+                                     tables the compositing kernel builds before it
+                                     composites, bit 0 the shade table, bit 1 the
+                                     correction table (0: the last frame's stand) */
     float correction_weights[4];
     ulong translation_bits[4];    /* parallel: slice k lies at t = k * shear + offset in the
                                      intermediate image; (shear_i, shear_j, offset_i,
@@ -37,3 +43,5 @@ typedef struct {
 /* Perspective, per slice in compositing order, two float4s: (s, 1/s, t_i, t_j) and
  * (reach, 1/reach, 0, 0). (A parallel view's slices need no table: slice_position.) */
 #define FRAME_SLICES(frame) ((__global const float4 *)((frame) + 1))
+
+#endif

@@ -4,7 +4,8 @@ The kernel (``kernels/composite_parallel.cl``) gives each band of intermediate-i
 to its own work-item; this module owns the device copy of an encoding, the work-items' scratch
 rows and the image buffers. A frame's numbers come in its record
 (:class:`~shearwarp_cl.frame.FrameRecords`); a frame enqueues the tables' kernel
-(:class:`~shearwarp_cl.tables.DeviceTables`) and the compositing launch, and waits for neither.
+(:class:`~shearwarp_cl.tables.DeviceTables`) and the compositing launch, and waits for neither;
+on CPUs the compositing launch builds the tables itself (:func:`builds_tables`).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from .frame import FrameRecords, dense_rows
 from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables,
                      paired_path_table, path_correction_table)
 
-__all__ = ["Compositor", "CompositeResult"]
+__all__ = ["Compositor", "CompositeResult", "builds_tables"]
 
 # Argument positions of the compositing kernel (kernels/composite_parallel.cl).
 _ARG_SHADE, _ARG_FRAME = 5, 6
@@ -31,7 +32,8 @@ _ARG_BAND_QUEUE = 11
 _ARG_EXTENTS = 12
 _ARG_PALETTE = 13  # palette8 records' colours (bound on every kernel, read by VOXEL_FORMAT 3)
 _ARG_CORRECTION = 14  # the frame's opacity-correction table (DeviceTables.correction)
-_ARG_PATH_TABLE = 15  # perspective only: the (alpha, path length) correction table
+_ARG_TABLE_INPUTS = 15  # the tables' four inputs (DeviceTables.inputs; read by BUILD_TABLES)
+_ARG_PATH_TABLE = 19  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -63,6 +65,19 @@ class CompositeResult:
 #: EPYC VM, 512^2 shaded gray, 200 frames: compositing CT head -11 %, MRI head -15 %, 256^3
 #: phantom -13 %; 1024^2 colour CT head -21 %, MRI head -2 %.
 BAND_QUEUE_CPU = True
+
+#: On CPUs (with the band queue), the compositing launch builds the frame's shade and
+#: correction tables itself, its work-items sharing the work out before they take bands
+#: (``BUILD_TABLES`` of kernels/composite_parallel.cl), instead of a tables' kernel launched
+#: ahead of it. Interleaved A/B, 2-vCPU AMD EPYC VM, 512^2 shaded gray: see the README's
+#: frame-time section.
+BUILD_TABLES_CPU = True
+
+
+def builds_tables(runtime) -> bool:
+    """Whether the compositing kernels on ``runtime``'s device build the frames' tables
+    (:class:`~shearwarp_cl.tables.DeviceTables` ``built_by_compositing``)."""
+    return runtime.is_cpu and BAND_QUEUE_CPU and BUILD_TABLES_CPU
 
 #: On CPUs, the records ahead of each stored run that the compositing kernel's decoding asks
 #: the cache for (``PREFETCH_RECORDS``; 0: none). It reads an encoding's records sparsely --
@@ -178,7 +193,10 @@ class Compositor:
         if tables is None:
             if self.shaded:
                 raise ValueError("a shaded encoding needs the renderer's DeviceTables")
-            tables = DeviceTables(runtime, None)
+            tables = DeviceTables(runtime, None, built_by_compositing=builds_tables(runtime))
+        if tables.built_by_compositing and self.shaded != (tables.shading is not None):
+            raise ValueError("tables built by the compositing kernel must be shaded exactly "
+                             "when the encoding is")
         self.tables = tables
         #: Intermediate rows per entry of the frames' row extents (a divisor of ``rows``, so
         #: a work-item owns its entries).
@@ -189,17 +207,22 @@ class Compositor:
             PIXEL_GROUP=self.pixel_group, EXTENT_ROWS=self.extent_rows, **defines)
         if runtime.is_cpu and BAND_QUEUE_CPU:
             self._defines["BAND_QUEUE"] = 1
+        if tables.built_by_compositing:
+            if "BAND_QUEUE" not in self._defines:
+                raise ValueError("the compositing kernel builds tables only with its band "
+                                 "queue (CPU devices)")
+            self._defines.update(tables.compositing_defines)
         if runtime.is_cpu and PREFETCH_RECORDS_CPU:
             self._defines["PREFETCH_RECORDS"] = PREFETCH_RECORDS_CPU
         if not WALK_BITS_CPU:  # else the kernel walks by bits wherever it can
             self._defines["WALK_BITS"] = 0
         import pyopencl as cl
 
-        # (bands taken, work-items finished): zero, and left zero by every launch; bound on
-        # every device, read only by BAND_QUEUE kernels
+        # (bands taken, work-items finished, table shares taken, table shares done): zero,
+        # and left zero by every launch; bound on every device, read only by BAND_QUEUE kernels
         self._band_queue = cl.Buffer(runtime.context,
                                      cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
-                                     hostbuf=np.zeros(2, np.uint32))
+                                     hostbuf=np.zeros(4, np.uint32))
         self._source_buffers = tuple(source_buffers)
         self._palette = runtime.upload(
             np.zeros(channels + 1, np.float32) if palette is None else palette, "the palette")
@@ -257,6 +280,8 @@ class Compositor:
         kernel.set_arg(_ARG_BAND_QUEUE, self._band_queue)
         kernel.set_arg(_ARG_PALETTE, self._palette)
         kernel.set_arg(_ARG_CORRECTION, self.tables.correction)
+        for offset, value in enumerate(self.tables.inputs):
+            kernel.set_arg(_ARG_TABLE_INPUTS + offset, value)
         if perspective:
             # plus a pad: the last entry's four-float load reads two floats past it
             self._path_table = self.runtime.upload(
@@ -309,11 +334,14 @@ class Compositor:
         return buffers[0], buffers[4]
 
     def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
-                  frame=None) -> CompositeResult:
-        """Enqueue one frame's shade table and compositing; returns without waiting for either.
+                  frame=None, tables=None) -> CompositeResult:
+        """Enqueue one frame's tables and compositing; returns without waiting for either.
 
         ``frame`` is the frame's record (:meth:`FrameRecords.write` for ``view``), which the
-        caller shares with the warp; without it the compositor writes one of its own.
+        caller shares with the warp, and ``tables`` the tables it asks to build
+        (:meth:`DeviceTables.prepare <shearwarp_cl.tables.DeviceTables.prepare>` for
+        ``view``, the bits written into the record); without them the compositor prepares
+        the tables and writes a record of its own.
         """
         import pyopencl as cl
 
@@ -330,10 +358,14 @@ class Compositor:
         if own:
             if self._records is None:
                 self._records = FrameRecords(self.runtime)
-            frame = self._records.write(view, max_ray_opacity=max_ray_opacity)
-        tables_event = self.tables.build(
-            frame, normal_to_eye=view.normal_to_eye,
-            path_length=None if view.perspective else view.path_length)
+            tables = self.tables.prepare(view.normal_to_eye,
+                                         None if view.perspective else view.path_length)
+            frame = self._records.write(view, max_ray_opacity=max_ray_opacity, tables=tables)
+        elif tables is None:
+            raise ValueError("a frame's record comes with the tables it asks for "
+                             "(DeviceTables.prepare)")
+        tables_event = (None if self.tables.built_by_compositing
+                        else self.tables.enqueue(frame, tables))
         kernel.set_arg(_ARG_FRAME, frame)
         event = cl.enqueue_nd_range_kernel(self.runtime.queue, kernel, launch, local)
         if own:

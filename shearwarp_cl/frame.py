@@ -28,7 +28,7 @@ FRAME_DTYPE = np.dtype([
     ("max_ray_opacity", "<f4"), ("path_length", "<f4"),
     ("normal_to_eye", "<f4", (9,)), ("inverse", "<f4", (6,)),
     ("inverse_q", "<f4", (3,)), ("eye_x", "<f4"), ("eye_y", "<f4"), ("inverse_d2", "<f4"),
-    ("dense_rows", "<i4"), ("extent_rows", "<i4"), ("correction_row", "<i4"), ("unused", "<i4"),
+    ("dense_rows", "<i4"), ("extent_rows", "<i4"), ("correction_row", "<i4"), ("tables", "<i4"),
     ("correction_weights", "<f4", (4,)),
     ("translation64", "<f8", (4,)), ("translation", "<f4", (4,)),
 ])
@@ -95,7 +95,7 @@ class FrameRecords:
 
     def write(self, view: ViewFactorization | None = None, *, max_ray_opacity: float = 1.0,
               inverse_warp=None, out_size=(0, 0), intermediate_size=None,
-              normal_to_eye=None, path_length=None, extent_rows=0):
+              normal_to_eye=None, path_length=None, extent_rows=0, tables=0):
         """Fill the next record and return its device handle: the compositing fields from
         ``view`` (when given), the warp's from ``inverse_warp`` (2x3 affine, or the 3x3
         inverse homography of a perspective view), ``out_size`` ``(W, H)`` and
@@ -103,7 +103,9 @@ class FrameRecords:
         ``path_length`` override the view's (the tables alone need only those);
         ``extent_rows`` > 0 lets the warp read the compositing kernel's row extents, an entry
         per that many intermediate rows (:attr:`CompositeResult.extent_rows
-        <shearwarp_cl.composite.CompositeResult>`)."""
+        <shearwarp_cl.composite.CompositeResult>`); ``tables``, the bits of the tables the
+        frame's compositing kernel builds before it composites, where it builds them
+        (:meth:`DeviceTables.prepare <shearwarp_cl.tables.DeviceTables.prepare>`)."""
         import pyopencl as cl
 
         side = self._turn
@@ -134,6 +136,7 @@ class FrameRecords:
             ints[_WORD["width"]:_WORD["height"] + 1] = intermediate_size
         ints[_WORD["out_width"]:_WORD["out_height"] + 1] = out_size
         ints[_WORD["extent_rows"]] = extent_rows
+        ints[_WORD["tables"]] = tables
         if inverse_warp is not None:
             inverse_warp = np.asarray(inverse_warp)
             at = _WORD["inverse"]

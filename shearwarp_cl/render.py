@@ -15,7 +15,7 @@ import numpy as np
 from .camera import Camera, is_perspective, validate_size
 from .classify import (ClassifiedVolume, check_scene, classify_volume, require_palette,
                        validate_precision, validate_thresholds)
-from .composite import Compositor
+from .composite import Compositor, builds_tables
 from .device import get_runtime
 from .errors import InputError
 from .factor import UNIT_SLICE_DEPTH, factorize_view, minify_threshold, validate_unit_depth
@@ -26,7 +26,7 @@ from .rle import RunLengthVolume, encode_axis
 from .shading import Shading
 from .source import OctreeSource
 from .source_composite import SourceCompositor
-from .tables import DeviceTables
+from .tables import CORRECTION_TABLE, SHADE_TABLE, DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
 from .frame import FrameRecords
@@ -285,7 +285,8 @@ class Renderer:
     def _device_tables(self) -> DeviceTables:
         """The shade table every axis's compositor shares, made on first use."""
         if self._tables is None:
-            self._tables = DeviceTables(self.runtime, self.shading)
+            self._tables = DeviceTables(self.runtime, self.shading,
+                                        built_by_compositing=builds_tables(self.runtime))
         return self._tables
 
     def _source_compositor(self, axis: int) -> SourceCompositor:
@@ -341,9 +342,11 @@ class Renderer:
 
         ``self.timings`` then holds (a read-only mapping, read off the profiling events when
         first looked at) this frame's ``composite_ms``, ``tables_ms`` (the shade and
-        opacity-correction tables' kernel; 0 when the frame kept the last frame's tables: the
-        same path length per slice and, when shaded, the same shading frame) and
-        ``warp_ms`` (OpenCL profiling events), ``frame_ms`` (wall clock, including any
+        opacity-correction tables' kernel; 0 when the frame kept the last frame's tables --
+        the same path length per slice and, when shaded, the same shading frame -- and on
+        CPUs, where the compositing kernel builds them and ``composite_ms`` includes them) and
+        ``warp_ms`` (OpenCL profiling events), ``tables_built`` (the tables the frame built,
+        of "shade" and "correction"), ``frame_ms`` (wall clock, including any
         preprocessing the frame triggered), ``host_ms`` (the part of the frame the device spent
         on none of its kernels: factorization, enqueueing, launch latency, the final wait) and
         ``overhead_ms`` (everything but the compositing and warp kernels: ``host_ms`` plus the
@@ -430,11 +433,14 @@ class Renderer:
         if factors != (1, 1, 1):
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
         warp = view.homography if view.perspective else view.warp
+        tables = compositor.tables.prepare(view.normal_to_eye,
+                                           None if view.perspective else view.path_length)
         # One record holds every number the frame's kernels need: no per-kernel arguments.
         frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
                                     inverse_warp=inverse_warp(warp), out_size=size,
-                                    extent_rows=compositor.extent_rows)
-        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame)
+                                    extent_rows=compositor.extent_rows, tables=tables)
+        result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame,
+                                      tables=tables)
         # the dtype itself, not its name: numpy computes dtype.name in Python (6 us)
         key = (dtype, compositor.channels, view.perspective, mode)
         warper = self._warpers.get(key)
@@ -451,6 +457,7 @@ class Renderer:
             # The frame's own cost, without any preprocessing it triggered.
             return FrameTimings(result.event, result.tables_event, warp_event, frame_ms,
                                 frame_ms - preprocessing_ms, axis="xyz"[view.axis],
+                                tables_built=_TABLE_NAMES[tables],
                                 intermediate_size=view.intermediate_size)
         return _PendingFrame(image, finish, view, timings)
 
@@ -495,6 +502,11 @@ def validate_classification(classification, method, voxel_precision, slice_inter
                              "which classifies the raw voxels on the fly in float32 at the "
                              "volume's own grid; drop them or use classification='rle'")
     return classification
+
+
+#: The names of the tables a frame built, by the bits of DeviceTables.prepare.
+_TABLE_NAMES = {0: (), SHADE_TABLE: ("shade",), CORRECTION_TABLE: ("correction",),
+                SHADE_TABLE | CORRECTION_TABLE: ("shade", "correction")}
 
 
 class FrameTimings(Mapping):

@@ -59,6 +59,7 @@ class SourceCompositor(Compositor):
             self._bind_source(self.source.buffers(self.axis))
             self._version = self.source.version
 
-    def composite(self, view, *, max_ray_opacity: float, frame=None):
+    def composite(self, view, *, max_ray_opacity: float, frame=None, tables=None):
         self.refresh()
-        return super().composite(view, max_ray_opacity=max_ray_opacity, frame=frame)
+        return super().composite(view, max_ray_opacity=max_ray_opacity, frame=frame,
+                                 tables=tables)

@@ -19,7 +19,7 @@ import numpy as np
 
 from .shading import VIEW_DIRECTION, Shading, normal_table
 
-__all__ = ["CORRECTION_SIZE", "DeviceTables", "correction_stencil", "correction_table",
+__all__ = ["CORRECTION_SIZE", "CORRECTION_TABLE", "DeviceTables", "SHADE_TABLE", "correction_stencil", "correction_table",
            "interpolated_correction_table",
            "path_correction_table", "paired_path_table", "PATH_ALPHA_SIZE", "PATH_Q_STEP",
            "PATH_Q_MAX"]
@@ -30,6 +30,10 @@ CORRECTION_SIZE = 4096
 
 #: Shade-table entries one work-item of kernels/frame_tables.cl fills (its TABLE_LANES).
 TABLE_LANES = 8
+
+#: The bits of a frame's tables to build (:meth:`DeviceTables.prepare`; the frame record's
+#: ``tables``).
+SHADE_TABLE, CORRECTION_TABLE = 1, 2
 
 
 @functools.lru_cache(maxsize=4)
@@ -166,7 +170,14 @@ def _light_records(shading: Shading) -> np.ndarray:
 
 class DeviceTables:
     """The per-frame tables of one renderer's frames, on one device: the shade table (when
-    shaded) and the opacity-correction table, built by one small kernel a frame.
+    shaded) and the opacity-correction table, built by one small kernel a frame, or by the
+    compositing kernel itself before it composites.
+
+    A frame asks :meth:`prepare` which tables it needs built (the bits go into its record),
+    then either :meth:`enqueue` launches the tables' kernel for them, or, where
+    ``built_by_compositing``, the frame's compositing launch builds them
+    (``BUILD_TABLES`` of kernels/composite_parallel.cl, from :attr:`compositing_defines` and
+    :attr:`inputs`), which spares the frame a launch and its hand-overs.
 
     Parameters
     ----------
@@ -174,13 +185,18 @@ class DeviceTables:
     shading : Shading or None
         None builds no shade table: an unshaded frame has none (``shade`` is then a one-entry
         placeholder the unshaded kernels never read).
+    built_by_compositing : bool
+        Leave the tables to the compositing kernels of the frames (which must then be built
+        with :attr:`compositing_defines`); a CPU device's, whose compositing shares out its
+        work through a counter (the compositor's band queue).
     """
 
-    def __init__(self, runtime, shading: Shading | None):
+    def __init__(self, runtime, shading: Shading | None, built_by_compositing: bool = False):
         import pyopencl as cl
 
         self.runtime = runtime
         self.shading = shading
+        self.built_by_compositing = bool(built_by_compositing)
         self.codes = 0
         shade_items = 0
         defines = dict(SHADED=shading is not None, CORRECTION_SIZE=CORRECTION_SIZE,
@@ -193,8 +209,9 @@ class DeviceTables:
             table = normal_table(shading.normal_bits)[:-1]
             self.codes = table.shape[0]
             # Three planes (x, y, z) for the kernel's vector loads, each codes + 1 entries
-            # rounded up to whole work-items; "no normal" and the padding hold (0, 0, 1).
-            shade_items = -(-(self.codes + 1) // TABLE_LANES)
+            # rounded up to an even count of work-items (the compositing kernel's prologue
+            # builds two at a time); "no normal" and the padding hold (0, 0, 1).
+            shade_items = -(-(self.codes + 1) // (2 * TABLE_LANES)) * 2
             planes = np.zeros((3, shade_items * TABLE_LANES), np.float32)
             planes[:, :self.codes] = table.T
             planes[2, self.codes:] = 1.0
@@ -215,10 +232,17 @@ class DeviceTables:
         rows = np.zeros((_PATH_ROWS, PATH_ROW_STRIDE), np.float32)
         rows[:, :CORRECTION_SIZE + 1] = _path_rows(CORRECTION_SIZE)
         path_rows = runtime.upload(rows, "the precomputed correction tables")
-        # kept: a kernel argument does not hold its buffer
-        self._inputs = (normals, lights, path_rows)
-        program = runtime.program("frame_tables.cl", **defines)
         correction_items = PATH_ROW_STRIDE // TABLE_LANES
+        #: The tables' inputs as the compositing kernel takes them (``table_normals``,
+        #: ``table_lights``, ``table_coefficients``, ``path_rows``; also kept so that the
+        #: buffers live as long as the kernels given them).
+        self.inputs = (normals, lights, coefficients, path_rows)
+        #: The -D options a compositing kernel that builds these tables needs (BUILD_TABLES).
+        self.compositing_defines = dict(
+            {name: value for name, value in defines.items() if name != "SHADED"},
+            BUILD_TABLES=1, CODES=self.codes, PLANE=shade_items * TABLE_LANES,
+            SHADE_ITEMS=shade_items, CORRECTION_ITEMS=correction_items)
+        program = runtime.program("frame_tables.cl", **defines)
         # One kernel object per combination, its arguments set once here and kept: by-value
         # arguments cost PoCL more than the tables' work.
         self._kernels = {}  # (shade, correct) -> (kernel, work-items)
@@ -240,18 +264,18 @@ class DeviceTables:
         self._path_length = None  # that the table in `correction` holds
         self._upload = None  # a table the host computed: kept until its copy is done
 
-    def build(self, frame, wait_for=None, normal_to_eye=None, path_length=None):
-        """Enqueue the tables for the frame whose record
-        (:class:`~shearwarp_cl.frame.FrameRecords`) is ``frame``; returns the kernel's event,
-        or None when nothing needed building. Nothing waits.
+    def prepare(self, normal_to_eye=None, path_length=None, wait_for=None) -> int:
+        """The tables a frame of this shading frame and path length needs built, as bits
+        (:data:`SHADE_TABLE`, :data:`CORRECTION_TABLE`: the frame record's ``tables``), each
+        table then counted as built for it. Nothing waits.
 
-        ``normal_to_eye``, the record's shading frame, lets a frame keep the shade table: when
-        it is the one the table was last built for, the table is not rebuilt (frames of one
-        view with other transfer functions, thresholds or image sizes); None always rebuilds
-        it. ``path_length``, the record's, builds the correction table unless it holds that
-        path length already (a view that keeps its shear); None builds none (perspective
-        frames correct each ray with their own table). A path length outside 1 to sqrt(3)
-        (resampled views) gets its table from the host, copied without waiting."""
+        ``normal_to_eye`` lets a frame keep the shade table: when it is the one the table was
+        last built for, the table is not rebuilt (frames of one view with other transfer
+        functions, thresholds or image sizes); None always rebuilds it. ``path_length`` builds
+        the correction table unless it holds that path length already (a view that keeps its
+        shear); None builds none (perspective frames correct each ray with their own table).
+        A path length outside 1 to sqrt(3) (resampled views) gets its table from the host,
+        copied here, after ``wait_for``, without waiting: its bit stays clear."""
         import pyopencl as cl
 
         shade = self.shading is not None
@@ -272,6 +296,15 @@ class DeviceTables:
                                                       table, is_blocking=False,
                                                       wait_for=wait_for)
                 correct = False
+        return (SHADE_TABLE if shade else 0) | (CORRECTION_TABLE if correct else 0)
+
+    def enqueue(self, frame, tables: int, wait_for=None):
+        """Launch the tables' kernel for the bits ``tables`` (:meth:`prepare`) of the frame
+        whose record (:class:`~shearwarp_cl.frame.FrameRecords`) is ``frame``; returns its
+        event, or None when ``tables`` is 0. Nothing waits."""
+        import pyopencl as cl
+
+        shade, correct = bool(tables & SHADE_TABLE), bool(tables & CORRECTION_TABLE)
         if not (shade or correct):
             return None
         kernel, items = self._kernels[shade, correct]
@@ -282,6 +315,13 @@ class DeviceTables:
         return cl.enqueue_nd_range_kernel(self.runtime.queue, kernel,
                                           self.runtime.launch_size((items,), local),
                                           local, wait_for=wait_for)
+
+    def build(self, frame, wait_for=None, normal_to_eye=None, path_length=None):
+        """:meth:`prepare` and :meth:`enqueue` in one: the tables' kernel for the frame whose
+        record is ``frame`` (its event, or None when nothing needed building), whatever
+        ``built_by_compositing`` says."""
+        return self.enqueue(frame, self.prepare(normal_to_eye, path_length, wait_for),
+                            wait_for)
 
     def read(self):
         """The shade table as host arrays ``(diffuse, specular)`` (for tests)."""

@@ -4,6 +4,7 @@ import numpy as np
 import pytest
 
 from shearwarp_cl import Camera, InputError, Renderer, Shading, TransferFunction, Volume, golden, preset
+from shearwarp_cl.composite import builds_tables
 from shearwarp_cl.factor import factorize_view
 
 GRAY = preset("ct-bone")
@@ -173,7 +174,9 @@ def test_frame_overhead_is_reported(demo):
     renderer.render(Camera.orbit(30, 20), (64, 48))
     renderer.render(Camera.orbit(31, 20), (64, 48))
     t = renderer.timings
-    assert t["tables_ms"] > 0
+    assert t["tables_built"] == ("shade", "correction")
+    # the tables' own kernel where they have one; on CPUs the compositing kernel builds them
+    assert (t["tables_ms"] == 0) == builds_tables(renderer.runtime)
     # overhead is what the frame cost beyond the two kernels; host the part no kernel overlaps
     own = t["frame_ms"] - t["composite_ms"] - t["warp_ms"]  # no preprocessing in a second frame
     assert own - 0.05 <= t["overhead_ms"] <= own

@@ -34,6 +34,12 @@ def device_correction(runtime, tables):
 ROTATION = np.array([[0.36, 0.48, -0.8], [-0.8, 0.6, 0.0], [0.48, 0.64, 0.6]])
 #: An anisotropic, non-orthogonal normal_to_eye, as a CT's spacing and a tilted view give.
 SKEWED = ROTATION @ np.diag([0.957, 0.957, 1.5]) + 0.1 * np.eye(3)
+#: A zoomed orbit's shading frame (its rotation over the zoom), and one a little off a
+#: rotation: within 1e-4 of one, whose entries the kernel normalises by one Newton step from
+#: the frame's own scale (frame_tables.h's rotation_scale), and just outside.
+ZOOMED = ROTATION / 2.7
+NEARLY_ROTATION = ROTATION @ np.diag([1.0, 1.0, 1.0 + 4e-5])
+OFF_ROTATION = ROTATION @ np.diag([1.0, 1.0, 1.0 + 3e-4])
 
 SHADINGS = {
     "default": Shading(),
@@ -46,7 +52,9 @@ SHADINGS = {
 
 
 @pytest.mark.parametrize("name", SHADINGS)
-@pytest.mark.parametrize("matrix", [np.eye(3), SKEWED], ids=["identity", "skewed"])
+@pytest.mark.parametrize("matrix", [np.eye(3), ZOOMED, NEARLY_ROTATION, OFF_ROTATION, SKEWED],
+                         ids=["identity", "zoomed", "nearly a rotation", "off a rotation",
+                              "skewed"])
 def test_device_shade_table_matches_the_definition(runtime, name, matrix):
     shading = SHADINGS[name]
     tables = DeviceTables(runtime, shading)
@@ -178,5 +186,41 @@ def test_shade_table_kept_while_the_view_stays(runtime, demo):
     for name, camera in (("a", a), ("a", a), ("b", b), ("a", a)):
         image = renderer.render(camera, (64, 64))
         np.testing.assert_array_equal(image, alone[name])
-        built.append(renderer.timings["tables_ms"] > 0)
+        built.append("shade" in renderer.timings["tables_built"])
     assert built == [True, False, True, True]
+
+
+@pytest.mark.parametrize("shading", [Shading(), SHADINGS["two lights, fractional shininess"],
+                                     None], ids=["default", "two lights", "unshaded"])
+@pytest.mark.parametrize("view", ["orbit", "skewed"])
+def test_compositing_kernel_builds_what_the_tables_kernel_builds(runtime, demo, shading, view):
+    """On CPUs the compositing kernel builds a frame's tables itself, its work-items sharing
+    the work out before they composite (BUILD_TABLES): bit for bit the tables' own kernel's
+    for the frame's shading frame and path length (an orbit's, a rotation over its zoom, and
+    a skewed matrix's), and the shares' counters left at zero for the next frame."""
+    import pyopencl as cl
+
+    from shearwarp_cl import Camera, Renderer, preset
+    from shearwarp_cl.composite import builds_tables
+
+    if not builds_tables(runtime):
+        pytest.skip("the compositing kernel builds the tables on CPU devices")
+    orbit = Camera.orbit(30, 20, zoom=1.3)
+    camera = orbit if view == "orbit" else Camera.from_matrix(
+        orbit.matrix(demo.shape, demo.spacing, (64, 64)) @ np.diag([1.0, 1.25, 0.9, 1.0]))
+    renderer = Renderer(demo, preset("ct-bone"), shading=shading)
+    renderer.render(camera, (64, 64))
+    runtime.queue.finish()
+    assert renderer.timings["tables_built"] == (("correction",) if shading is None
+                                                 else ("shade", "correction"))
+    assert renderer.timings["tables_ms"] == 0.0  # no kernel of their own
+    frame = renderer.last_view
+    alone = DeviceTables(runtime, shading)
+    build(runtime, alone, frame.normal_to_eye, frame.path_length)
+    np.testing.assert_array_equal(renderer._tables.read_correction(), alone.read_correction())
+    if shading is not None:
+        for built, want in zip(renderer._tables.read(), alone.read()):
+            np.testing.assert_array_equal(built, want)
+    counters = np.ones(4, np.uint32)
+    cl.enqueue_copy(runtime.queue, counters, renderer._compositor(frame.axis)._band_queue)
+    np.testing.assert_array_equal(counters, 0)
