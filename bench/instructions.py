@@ -22,8 +22,9 @@ image size, thresholds and shading.
   (``CALLGRIND_DUMP_STATS_AT``): the dump holds exactly the frames, on every thread.  Grouped by
   PoCL's JIT-compiled work-group functions, ``_pocl_kernel_<kernel>_workgroup`` in PoCL's kernel
   cache: *compositing* (kernel names containing "composite"), *warp* ("warp"), *shade table*
-  ("table": the per-frame shading and opacity-correction tables, VolPack's vpShadeTable),
-  *other kernels*;
+  ("table": the per-frame shading and opacity-correction tables' own kernel, VolPack's
+  vpShadeTable; on CPUs the compositing kernel builds the tables itself since commit da12f4b,
+  so there they count as compositing and this column is 0), *other kernels*;
   *host (main thread)*: the inclusive cost of the interpreter's ``Py_BytesMain`` -- Python,
   NumPy (factorization, shade table), PyOpenCL, launches and waits.  The total is the sum of
   those.  The rest of the dump, PoCL's worker threads outside the kernels (scheduling and

@@ -1065,11 +1065,13 @@ __kernel void composite(
         const float w0 = slice.w, w1 = 1.0f - slice.w;   /* row j0, row j1 */
         const float4 w = (float4)(w0 * wl, w0 * wr, w1 * wl, w1 * wr);
 
-        /* Voxel row j_low + t feeds band rows t - 1 (as j1) and t (as j0). Only the rows
-         * t_lo <= t < t_hi can hold anything: those within slice_rows. */
+        /* Voxel row j_low + t feeds band rows t - 1 (as j1) and t (as j0, where FEEDS_J0).
+         * Only the rows t_lo <= t < t_hi can hold anything: those within slice_rows, and
+         * without FEEDS_J0 not row 0, which feeds only band row -1 (another band's). */
         const int j_low = y_first - shift_j - 1;
         const int2 occupied = slice_rows(occupied_rows, k, nj);
-        const int t_lo = occupied.x - j_low > 0 ? occupied.x - j_low : 0;
+        const int t_first = FEEDS_J0 ? 0 : 1;
+        const int t_lo = occupied.x - j_low > t_first ? occupied.x - j_low : t_first;
         const int t_hi = occupied.y - j_low < rows + 1 ? occupied.y - j_low : rows + 1;
         if (t_lo >= t_hi)
             continue;
