@@ -2,10 +2,11 @@
 
 A frame needs two tables: the shade table (Phong per quantised normal, for the frame's view of
 the lights) and the opacity-correction table (``alpha'/alpha`` for the frame's path length per
-slice). Both are built on the device by one small kernel (``kernels/frame_tables.cl``) into
-buffers that stay there: the shade table's 16385 entries (at 14 bits) from the frame's
-shading frame, the correction table's 4097 by cubic interpolation between tables precomputed
-per path length (:func:`interpolated_correction_table` defines it in float64; PoCL's
+slice). Both are built on the device, by one small kernel (``kernels/frame_tables.cl``) or,
+on CPUs, by the frame's compositing kernel before it composites (the same code,
+``kernels/frame_tables.h``), into buffers that stay there: the shade table's 16385 entries
+(at 14 bits) from the frame's shading frame, the correction table's 4097 by cubic
+interpolation between tables precomputed per path length (:func:`interpolated_correction_table` defines it in float64; PoCL's
 expm1/log1p cost ten times the host's, and on the host the table cost a frame 40-60 us). The
 float64 definitions are :func:`shearwarp_cl.shading.shade_table` and :func:`correction_table`.
 """
@@ -19,8 +20,8 @@ import numpy as np
 
 from .shading import VIEW_DIRECTION, Shading, normal_table
 
-__all__ = ["CORRECTION_SIZE", "CORRECTION_TABLE", "DeviceTables", "SHADE_TABLE", "correction_stencil", "correction_table",
-           "interpolated_correction_table",
+__all__ = ["CORRECTION_SIZE", "CORRECTION_TABLE", "DeviceTables", "SHADE_TABLE",
+           "correction_stencil", "correction_table", "interpolated_correction_table",
            "path_correction_table", "paired_path_table", "PATH_ALPHA_SIZE", "PATH_Q_STEP",
            "PATH_Q_MAX"]
 
