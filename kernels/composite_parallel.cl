@@ -61,6 +61,10 @@
  *                      (frame->tables) before taking a band (build_tables; SHADE_ITEMS,
  *                      CORRECTION_ITEMS, CODES, PLANE and the shading options of
  *                      kernels/frame_tables.h say their size and kind)
+ *   SKIP_HIDDEN_SLICES 1 (the default where it applies: both skips, parallel, SOURCE 0): a band
+ *                      passes over a slice whose stored voxels (row_extents) feed only
+ *                      opaque pixels of its rows, before any seek or decode; 0: it decodes
+ *                      the slice's rows and finds nothing to decode. The same image.
  *   ZERO_FRAC_I/_J     0 (default); 1 (parallel): every slice's fraction along i (j) is
  *                      exactly zero -- views along a volume axis, turntables at elevation 0
  *                      -- so a pixel takes one voxel (row) along it, weight 1: the other
@@ -115,6 +119,12 @@
 #endif
 #if WALK_BITS && (PIXEL_GROUP != 4 || !SKIP_RUNS || !SKIP_OPAQUE || PERSPECTIVE || SOURCE != 0)
 #error "WALK_BITS walks four-pixel groups of a run-length encoding in parallel views, both skips on"
+#endif
+#ifndef SKIP_HIDDEN_SLICES
+#define SKIP_HIDDEN_SLICES (SKIP_RUNS && SKIP_OPAQUE && !PERSPECTIVE && SOURCE == 0)
+#endif
+#if SKIP_HIDDEN_SLICES && (!SKIP_RUNS || !SKIP_OPAQUE || PERSPECTIVE || SOURCE != 0)
+#error "SKIP_HIDDEN_SLICES passes over hidden slices of a run-length encoding, parallel views"
 #endif
 /* Voxel i feeds pixels i .. i + REACH_I (voxel-index terms); voxel row j_low + t feeds band
  * row t - 1, and band row t too where FEEDS_J0. */
@@ -877,6 +887,35 @@ static void wait_for_tables(volatile __global uint *band_queue, uint shares)
 }
 #endif
 
+#if SKIP_HIDDEN_SLICES
+/* Whether every pixel that the stored voxels of slice k's voxel rows [j_first, j_end) can
+ * feed is opaque in band rows [b_lo, b_hi): the rows' extents (row_extents, EXTENT_SCANLINES
+ * scanlines an entry) give the voxels [lo, hi) along i, which feed pixels [lo + shift_i,
+ * hi + shift_i + REACH_I). Then the slice has nothing for the band: on the 256^3 phantom at
+ * az 45 el 0 that was 40 % of the (band, slice) pairs, each a seek and a walk over some thirty
+ * scanlines' runs that decoded nothing. */
+static int slice_hidden(__global const ushort2 *row_extents, int k, int nj, int j_first,
+                        int j_end, __global const uint *opaque_bits, int bit_words, int y_first,
+                        int b_lo, int b_hi, int shift_i)
+{
+    const int groups = (nj + EXTENT_SCANLINES - 1) / EXTENT_SCANLINES;
+    __global const ushort2 *extents = row_extents + (size_t)k * groups;
+    int lo = 0x10000, hi = 0;
+    for (int g = j_first / EXTENT_SCANLINES; g <= (j_end - 1) / EXTENT_SCANLINES; ++g) {
+        const ushort2 e = extents[g];
+        lo = e.x < lo ? e.x : lo;
+        hi = e.y > hi ? e.y : hi;
+    }
+    if (hi <= lo)
+        return 1;
+    for (int t = b_lo; t < b_hi; ++t)
+        if (!bits_all_set(opaque_bits + (size_t)(y_first + t) * bit_words, lo + shift_i,
+                          hi + shift_i + REACH_I))
+            return 0;
+    return 1;
+}
+#endif
+
 /* Slice k's (floor t_i, floor t_j, frac t_i, frac t_j), t = k * shear + offset its place in the
  * intermediate image: in double where the device has it, bit for bit the host's factorisation
  * (shearwarp_cl.factor.ViewFactorization.slice_translation, float64, rounded to float32 here
@@ -948,6 +987,9 @@ __kernel void composite(
     , __global const float8 *table_lights /* kernels/frame_tables.cl's kernel of the same */
     , const float4 table_coefficients     /* names */
     , __global const float *path_rows
+    , __global const ushort2 *row_extents /* per slice, per EXTENT_SCANLINES of its scanlines: the
+                                             voxels [lo, hi) along i holding a stored one
+                                             (read by SKIP_HIDDEN_SLICES) */
 #if PERSPECTIVE
     , __global const float *path_table    /* alpha'/alpha over (alpha, squared path length) */
 #endif
@@ -1075,6 +1117,12 @@ __kernel void composite(
         const int t_hi = occupied.y - j_low < rows + 1 ? occupied.y - j_low : rows + 1;
         if (t_lo >= t_hi)
             continue;
+#if SKIP_HIDDEN_SLICES
+        /* voxel rows t feed band rows t - 1 and t: those in [t_lo - 1, t_hi) of the band */
+        if (slice_hidden(row_extents, k, nj, j_low + t_lo, j_low + t_hi, opaque_bits, bit_words,
+                         y_first, t_lo > 0 ? t_lo - 1 : 0, t_hi < rows ? t_hi : rows, shift_i))
+            continue;
+#endif
 #if SOURCE == 0
         /* The rows are consecutive scanlines: one seek, then each decode ends where the next
          * scanline begins. */

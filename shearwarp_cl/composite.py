@@ -18,7 +18,7 @@ import numpy as np
 from .classify import VOXEL_PRECISIONS, pack_voxels, validate_precision
 from .errors import InputError
 from .factor import MIN_SLICE_SCALE, ViewFactorization
-from .rle import SCANLINES_PER_OFFSET, RunLengthVolume
+from .rle import EXTENT_SCANLINES, SCANLINES_PER_OFFSET, RunLengthVolume
 from .frame import FrameRecords, dense_rows
 from .tables import (CORRECTION_SIZE, PATH_ALPHA_SIZE, PATH_Q_STEP, DeviceTables,
                      paired_path_table, path_correction_table)
@@ -33,7 +33,8 @@ _ARG_EXTENTS = 12
 _ARG_PALETTE = 13  # palette8 records' colours (bound on every kernel, read by VOXEL_FORMAT 3)
 _ARG_CORRECTION = 14  # the frame's opacity-correction table (DeviceTables.correction)
 _ARG_TABLE_INPUTS = 15  # the tables' four inputs (DeviceTables.inputs; read by BUILD_TABLES)
-_ARG_PATH_TABLE = 19  # perspective only: the (alpha, path length) correction table
+_ARG_ROW_EXTENTS = 19  # the encoding's row extents (RunLengthVolume.row_extents)
+_ARG_PATH_TABLE = 20  # perspective only: the (alpha, path length) correction table
 
 
 def _pad(records: np.ndarray, count: int) -> np.ndarray:
@@ -165,25 +166,27 @@ class Compositor:
         normals = encoding.normals if shaded else np.zeros(1, np.uint16)
         self._normals = upload(_pad(normals, group), "the normal codes")
         self._occupied_rows = upload(encoding.occupied_rows, "the slices' occupied rows")
+        row_extents = upload(encoding.row_extents, "the slices' row extents")
         buffers = (self._runs, self._scan_offsets, self._voxels, self._normals,
                    self._occupied_rows)
         #: Bytes of the encoding as stored on the device (voxels at their storage precision).
-        self.device_bytes = int(sum(b.size for b in buffers))
+        self.device_bytes = int(sum(b.size for b in buffers)) + row_extents.size
         if palette is not None:
             self.device_bytes += palette.nbytes
         self._setup(runtime, encoding.axis, encoding.counts[0], encoding.channels, shaded,
-                    buffers, tables, palette=palette,
+                    buffers, tables, palette=palette, row_extents=row_extents,
                     skip_runs=skip_runs, skip_opaque=skip_opaque,
                     VOXEL_FORMAT=VOXEL_PRECISIONS[self.voxel_precision],
-                    SCANLINES_PER_OFFSET=SCANLINES_PER_OFFSET)
+                    SCANLINES_PER_OFFSET=SCANLINES_PER_OFFSET, EXTENT_SCANLINES=EXTENT_SCANLINES)
 
     def _setup(self, runtime, axis, ni, channels, shaded, source_buffers, tables, *, skip_runs,
-               skip_opaque, rows=None, palette=None, **defines):
+               skip_opaque, rows=None, palette=None, row_extents=None, **defines):
         """Build the kernel for a voxel source (its -D ``defines`` and its five leading
         ``source_buffers``, bound once) and the state every source shares; ``rows``
         intermediate scanlines a work-item (default :meth:`~shearwarp_cl.device.Runtime.
         rows_per_item`); ``palette``, float32 ``(256, C + 1)``, the entries palette8 records
-        index (None for other sources)."""
+        index (None for other sources); ``row_extents``, the encoding's on the device (None
+        for other sources, whose kernels never read them)."""
         self.runtime = runtime
         self.axis, self.ni = axis, ni
         self.channels = channels
@@ -224,6 +227,8 @@ class Compositor:
                                      cl.mem_flags.READ_WRITE | cl.mem_flags.COPY_HOST_PTR,
                                      hostbuf=np.zeros(4, np.uint32))
         self._source_buffers = tuple(source_buffers)
+        self._row_extents = (runtime.upload(np.zeros(2, np.uint16), "a placeholder")
+                             if row_extents is None else row_extents)
         self._palette = runtime.upload(
             np.zeros(channels + 1, np.float32) if palette is None else palette, "the palette")
         # (perspective, zero fractions along i and j) -> its kernel, built on first use
@@ -282,6 +287,7 @@ class Compositor:
         kernel.set_arg(_ARG_CORRECTION, self.tables.correction)
         for offset, value in enumerate(self.tables.inputs):
             kernel.set_arg(_ARG_TABLE_INPUTS + offset, value)
+        kernel.set_arg(_ARG_ROW_EXTENTS, self._row_extents)
         if perspective:
             # plus a pad: the last entry's four-float load reads two floats past it
             self._path_table = self.runtime.upload(

@@ -32,7 +32,8 @@ from .classify import (ClassifiedVolume, pack_palette_records, pack_voxels, pale
 from .errors import InputError
 from .volume import PERMUTATIONS, permuted_order
 
-__all__ = ["MAX_RUN", "RunLengthVolume", "SCANLINES_PER_OFFSET", "encode_axis", "occupied_rows",
+__all__ = ["EXTENT_SCANLINES", "MAX_RUN", "RunLengthVolume", "SCANLINES_PER_OFFSET", "encode_axis",
+           "occupied_rows", "row_extents",
            "sample_offsets", "split_runs"]
 
 #: The longest run one length byte holds; longer runs are split by zero-length runs.
@@ -43,6 +44,9 @@ MAX_RUN = 255
 #: of the CT and MRI heads 0.1-1.8 % smaller than VolPack's of the same axis, for a walk over
 #: at most 15 scanlines' run lengths where a work-item starts its band in a slice.
 SCANLINES_PER_OFFSET = 16
+
+#: Scanlines of a slice per entry of its row extents (:func:`row_extents`).
+EXTENT_SCANLINES = 16
 
 
 @dataclass
@@ -67,6 +71,11 @@ class RunLengthVolume:
         Per slice ``k``, the scanlines ``[first, end)`` from its first to its last that store
         a voxel (``(0, 0)`` when none does): the compositing kernel decodes no voxel row of a
         slice outside them (:func:`occupied_rows`).
+    row_extents : ndarray of uint16, shape (nk, ceil(nj / EXTENT_SCANLINES), 2)
+        Per slice and per :data:`EXTENT_SCANLINES` of its scanlines, the voxels ``[lo, hi)``
+        along i from the first to the last stored one (``(ni, 0)`` where none is):
+        a band of the compositing kernel skips a slice where all the pixels they feed are
+        already opaque (:func:`row_extents`).
     voxels : ndarray, shape (n, C + 1), or (n, 2) for palette8
         The non-transparent voxels, premultiplied colour then opacity, stored at
         ``precision``: float32, float16, or uint8 (unorm8, value ``q / 255``); palette8: uint8
@@ -85,6 +94,7 @@ class RunLengthVolume:
     run_lengths: np.ndarray
     scan_offsets: np.ndarray
     occupied_rows: np.ndarray
+    row_extents: np.ndarray
     voxels: np.ndarray
     normals: np.ndarray | None
     min_voxel_opacity: float
@@ -104,9 +114,10 @@ class RunLengthVolume:
 
     @property
     def nbytes(self) -> int:
-        """Bytes of the encoding (runs, offsets, occupied rows, voxels, normals and the
-        palette)."""
-        parts = [self.run_lengths, self.scan_offsets, self.occupied_rows, self.voxels]
+        """Bytes of the encoding (runs, offsets, occupied rows, row extents, voxels, normals
+        and the palette)."""
+        parts = [self.run_lengths, self.scan_offsets, self.occupied_rows, self.row_extents,
+                 self.voxels]
         for optional in (self.normals, self.palette):
             if optional is not None:
                 parts.append(optional)
@@ -164,9 +175,11 @@ def encode_axis(classified: ClassifiedVolume, axis: int, min_voxel_opacity: floa
     start = time.perf_counter()
     if classified.device is not None:
         fields = classified.device.encode(axis, min_voxel_opacity, precision)
-        voxel_offsets = fields.pop("voxel_offsets")
-        fields["scan_offsets"] = sample_offsets(fields.pop("run_offsets"), voxel_offsets)
+        voxel_offsets, run_offsets = fields.pop("voxel_offsets"), fields.pop("run_offsets")
+        fields["scan_offsets"] = sample_offsets(run_offsets, voxel_offsets)
         fields["occupied_rows"] = occupied_rows(voxel_offsets, *fields["counts"][1:])
+        fields["row_extents"] = row_extents(fields["run_lengths"], run_offsets, voxel_offsets,
+                                            *fields["counts"])
         return RunLengthVolume(axis=axis, **fields, min_voxel_opacity=float(min_voxel_opacity),
                                build_seconds=time.perf_counter() - start, precision=precision,
                                palette=_palette_colors(classified, precision))
@@ -221,6 +234,7 @@ def _encode_arrays(classified, axis, min_voxel_opacity, precision, start) -> Run
         run_lengths=run_lengths,
         scan_offsets=sample_offsets(run_offsets, voxel_offsets),
         occupied_rows=occupied_rows(voxel_offsets, nj, nk),
+        row_extents=row_extents(run_lengths, run_offsets, voxel_offsets, ni, nj, nk),
         voxels=packed,
         normals=normals,
         min_voxel_opacity=float(min_voxel_opacity),
@@ -259,6 +273,42 @@ def occupied_rows(voxel_offsets, nj: int, nk: int) -> np.ndarray:
     first = np.argmax(stored, axis=1)
     end = nj - np.argmax(stored[:, ::-1], axis=1)
     return np.where(any_stored[:, None], np.stack([first, end], axis=1), 0).astype(np.int32)
+
+
+def row_extents(run_lengths, run_offsets, voxel_offsets, ni: int, nj: int,
+                nk: int) -> np.ndarray:
+    """Per slice and per :data:`EXTENT_SCANLINES` of its scanlines, the voxels ``[lo, hi)``
+    along i from the first to the last stored one, ``(ni, 0)`` where none is; from every
+    scanline's first run and first stored voxel (``run_offsets``, ``voxel_offsets``:
+    ``nk * nj + 1`` each, the totals last). uint16, shape ``(nk, ceil(nj / EXTENT_SCANLINES),
+    2)``.
+
+    A scanline's first stored voxel lies past its leading transparent run, its last before
+    its trailing one; a transparent run over :data:`MAX_RUN` continues past the empty stored
+    run that splits it. So the extents take a few steps over the scanlines, not a pass over
+    the runs.
+    """
+    runs = np.asarray(run_lengths)
+    run_offsets = np.asarray(run_offsets, np.int64)
+    stored = np.diff(np.asarray(voxel_offsets, np.int64)) > 0
+    lo = np.full(stored.size, ni, np.int64)
+    hi = np.zeros(stored.size, np.int64)
+    for edge, start, step in ((lo, run_offsets[:-1], 1), (hi, run_offsets[1:] - 1, -1)):
+        lines = np.flatnonzero(stored)
+        at = start[lines]
+        edge[lines] = 0
+        while lines.size:  # a scanline with a stored voxel has a stored run beside each edge
+            edge[lines] += runs[at]
+            split = runs[at + step] == 0
+            lines, at = lines[split], at[split] + 2 * step
+    hi = np.where(stored, ni - hi, 0)
+    groups = -(-nj // EXTENT_SCANLINES)
+    pad = groups * EXTENT_SCANLINES - nj
+    lo = np.pad(lo.reshape(nk, nj), ((0, 0), (0, pad)), constant_values=ni)
+    hi = np.pad(hi.reshape(nk, nj), ((0, 0), (0, pad)), constant_values=0)
+    return np.stack([lo.reshape(nk, groups, EXTENT_SCANLINES).min(axis=2),
+                     hi.reshape(nk, groups, EXTENT_SCANLINES).max(axis=2)],
+                    axis=2).astype(np.uint16)
 
 
 def split_runs(lengths) -> tuple[np.ndarray, np.ndarray]:

@@ -5,7 +5,8 @@ from shearwarp_cl import Shading, TransferFunction, Volume
 from shearwarp_cl.classify import classify_volume
 from shearwarp_cl.errors import InputError
 from shearwarp_cl.factor import permuted_order
-from shearwarp_cl.rle import MAX_RUN, SCANLINES_PER_OFFSET, encode_axis, occupied_rows, split_runs
+from shearwarp_cl.rle import (EXTENT_SCANLINES, MAX_RUN, SCANLINES_PER_OFFSET, encode_axis,
+                              occupied_rows, split_runs)
 
 
 def classified_random(rng, shape=(7, 9, 11), rgb=False, shading=None):
@@ -111,7 +112,8 @@ def test_unshaded_encoding_stores_no_normals_and_reports_bytes(rng):
     encoding = encode_axis(classified_random(rng), 0, 0.05)
     assert encoding.normals is None
     assert encoding.nbytes == (encoding.run_lengths.nbytes + encoding.scan_offsets.nbytes
-                               + encoding.occupied_rows.nbytes + encoding.voxels.nbytes)
+                               + encoding.occupied_rows.nbytes + encoding.row_extents.nbytes
+                               + encoding.voxels.nbytes)
 
 
 def test_fully_transparent_volume_encodes_to_no_voxels(rng):
@@ -145,6 +147,45 @@ def test_occupied_rows_of_empty_full_and_edge_slices():
     counts = np.array([[0, 1, 0, 0], [0, 0, 0, 7]])
     offsets = np.concatenate(([0], np.cumsum(counts.ravel())))
     np.testing.assert_array_equal(occupied_rows(offsets, 4, 2), [[1, 2], [3, 4]])
+
+
+def decoded_row_extents(encoding):
+    """The row extents from the decoded voxels, one scanline at a time."""
+    voxels, _ = encoding.decode()
+    stored = voxels[..., -1] > 0  # [k, j, i]
+    ni, nj, nk = encoding.counts
+    expected = np.zeros((nk, -(-nj // EXTENT_SCANLINES), 2), np.int64)
+    expected[..., 0] = ni
+    for k, j in zip(*np.nonzero(stored.any(axis=2))):
+        i, g = np.flatnonzero(stored[k, j]), j // EXTENT_SCANLINES
+        expected[k, g] = min(expected[k, g, 0], i[0]), max(expected[k, g, 1], i[-1] + 1)
+    return expected
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+def test_row_extents_bound_each_slices_stored_voxels(axis, rng):
+    """Per slice and per EXTENT_SCANLINES scanlines, the voxels from the first to the last
+    stored one along i ((ni, 0) where none is), as the decoded voxels give them."""
+    classified = classified_random(rng, shape=(9, 37, 40))
+    classified.voxels[..., -1][classified.voxels[..., -1] < 0.7] = 0.0
+    encoding = encode_axis(classified, axis, 0.05)
+    assert encoding.row_extents.dtype == np.uint16
+    np.testing.assert_array_equal(encoding.row_extents, decoded_row_extents(encoding))
+
+
+def test_row_extents_reach_past_runs_longer_than_a_byte():
+    """A leading or trailing transparent run over MAX_RUN continues past the empty stored run
+    that splits it; a voxel at a scanline's end leaves an empty trailing run."""
+    data = np.zeros((2, 20, 1100), np.uint8)
+    data[0, 0, 300:811] = 255   # split leading (255, 0, 45) and trailing runs
+    data[0, 1, :255] = 255
+    data[0, 17, 600] = 255      # the second group of scanlines
+    data[1, 5, 1099] = 255      # the last voxel
+    classified = classify_volume(Volume(data), TransferFunction([(0, 0.0), (255, 1.0)]))
+    encoding = encode_axis(classified, 2, 0.5)
+    np.testing.assert_array_equal(encoding.row_extents,
+                                  [[[0, 811], [600, 601]], [[1099, 1100], [1100, 0]]])
+    np.testing.assert_array_equal(encoding.row_extents, decoded_row_extents(encoding))
 
 
 def test_bad_axis():
