@@ -829,7 +829,7 @@ static void leave_band_queue(volatile __global uint *band_queue)
  * is left, then clears its band, then waits until every share is done (band_queue[3];
  * wait_for_tables). Returns the count of shares. A separate tables kernel, its launch, its
  * wake-up of the threads and the hand-over to this kernel, cost a frame 80-110 us; building
- * them here, 20-60 us of this kernel's time. Waiting is safe where OpenCL promises nothing
+ * them here, 10-80 us of this kernel's time. Waiting is safe where OpenCL promises nothing
  * about work-groups running together, because a work-item waits only for shares already
  * taken, and a share is taken only by a work-item that is running and builds it before
  * anything else; on one thread the first work-item takes every share. */

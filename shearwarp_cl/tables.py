@@ -6,8 +6,9 @@ slice). Both are built on the device, by one small kernel (``kernels/frame_table
 on CPUs, by the frame's compositing kernel before it composites (the same code,
 ``kernels/frame_tables.h``), into buffers that stay there: the shade table's 16385 entries
 (at 14 bits) from the frame's shading frame, the correction table's 4097 by cubic
-interpolation between tables precomputed per path length (:func:`interpolated_correction_table` defines it in float64; PoCL's
-expm1/log1p cost ten times the host's, and on the host the table cost a frame 40-60 us). The
+interpolation between tables precomputed per path length
+(:func:`interpolated_correction_table` defines it in float64; PoCL's expm1/log1p cost ten
+times the host's, and on the host the table cost a frame 40-60 us). The
 float64 definitions are :func:`shearwarp_cl.shading.shade_table` and :func:`correction_table`.
 """
 

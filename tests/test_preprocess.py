@@ -11,6 +11,9 @@ from shearwarp_cl.rle import encode_axis
 from shearwarp_cl.shading import no_normal_code
 
 SPACING = (1.5, 0.8, 1.1)
+#: The arrays of a RunLengthVolume that the device's encoding must give bit for bit.
+ENCODING_FIELDS = ("run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels",
+                   "normals")
 
 
 def random_volume(rng, dtype, shape=(9, 11, 13), spacing=SPACING):
@@ -70,7 +73,7 @@ def test_encoding_matches_numpy(runtime, rng, dtype, tf_name, axis, precision):
         got = encode_axis(device, axis, threshold, precision)
         assert got.counts == expected.counts and got.precision == precision
         assert got.channels == expected.channels == tf.channels
-        names = ["run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels", "normals"]
+        names = list(ENCODING_FIELDS)
         if precision == "palette8":
             assert got.voxels.shape[1] == 2  # (index, opacity), gray or colour
             names.append("palette")
@@ -108,7 +111,7 @@ def test_lockstep_encoding_matches_numpy(runtime, rng, monkeypatch, dtype, tf_na
     for axis in (0, 1):
         expected = encode_axis(reference, axis, 0.05, "unorm8")
         got = encode_axis(device, axis, 0.05, "unorm8")
-        for name in ("run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels", "normals"):
+        for name in ENCODING_FIELDS:
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
     assert launched == [("count_runs", True), ("encode_runs", False)] * 2
 
@@ -141,7 +144,7 @@ def test_eight_scanline_counts_match_numpy(runtime, rng, monkeypatch, dtype, sha
         for threshold in (0.0, 0.05, 0.5):
             got = encode_axis(device, axis, threshold, "unorm8")
             expected = encode_axis(reference, axis, threshold, "unorm8")
-            for name in ("run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels", "normals"):
+            for name in ENCODING_FIELDS:
                 np.testing.assert_array_equal(getattr(got, name), getattr(expected, name),
                                               err_msg=f"axis {axis} {name}")
         assert ("count_runs" in counted) == (axis == 2)
@@ -170,7 +173,7 @@ def test_normal_code_cache_holds_each_stored_voxels_code_once_computed(runtime, 
     def check(classified, expected_classified, axis, threshold, stored_so_far):
         got = encode_axis(classified, axis, threshold, "unorm8")
         expected = encode_axis(expected_classified, axis, threshold, "unorm8")
-        for name in ("run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels", "normals"):
+        for name in ENCODING_FIELDS:
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
         stored_so_far |= expected_classified.stored(threshold)
         codes = cache.read()
@@ -298,7 +301,7 @@ def test_encoding_of_a_transparent_volume_and_of_single_voxel_axes(runtime):
     for axis in (0, 1, 2):
         expected = encode_axis(classify_volume(thin, tf, Shading()), axis, 0.05)
         got = encode_axis(classify_volume(thin, tf, Shading(), runtime=runtime), axis, 0.05)
-        for name in ("run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels", "normals"):
+        for name in ENCODING_FIELDS:
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name))
 
 
@@ -321,7 +324,7 @@ def test_encoding_of_runs_longer_than_a_byte_matches_numpy(runtime, monkeypatch,
     for axis in (0, 1, 2):
         expected = encode_axis(reference, axis, 0.05, "unorm8")
         got = encode_axis(device, axis, 0.05, "unorm8")
-        for name in ("run_lengths", "scan_offsets", "occupied_rows", "row_extents", "voxels", "normals"):
+        for name in ENCODING_FIELDS:
             np.testing.assert_array_equal(getattr(got, name), getattr(expected, name), name)
     assert np.count_nonzero(encode_axis(device, 2, 0.05).run_lengths == 255) > 100  # along x
 
