@@ -841,15 +841,18 @@ static uint build_tables(volatile __global uint *band_queue, __global const fram
     const int asked = frame->tables;
     if (asked == 0)
         return 0u;
-    const uint shade_shares = (asked & 1) && SHADED ? SHADE_SHARES : 0u;
-    const uint shares = shade_shares + ((asked & 2) ? CORRECTION_SHARES : 0u);
+    const uint shade_shares = (asked & FRAME_SHADE_TABLE) && SHADED ? SHADE_SHARES : 0u;
+    const uint shares = shade_shares + ((asked & FRAME_CORRECTION_TABLE) ? CORRECTION_SHARES
+                                                                         : 0u);
+#if SHADED
+    const float unit = shade_shares ? rotation_scale(frame) : 0.0f;
+#endif
     for (uint share = atomic_inc(band_queue + 2); share < shares;
          share = atomic_inc(band_queue + 2)) {
         if (share < shade_shares) {
 #if SHADED
             const int first = (int)share * TABLE_SHARE;
             const int end = first + TABLE_SHARE < SHADE_ITEMS ? first + TABLE_SHARE : SHADE_ITEMS;
-            const float unit = rotation_scale(frame);
             /* Two work-items' entries at a time, both computed before either is stored: the
              * entries' work is a long dependent chain, and two of them side by side took a
              * quarter less time than one after the other (SHADE_ITEMS is even). */

@@ -31,14 +31,18 @@ typedef struct {
                                      it (a path length outside 1 to sqrt(3)) */
     int tables;                   /* BUILD_TABLES (kernels/composite_parallel.cl): the
                                      tables the compositing kernel builds before it
-                                     composites, bit 0 the shade table, bit 1 the
-                                     correction table (0: the last frame's stand) */
+                                     composites, FRAME_SHADE_TABLE | FRAME_CORRECTION_TABLE
+                                     (0: the last frame's stand) */
     float correction_weights[4];
     ulong translation_bits[4];    /* parallel: slice k lies at t = k * shear + offset in the
                                      intermediate image; (shear_i, shear_j, offset_i,
                                      offset_j) as the bits of doubles (slice_position) */
     float translation[4];         /* the same in float, for devices without doubles */
 } frame_t;                        /* 208 bytes, so the float4 slice table after it is aligned */
+
+/* The bits of frame_t.tables (shearwarp_cl.tables.SHADE_TABLE, CORRECTION_TABLE). */
+#define FRAME_SHADE_TABLE 1
+#define FRAME_CORRECTION_TABLE 2
 
 /* Perspective, per slice in compositing order, two float4s: (s, 1/s, t_i, t_j) and
  * (reach, 1/reach, 0, 0). (A parallel view's slices need no table: slice_position.) */

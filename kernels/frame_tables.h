@@ -63,17 +63,6 @@ static float8 inverse_sqrt(float8 x)
     return y;
 }
 
-/* The same for one float. */
-static float inverse_sqrt1(float x)
-{
-#pragma OPENCL FP_CONTRACT ON
-    float y = as_float(0x5f3759df - (as_int(x) >> 1));
-    y = y * (1.5f - 0.5f * x * y * y);
-    y = y * (1.5f - 0.5f * x * y * y);
-    y = y * (1.5f - 0.5f * x * y * y);
-    return y;
-}
-
 /* 1/sqrt(c) where the frame's shading frame M is a rotation times a scale, M^T M = c I to
  * 1e-4 (every orbit and look-at camera: normal_to_eye is the view's rotation over its zoom),
  * else 0. There every eye-space normal M N_n has the same length, so the entries need no
@@ -96,7 +85,7 @@ static float rotation_scale(__global const frame_t *frame)
     const int rotation = c > 0.0f && WITHIN(c00 - c) && WITHIN(c11 - c) && WITHIN(c22 - c)
                          && WITHIN(c01) && WITHIN(c02) && WITHIN(c12);
 #undef WITHIN
-    return rotation ? inverse_sqrt1(c) : 0.0f;
+    return rotation ? inverse_sqrt((float8)(c)).s0 : 0.0f;
 }
 
 /* Shade-table entries: D and S for TABLE_LANES codes (two vectors, not a float16, which

@@ -197,9 +197,6 @@ class Compositor:
             if self.shaded:
                 raise ValueError("a shaded encoding needs the renderer's DeviceTables")
             tables = DeviceTables(runtime, None, built_by_compositing=builds_tables(runtime))
-        if tables.built_by_compositing and self.shaded != (tables.shading is not None):
-            raise ValueError("tables built by the compositing kernel must be shaded exactly "
-                             "when the encoding is")
         self.tables = tables
         #: Intermediate rows per entry of the frames' row extents (a divisor of ``rows``, so
         #: a work-item owns its entries).
@@ -211,6 +208,9 @@ class Compositor:
         if runtime.is_cpu and BAND_QUEUE_CPU:
             self._defines["BAND_QUEUE"] = 1
         if tables.built_by_compositing:
+            if self.shaded != (tables.shading is not None):
+                raise ValueError("tables built by the compositing kernel must be shaded "
+                                 "exactly when the encoding is")
             if "BAND_QUEUE" not in self._defines:
                 raise ValueError("the compositing kernel builds tables only with its band "
                                  "queue (CPU devices)")

@@ -291,17 +291,22 @@ def row_extents(run_lengths, run_offsets, voxel_offsets, ni: int, nj: int,
     runs = np.asarray(run_lengths)
     run_offsets = np.asarray(run_offsets, np.int64)
     stored = np.diff(np.asarray(voxel_offsets, np.int64)) > 0
+    lines = np.flatnonzero(stored)
+
+    def edge_run(first_entry, step):
+        """Each stored scanline's transparent run at one edge, from its entry there inward."""
+        length = np.zeros(lines.size, np.int64)
+        pending, at = np.arange(lines.size), first_entry[lines]
+        while pending.size:  # a stored run lies beside each edge of such a scanline
+            length[pending] += runs[at]
+            split = runs[at + step] == 0
+            pending, at = pending[split], at[split] + 2 * step
+        return length
+
     lo = np.full(stored.size, ni, np.int64)
     hi = np.zeros(stored.size, np.int64)
-    for edge, start, step in ((lo, run_offsets[:-1], 1), (hi, run_offsets[1:] - 1, -1)):
-        lines = np.flatnonzero(stored)
-        at = start[lines]
-        edge[lines] = 0
-        while lines.size:  # a scanline with a stored voxel has a stored run beside each edge
-            edge[lines] += runs[at]
-            split = runs[at + step] == 0
-            lines, at = lines[split], at[split] + 2 * step
-    hi = np.where(stored, ni - hi, 0)
+    lo[lines] = edge_run(run_offsets[:-1], 1)
+    hi[lines] = ni - edge_run(run_offsets[1:] - 1, -1)
     groups = -(-nj // EXTENT_SCANLINES)
     pad = groups * EXTENT_SCANLINES - nj
     lo = np.pad(lo.reshape(nk, nj), ((0, 0), (0, pad)), constant_values=ni)

@@ -34,7 +34,7 @@ CORRECTION_SIZE = 4096
 TABLE_LANES = 8
 
 #: The bits of a frame's tables to build (:meth:`DeviceTables.prepare`; the frame record's
-#: ``tables``).
+#: ``tables``, kernels/frame.h's FRAME_SHADE_TABLE and FRAME_CORRECTION_TABLE).
 SHADE_TABLE, CORRECTION_TABLE = 1, 2
 
 
@@ -244,24 +244,14 @@ class DeviceTables:
             {name: value for name, value in defines.items() if name != "SHADED"},
             BUILD_TABLES=1, CODES=self.codes, PLANE=shade_items * TABLE_LANES,
             SHADE_ITEMS=shade_items, CORRECTION_ITEMS=correction_items)
-        program = runtime.program("frame_tables.cl", **defines)
-        # One kernel object per combination, its arguments set once here and kept: by-value
-        # arguments cost PoCL more than the tables' work.
-        self._kernels = {}  # (shade, correct) -> (kernel, work-items)
+        self._program_defines = defines
+        # the tables' kernel's arguments but the frame record (4), and its work-items
+        self._arguments = (normals, np.int32(self.codes), lights, coefficients, None,
+                           self.shade, np.int32(shade_items * TABLE_LANES), path_rows,
+                           self.correction)
+        self._items = (shade_items, correction_items)
+        self._kernels = {}  # (shade, correct) -> (kernel, work-items), made on first use
         self._bound = {}    # (shade, correct) -> the frame record set on that kernel
-        for shade, correct in ((True, True), (True, False), (False, True)):
-            if shade and shading is None:
-                continue
-            kernel = cl.Kernel(program, "frame_tables")
-            for index, value in enumerate((
-                    normals, np.int32(self.codes), lights, coefficients, None, self.shade,
-                    np.int32(shade_items * TABLE_LANES), path_rows, self.correction,
-                    np.int32(shade_items if shade else 0),
-                    np.int32(correction_items if correct else 0))):
-                if value is not None:  # 4: the frame, set per frame
-                    kernel.set_arg(index, value)
-            self._kernels[shade, correct] = (kernel, (shade_items if shade else 0)
-                                             + (correction_items if correct else 0))
         self._built_for = None  # the shading frame the table in `shade` was built for
         self._path_length = None  # that the table in `correction` holds
         self._upload = None  # a table the host computed: kept until its copy is done
@@ -309,7 +299,7 @@ class DeviceTables:
         shade, correct = bool(tables & SHADE_TABLE), bool(tables & CORRECTION_TABLE)
         if not (shade or correct):
             return None
-        kernel, items = self._kernels[shade, correct]
+        kernel, items = self._kernel(shade, correct)
         if self._bound.get((shade, correct)) is not frame:  # cheap to set, but not free
             kernel.set_arg(4, frame)
             self._bound[shade, correct] = frame
@@ -317,6 +307,26 @@ class DeviceTables:
         return cl.enqueue_nd_range_kernel(self.runtime.queue, kernel,
                                           self.runtime.launch_size((items,), local),
                                           local, wait_for=wait_for)
+
+    def _kernel(self, shade: bool, correct: bool):
+        """``(kernel, work-items)`` of the tables' kernel for one combination of tables, made
+        on first use (where the compositing kernel builds the tables, never: no program build
+        at start-up), its arguments set once and kept: by-value arguments cost PoCL more than
+        the tables' work."""
+        import pyopencl as cl
+
+        made = self._kernels.get((shade, correct))
+        if made is None:
+            program = self.runtime.program("frame_tables.cl", **self._program_defines)
+            kernel = cl.Kernel(program, "frame_tables")
+            shade_items = self._items[0] if shade else 0
+            correction_items = self._items[1] if correct else 0
+            for index, value in enumerate(self._arguments + (np.int32(shade_items),
+                                                             np.int32(correction_items))):
+                if value is not None:  # 4: the frame, set per frame
+                    kernel.set_arg(index, value)
+            made = self._kernels[shade, correct] = (kernel, shade_items + correction_items)
+        return made
 
     def build(self, frame, wait_for=None, normal_to_eye=None, path_length=None):
         """:meth:`prepare` and :meth:`enqueue` in one: the tables' kernel for the frame whose

@@ -139,26 +139,32 @@ def test_bit_walk_changes_speed_not_the_image(demo, monkeypatch, tf):
     assert plains[0]._compositors[plains[0].last_view.axis]._defines["WALK_BITS"] == 0
 
 
+def compositing_with(monkeypatch, **overrides):
+    """Build the compositing kernels of renderers made from now on with these -D options
+    (another variant of one template, to compare with the default's images)."""
+    import shearwarp_cl.device as device
+
+    program = device.Runtime.program
+
+    def overridden(self, name, options=(), **defines):
+        if name == "composite_parallel.cl":
+            defines.update(overrides)
+        return program(self, name, options, **defines)
+
+    monkeypatch.setattr(device.Runtime, "program", overridden)
+
+
 @pytest.mark.parametrize("tf", [GRAY, RGB], ids=["gray", "rgb"])
 def test_hidden_slices_passed_over_change_speed_not_the_image(demo, monkeypatch, tf):
     """A band passes over a slice whose stored voxels feed only opaque pixels of its rows
     (SKIP_HIDDEN_SLICES, from the encoding's row extents): bit for bit the image of the
     kernel that decodes those slices' rows and finds nothing, in general views, views of one
     tap along i or j, and views whose bands see the volume's edges."""
-    import shearwarp_cl.device as device
-
     cameras = [Camera.orbit(30, 20), Camera.orbit(45, 0), Camera.orbit(0, 0),
                Camera.orbit(-140, 35), Camera.orbit(90, 60, zoom=1.6)]
     images = [Renderer(demo, tf, shading=Shading()).render(camera, (96, 80))
               for camera in cameras]
-    program = device.Runtime.program
-
-    def decoding_every_slice(self, name, options=(), **defines):
-        if name == "composite_parallel.cl":
-            defines["SKIP_HIDDEN_SLICES"] = 0
-        return program(self, name, options, **defines)
-
-    monkeypatch.setattr(device.Runtime, "program", decoding_every_slice)
+    compositing_with(monkeypatch, SKIP_HIDDEN_SLICES=0)
     for camera, image in zip(cameras, images):
         np.testing.assert_array_equal(
             Renderer(demo, tf, shading=Shading()).render(camera, (96, 80)), image)
@@ -168,19 +174,10 @@ def test_slices_placed_in_float_where_a_device_has_no_doubles(demo, monkeypatch)
     """A device without doubles places each slice in float (SLICES_IN_FLOAT, as the kernel
     does there): within float rounding of the double placement, which is the host's bit for
     bit. Views of large slice counts and shears in both directions, and zero fractions."""
-    import shearwarp_cl.device as device
-
     cameras = [Camera.orbit(30, 20), Camera.orbit(-140, 35), Camera.orbit(60, 0),
                Camera.orbit(0, 0)]
     images = [Renderer(demo, GRAY).render(camera, (96, 80)) for camera in cameras]
-    program = device.Runtime.program
-
-    def in_float(self, name, options=(), **defines):
-        if name == "composite_parallel.cl":
-            defines["SLICES_IN_FLOAT"] = 1
-        return program(self, name, options, **defines)
-
-    monkeypatch.setattr(device.Runtime, "program", in_float)
+    compositing_with(monkeypatch, SLICES_IN_FLOAT=1)
     floats = [Renderer(demo, GRAY).render(camera, (96, 80)) for camera in cameras]
     for image, placed in zip(images, floats):
         np.testing.assert_allclose(placed, image, rtol=0, atol=2e-5)
