@@ -427,7 +427,12 @@ static void decode_stretch(__global const voxel_t *voxels, __global const sample
         const int4 n = inside ? convert_int4(LOAD(ushort4, normals + index)) : (int4)(0);
         const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
 #if CHANNELS == 1
-        s.even = s.even * ds.even + s.odd * ds.odd;
+        /* colour * D + opacity * S: the products, each one's odd lane added to its even one
+         * in place, then the opacities back in the odd lanes (a pair of shuffles within
+         * halves; s.even = ... had clang take the halves apart and put them together) */
+        const float8 p = s * ds;
+        const float8 c = p + p.s11335577;
+        s = (float8)(c.s0, s.s1, c.s2, s.s3, c.s4, s.s5, c.s6, s.s7);
 #else
         /* shade_voxel's colour * D + opacity * S per voxel; opacity * 1 + opacity * 0
          * is the opacity again, exactly */
@@ -439,7 +444,7 @@ static void decode_stretch(__global const voxel_t *voxels, __global const sample
 #endif
 #endif
 #if CHANNELS == 1
-        const int8 keep = (int8)(inside.xx, inside.yy, inside.zz, inside.ww);
+        const int8 keep = (int8)(0, 0, 1, 1, 2, 2, 3, 3) < (int8)(end - v);
 #else
         const int16 keep = (int16)(inside.xxxx, inside.yyyy, inside.zzzz, inside.wwww);
 #endif
