@@ -521,7 +521,8 @@ static __attribute__((always_inline)) int decode_span(
  * run when all the pixels it feeds are opaque. (Deciding run by run, the MRI head's decode
  * handled three voxels for each pixel composited: most runs at a surface's silhouette feed
  * both opaque and open pixels.) */
-static int decode_row(__global const uchar *run_lengths, int2 *cursor, int ni,
+static __attribute__((always_inline)) int decode_row(
+                      __global const uchar *run_lengths, int2 *cursor, int ni,
                       __global const voxel_t *voxels, __global const sample_t *palette,
                       __global const ushort *normals, __global const float2 *shade,
                       __global sample_t *dense, __global int2 *spans,
@@ -1148,12 +1149,25 @@ __kernel void composite(
             const int above_row = y_first + (has_above ? t - 1 : 0);
             const int below_row = y_first + (has_below ? t : 0);
 #if SOURCE == 0
-            span_count[t] = decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade,
-                                       dense + t * row_stride, spans + t * span_stride,
-                                       decoded_bits + t * occupied_words,
-                                       opaque_bits + (size_t)above_row * bit_words, has_above,
-                                       opaque_bits + (size_t)below_row * bit_words, has_below,
-                                       shift_i);
+            /* The rows on either side as constants, in three copies of the decoding: its runs
+             * tested the sides' presence, branches and stack loads, run by run (callgrind,
+             * CT head: -5.0 % of the compositing's instructions; one generic copy for the
+             * band's first and last rows, -2.2 %) */
+#define DECODE_ROW(has_a, has_b) \
+            decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade, \
+                       dense + t * row_stride, spans + t * span_stride, \
+                       decoded_bits + t * occupied_words, \
+                       opaque_bits + (size_t)above_row * bit_words, (has_a), \
+                       opaque_bits + (size_t)below_row * bit_words, (has_b), shift_i)
+            if (!FEEDS_J0)
+                span_count[t] = DECODE_ROW(1, 0);  /* t >= 1 */
+            else if (has_above && has_below)
+                span_count[t] = DECODE_ROW(1, 1);
+            else if (has_above)
+                span_count[t] = DECODE_ROW(1, 0);
+            else
+                span_count[t] = DECODE_ROW(0, 1);
+#undef DECODE_ROW
 #else
             span_count[t] = decode_source_row(stretches, values, magnitude, classes,
                                               shade, k, j, dense + t * row_stride,
