@@ -977,10 +977,11 @@ __kernel void composite(
     __global int *skip,                   /* (width + 1) * height skip links, 0 = not opaque
                                              (unused by WALK_BITS), then OPAQUE_WORDS(width)
                                              * height opaque bits */
-    __global sample_t *scratch,           /* per work-item: (ROWS + 1) dense rows of ni + 2,
-                                             then PIXEL_GROUP samples of padding */
-    __global int2 *scratch_spans,         /* per work-item: (ROWS + 1) * (ni / 2 + 1) runs,
-                                             then (ROWS + 1) * OCCUPIED_WORDS(ni) words */
+    __global sample_t *scratch,           /* per work-item: 2 dense rows of ni + 2 +
+                                             PIXEL_GROUP (in perspective, frame->dense_rows
+                                             of ni + 2), then PIXEL_GROUP samples of padding */
+    __global int2 *scratch_spans,         /* per work-item: band_rows * (ni / 2 + 1) runs,
+                                             then band_rows * OCCUPIED_WORDS(ni) words */
     volatile __global uint *band_queue    /* BAND_QUEUE: (bands taken, work-items finished),
                                              zero between frames */
     , __global int2 *extents              /* per EXTENT_ROWS rows, the pixels [lo, hi)
@@ -1027,15 +1028,17 @@ __kernel void composite(
         return;
     }
     const int rows = y_first + ROWS < height ? ROWS : height - y_first;
-    const int row_stride = ni + 2, span_stride = ni / 2 + 1;
+    const int span_stride = ni / 2 + 1;
 #if PERSPECTIVE
     /* Scratch rows per work-item: as many voxel rows as a band needs at the frame's smallest
      * slice scale (the host's count). */
-    const int band_rows = frame->dense_rows;
+    const int band_rows = frame->dense_rows, row_stride = ni + 2;
     int span_count[DENSE_ROWS_MAX];
 #else
-    const int band_rows = ROWS + 1;
-    int span_count[ROWS + 1];
+    /* Two voxel rows in turn, each padded by a group: a masked group's zeros past a row's
+     * end (decode_stretch, clear_span) must not reach the other row, which is live. */
+    const int band_rows = 2, row_stride = ni + 2 + PIXEL_GROUP;
+    int span_count[2];
 #endif
     /* A group may run three samples past a row's end: padding keeps that off the next
      * work-item's rows. */
@@ -1137,111 +1140,122 @@ __kernel void composite(
          * scanline begins. */
         int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + j_low + t_lo, ni);
 #endif
-        /* the band rows next to the decoded ones read these as empty */
-        if (t_lo > 0)
-            span_count[t_lo - 1] = 0;
-        if (t_hi <= rows)
-            span_count[t_hi] = 0;
-        for (int t = t_lo; t < t_hi; ++t) {
-            const int j = j_low + t;
-            /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does not feed */
-            const int has_above = t >= 1, has_below = t < rows && FEEDS_J0;
-            const int above_row = y_first + (has_above ? t - 1 : 0);
-            const int below_row = y_first + (has_below ? t : 0);
+        /* Voxel row t is decoded, then band row t - 1 composited from rows t - 1 and t, then
+         * row t - 1 cleared: two scratch rows in turn (slot t & 1), which stay in the L1 cache
+         * between their decoding and their use, where a band's 33 rows (68 KB of the CT
+         * head's) did not. Decoding row t reads band row t - 1's opaque bits before that row
+         * composites this slice, as when every row was decoded first: the same image. */
+        const int b_lo = t_lo > 0 ? t_lo - 1 : 0, b_hi = t_hi < rows ? t_hi : rows;
+        for (int t = t_lo; t <= t_hi; ++t) {
+            const int slot = t & 1;
+            if (t == t_hi) {
+                span_count[slot] = 0;  /* the row past the decoded ones reads as empty */
+            } else {
+                const int j = j_low + t;
+                /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does not
+                 * feed */
+                const int has_above = t >= 1, has_below = t < rows && FEEDS_J0;
+                const int above_row = y_first + (has_above ? t - 1 : 0);
+                const int below_row = y_first + (has_below ? t : 0);
 #if SOURCE == 0
-            /* The rows on either side as constants, in three copies of the decoding: its runs
-             * tested the sides' presence, branches and stack loads, run by run (callgrind,
-             * CT head: -5.0 % of the compositing's instructions; one generic copy for the
-             * band's first and last rows, -2.2 %) */
+                /* The rows on either side as constants, in three copies of the decoding: its
+                 * runs tested the sides' presence, branches and stack loads, run by run
+                 * (callgrind, CT head: -5.0 % of the compositing's instructions; one generic
+                 * copy for the band's first and last rows, -2.2 %) */
 #define DECODE_ROW(has_a, has_b) \
-            decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade, \
-                       dense + t * row_stride, spans + t * span_stride, \
-                       decoded_bits + t * occupied_words, \
-                       opaque_bits + (size_t)above_row * bit_words, (has_a), \
-                       opaque_bits + (size_t)below_row * bit_words, (has_b), shift_i)
-            if (!FEEDS_J0)
-                span_count[t] = DECODE_ROW(1, 0);  /* t >= 1 */
-            else if (has_above && has_below)
-                span_count[t] = DECODE_ROW(1, 1);
-            else if (has_above)
-                span_count[t] = DECODE_ROW(1, 0);
-            else
-                span_count[t] = DECODE_ROW(0, 1);
+                decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade, \
+                           dense + slot * row_stride, spans + slot * span_stride, \
+                           decoded_bits + slot * occupied_words, \
+                           opaque_bits + (size_t)above_row * bit_words, (has_a), \
+                           opaque_bits + (size_t)below_row * bit_words, (has_b), shift_i)
+                if (!FEEDS_J0)
+                    span_count[slot] = DECODE_ROW(1, 0);  /* t >= 1 */
+                else if (has_above && has_below)
+                    span_count[slot] = DECODE_ROW(1, 1);
+                else if (has_above)
+                    span_count[slot] = DECODE_ROW(1, 0);
+                else
+                    span_count[slot] = DECODE_ROW(0, 1);
 #undef DECODE_ROW
 #else
-            span_count[t] = decode_source_row(stretches, values, magnitude, classes,
-                                              shade, k, j, dense + t * row_stride,
-                                              spans + t * span_stride,
-                                              opaque_bits + (size_t)above_row * bit_words,
-                                              has_above,
-                                              opaque_bits + (size_t)below_row * bit_words,
-                                              has_below, shift_i);
+                span_count[slot] = decode_source_row(stretches, values, magnitude, classes,
+                                                     shade, k, j, dense + slot * row_stride,
+                                                     spans + slot * span_stride,
+                                                     opaque_bits + (size_t)above_row * bit_words,
+                                                     has_above,
+                                                     opaque_bits + (size_t)below_row * bit_words,
+                                                     has_below, shift_i);
 #endif
-        }
+            }
 
-        /* band row t takes voxel rows t (where FEEDS_J0) and t + 1 */
-        const int b_lo = t_lo > 0 ? t_lo - 1 : 0, b_hi = t_hi < rows ? t_hi : rows;
-        for (int t = b_lo; t < b_hi; ++t) {
-            /* row t's runs, where it feeds band row t */
-            const int n0 = FEEDS_J0 ? span_count[t] : 0, n1 = span_count[t + 1];
+            /* band row u takes voxel rows u (where FEEDS_J0; empty before t_lo) and t */
+            const int u = t - 1, other = slot ^ 1;
+            const int n0 = FEEDS_J0 && u >= t_lo ? span_count[other] : 0, n1 = span_count[slot];
 #if SKIP_RUNS
-            if (n0 == 0 && n1 == 0)
-                continue;
-#endif
-            __global sample_t *row = image + (size_t)(y_first + t + 1) * pitch + 1;
-            __global int *links = skip + (size_t)(y_first + t) * (width + 1);
-            __global uint *bits = opaque_bits + (size_t)(y_first + t) * bit_words;
-            __global const sample_t *d0 = dense + t * row_stride;
-            __global const sample_t *d1 = d0 + row_stride;
-#if WALK_BITS
-            /* the pixels from the rows' first decoded voxel to one past the last one's reach */
-            __global const int2 *s0 = spans + t * span_stride, *s1 = s0 + span_stride;
-            int lo = n0 > 0 ? s0[0].x : ni, end = n0 > 0 ? s0[n0 - 1].y : 0;
-            lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
-            end = n1 > 0 && s1[n1 - 1].y > end ? s1[n1 - 1].y : end;
-            __global const uint *o0 = decoded_bits + t * occupied_words;
-            const int reached = composite_row_bits(lo, end + REACH_I, ni, d0, d1, w, o0, n0 > 0,
-                                                   o0 + occupied_words, n1 > 0, row, links,
-                                                   bits, shift_i, correction, max_ray_opacity);
-#elif SKIP_RUNS
-            /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
-             * a .. b - 1 + REACH_I. */
-            __global const int2 *s0 = spans + t * span_stride, *s1 = s0 + span_stride;
-            int p0 = 0, p1 = 0, reached = 0;
-            while (p0 < n0 || p1 < n1) {
-                const int2 u = next_union(s0, n0, &p0, s1, n1, &p1);
-                const int first = u.x > reached ? u.x : reached;
-                const int last = REACH_I ? (u.y < ni ? u.y : ni) : u.y - 1;
-                reached = composite_span(first, last, ni, d0, d1, w, row, links, bits, shift_i,
-                                         correction, max_ray_opacity);
-            }
-            /* the first union starts at the rows' first run; the last ended at reached */
-            int lo = n0 > 0 ? s0[0].x : ni;
-            lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
+            const int composite_u = u >= b_lo && u < b_hi && (n0 > 0 || n1 > 0);
 #else
-            const int lo = 0;
-            const int reached = composite_span(0, ni, ni, d0, d1, w, row, links, bits, shift_i,
-                                               correction, max_ray_opacity);
+            const int composite_u = u >= b_lo && u < b_hi;
 #endif
-            int2 e = extent[t / EXTENT_ROWS];
-            e.x = lo + shift_i < e.x ? lo + shift_i : e.x;
-            e.y = reached + shift_i > e.y ? reached + shift_i : e.y;
-            extent[t / EXTENT_ROWS] = e;
-        }
-
-        /* Back to zeros where this slice decoded, for the next slice. */
-        for (int t = t_lo; t < t_hi; ++t) {
-            __global sample_t *d = dense + t * row_stride;
-            __global const int2 *sp = spans + t * span_stride;
-            for (int n = 0; n < span_count[t]; ++n)
-                clear_span(d, sp[n].x, sp[n].y);
+            if (composite_u) {
+                __global sample_t *row = image + (size_t)(y_first + u + 1) * pitch + 1;
+                __global int *links = skip + (size_t)(y_first + u) * (width + 1);
+                __global uint *bits = opaque_bits + (size_t)(y_first + u) * bit_words;
+                __global const sample_t *d0 = dense + other * row_stride;
+                __global const sample_t *d1 = dense + slot * row_stride;
 #if WALK_BITS
-            if (span_count[t] > 0) {  /* the words of bits sp[0].x + 1 .. sp[last].y */
-                __global uint *o = decoded_bits + t * occupied_words;
-                for (int b = (sp[0].x + 1) >> 5; b <= sp[span_count[t] - 1].y >> 5; ++b)
-                    o[b] = 0;
-            }
+                /* the pixels from the rows' first decoded voxel to one past the last one's
+                 * reach */
+                __global const int2 *s0 = spans + other * span_stride;
+                __global const int2 *s1 = spans + slot * span_stride;
+                int lo = n0 > 0 ? s0[0].x : ni, end = n0 > 0 ? s0[n0 - 1].y : 0;
+                lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
+                end = n1 > 0 && s1[n1 - 1].y > end ? s1[n1 - 1].y : end;
+                const int reached = composite_row_bits(
+                    lo, end + REACH_I, ni, d0, d1, w, decoded_bits + other * occupied_words,
+                    n0 > 0, decoded_bits + slot * occupied_words, n1 > 0, row, links, bits,
+                    shift_i, correction, max_ray_opacity);
+#elif SKIP_RUNS
+                /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
+                 * a .. b - 1 + REACH_I. */
+                __global const int2 *s0 = spans + other * span_stride;
+                __global const int2 *s1 = spans + slot * span_stride;
+                int p0 = 0, p1 = 0, reached = 0;
+                while (p0 < n0 || p1 < n1) {
+                    const int2 v = next_union(s0, n0, &p0, s1, n1, &p1);
+                    const int first = v.x > reached ? v.x : reached;
+                    const int last = REACH_I ? (v.y < ni ? v.y : ni) : v.y - 1;
+                    reached = composite_span(first, last, ni, d0, d1, w, row, links, bits,
+                                             shift_i, correction, max_ray_opacity);
+                }
+                /* the first union starts at the rows' first run; the last ended at reached */
+                int lo = n0 > 0 ? s0[0].x : ni;
+                lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
+#else
+                const int lo = 0;
+                const int reached = composite_span(0, ni, ni, d0, d1, w, row, links, bits,
+                                                   shift_i, correction, max_ray_opacity);
 #endif
+                int2 e = extent[u / EXTENT_ROWS];
+                e.x = lo + shift_i < e.x ? lo + shift_i : e.x;
+                e.y = reached + shift_i > e.y ? reached + shift_i : e.y;
+                extent[u / EXTENT_ROWS] = e;
+            }
+
+            /* Row u back to zeros where this slice decoded, for row t + 1. */
+            if (u >= t_lo) {
+                __global sample_t *d = dense + other * row_stride;
+                __global const int2 *sp = spans + other * span_stride;
+                const int count = span_count[other];
+                for (int n = 0; n < count; ++n)
+                    clear_span(d, sp[n].x, sp[n].y);
+#if WALK_BITS
+                if (count > 0) {  /* the words of bits sp[0].x + 1 .. sp[last].y */
+                    __global uint *o = decoded_bits + other * occupied_words;
+                    for (int b = (sp[0].x + 1) >> 5; b <= sp[count - 1].y >> 5; ++b)
+                        o[b] = 0;
+                }
+#endif
+            }
         }
     }
 #endif

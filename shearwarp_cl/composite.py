@@ -312,11 +312,11 @@ class Compositor:
             self._buffers[name], self._sizes[name] = buffer, size
         return buffer
 
-    def _frame_buffers(self, width, height, kernel, band_rows, items):
+    def _frame_buffers(self, width, height, kernel, band_rows, row_samples, items):
         """The intermediate image, skip links, scratch and row extents for a frame, bound to
-        ``kernel``; ``band_rows`` voxel rows of scratch for each of the launch's ``items``
-        work-items (with the band queue, any work-item may take a band). Returns the image and
-        the extents."""
+        ``kernel``; ``band_rows`` voxel rows of ``row_samples`` scratch samples for each of the
+        launch's ``items`` work-items (with the band queue, any work-item may take a band).
+        Returns the image and the extents."""
         pixel_bytes = 4 * (self.channels + 1)
         ni = self.ni
         buffers = (
@@ -324,7 +324,7 @@ class Compositor:
             # the links, then each row's opaque pixels as bits (kernels' OPAQUE_WORDS)
             self._buffer("skip", ((width + 1) + opaque_words(width)) * height * 4,
                          "the skip links"),
-            self._buffer("scratch", items * (band_rows * (ni + 2) + self.pixel_group)
+            self._buffer("scratch", items * (band_rows * row_samples + self.pixel_group)
                          * pixel_bytes, "the compositing scratch rows"),
             # each scratch row's runs, then the work-item's rows' decoded voxels as bits
             self._buffer("spans",
@@ -355,11 +355,15 @@ class Compositor:
             raise ValueError("the view's principal axis does not match this encoding")
         width, height = view.intermediate_size
         kernel = self._kernel_for(view.perspective, view.zero_fractions)
-        band_rows = dense_rows(view, self.rows) if view.perspective else self.rows + 1
+        # a parallel band decodes its voxel rows into two scratch rows in turn, each padded
+        # by a pixel group (kernels/composite_parallel.cl)
+        band_rows, row_samples = ((dense_rows(view, self.rows), self.ni + 2) if view.perspective
+                                  else (2, self.ni + 2 + self.pixel_group))
         # a work-item a band of self.rows scanlines, rounded up to whole work-groups
         local = self.runtime.local_size("composite")
         launch = self.runtime.launch_size((-(-height // self.rows),), local)
-        image, extents = self._frame_buffers(width, height, kernel, band_rows, launch[0])
+        image, extents = self._frame_buffers(width, height, kernel, band_rows, row_samples,
+                                             launch[0])
         own = frame is None
         if own:
             if self._records is None:
