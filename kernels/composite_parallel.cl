@@ -9,7 +9,9 @@
  * Per slice the band needs ROWS + 1 voxel rows. Each is decoded and shaded once into a dense,
  * zero-padded row of the work-item's scratch (instead of once per intermediate row it feeds,
  * as a per-pixel run walk does), and only the stretches of its stored runs that still feed a
- * non-opaque pixel are decoded (in perspective, the runs). The pixel loop then reads four
+ * non-opaque pixel are decoded (in perspective, the runs). In parallel views two scratch rows
+ * take the voxel rows in turn: row t is decoded just before band row t - 1, the last that
+ * needs row t - 1, composites, so both stay in the L1 cache. The pixel loop then reads four
  * dense neighbours with no run cursors, over the union of the two rows' decoded runs, and the
  * decoded runs are zeroed again afterwards, so the work per slice follows the stored voxels
  * rather than the scanline length.
