@@ -423,10 +423,11 @@ static void decode_stretch(__global const voxel_t *voxels, __global const sample
      * stretch of this row (decoded after) or the scratch row's padding can be. */
     for (; v < end; v += 4) {
         const int index = record + (v - first);
-        const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
         group_t s = DECODE_GROUP(voxels, index);
 #if SHADED
-        const int4 n = inside ? convert_int4(LOAD(ushort4, normals + index)) : (int4)(0);
+        /* lanes past the stretch look up the next records' codes (or the zero padding):
+         * entries of the table, whose products the keep mask drops */
+        const int4 n = convert_int4(LOAD(ushort4, normals + index));
         const float8 ds = (float8)(shade[n.x], shade[n.y], shade[n.z], shade[n.w]);
 #if CHANNELS == 1
         /* colour * D + opacity * S: the products, each one's odd lane added to its even one
@@ -448,6 +449,7 @@ static void decode_stretch(__global const voxel_t *voxels, __global const sample
 #if CHANNELS == 1
         const int8 keep = (int8)(0, 0, 1, 1, 2, 2, 3, 3) < (int8)(end - v);
 #else
+        const int4 inside = (int4)(0, 1, 2, 3) < (int4)(end - v);
         const int16 keep = (int16)(inside.xxxx, inside.yyyy, inside.zzzz, inside.wwww);
 #endif
         VSTORE_GROUP(keep ? s : (group_t)(0.0f), dense + v + 1);
