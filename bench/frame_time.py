@@ -40,7 +40,11 @@ What is measured
   thresholds and shading, classified by the same transfer function's tables re-indexed onto the
   harness's codes; colours through materials (``volpack.color_model``).  Each VolPack call is
   a fresh process.  Per repeat ours and VolPack alternate (the order flips every repeat).
-  Ratio = our median frame / VolPack's median frame (target <= 0.5).
+  Ratio = our median frame / VolPack's median frame (target <= 0.5).  Two checks of it
+  against this VM's slow spells, in which one vCPU runs at about half speed for seconds (a
+  single-threaded VolPack sweep then takes up to twice its time; ours, on both vCPUs, less):
+  "paired", the median over the repeats of our sweep / VolPack's sweep of the same repeat (the
+  two run back to back), and "best", our fastest sweep / VolPack's fastest.
 
 ``--quick``: the CT case, 512^2, gray, one view, 5 frames, 1 repeat (a smoke run, < 1 minute).
 ``--json`` writes everything (atomically), with the git commit and date.
@@ -505,6 +509,20 @@ def _measure_repeat(k, renderers, cameras, plan, volume, vp_inputs, sweeps, vp_r
                     vp_runs[key].append(sweep_volpack(volume, vp_inputs, view, size, plan.frames))
 
 
+def volpack_ratios(ours_ms, volpack_ms) -> dict:
+    """Our sweep medians against VolPack's, sweep k of each from repeat k (run back to back):
+    the ratio of the medians (the table's), the median of the repeats' own ratios (paired) and
+    fastest against fastest (best)."""
+    if len(ours_ms) != len(volpack_ms) or not ours_ms:
+        raise ValueError(f"{len(ours_ms)} sweeps of ours against {len(volpack_ms)} of VolPack's: "
+                         "each repeat runs one of each")
+    return {
+        "ratio_to_volpack": statistics.median(ours_ms) / statistics.median(volpack_ms),
+        "paired_ratio_to_volpack": statistics.median(a / b for a, b in zip(ours_ms, volpack_ms)),
+        "best_ratio_to_volpack": min(ours_ms) / min(volpack_ms),
+    }
+
+
 def _row(size, view, renderers, axes_of, sweeps, vp_runs) -> dict:
     main = MAIN_VARIANT[0]
     enc = renderers[main].encoding_bytes
@@ -519,7 +537,7 @@ def _row(size, view, renderers, axes_of, sweeps, vp_runs) -> dict:
         row["volpack"] = summarize_volpack(vp_runs)
         row["volpack_runs"] = vp_runs
         for s in row["variants"].values():
-            s["ratio_to_volpack"] = s["median_ms"] / row["volpack"]["median_ms"]
+            s.update(volpack_ratios(s["sweep_medians_ms"], row["volpack"]["sweep_medians_ms"]))
             s["pipelined_ratio_to_volpack"] = (s.get("pipelined_ms", float("nan"))
                                                / row["volpack"]["median_ms"])
     if "dense" in row["variants"]:
@@ -654,6 +672,8 @@ def _row_lines(label, row):
                      f"{s.get('overhead_ms', float('nan')):5.2f} "
                      f"{_fmt_mb(row['encoding_bytes_used_axes']):>6s}  {s['axes']:9s} "
                      f"{'-' if ratio is None else f'{ratio:.2f}':>6s} "
+                     f"{_f(s.get('paired_ratio_to_volpack'), '.2f'):>6s} "
+                     f"{_f(s.get('best_ratio_to_volpack'), '.2f'):>6s} "
                      f"{_f(s.get('pipelined_ms'), '.2f'):>6s} "
                      f"{_f(s.get('pipelined_ratio_to_volpack'), '.2f'):>6s}")
         label = ""
@@ -673,7 +693,8 @@ def print_frames(results):
     print("\nFrame time (ms; median of the per-sweep medians; p10-p90 over all frames; composite/warp: "
           "OpenCL events)")
     hdr = (f"{'case':34s} {'variant':11s} {'median':>7s} {'p10-p90':>13s} {'comp':>6s} {'warp':>5s} "
-           f"{'host':>5s} {'ovhd':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s} {'pipe':>6s} "
+           f"{'host':>5s} {'ovhd':>5s} {'enc MB':>6s}  {'axes':9s} {'ratio':>6s} {'paired':>6s} "
+           f"{'best':>6s} {'pipe':>6s} "
            f"{'ratio':>6s}")
     print(hdr)
     print("-" * len(hdr))
@@ -687,8 +708,10 @@ def print_frames(results):
           "(all but the compositing and warp kernels;\ntarget <= 0.1 ms); VolPack row: vpShadeTable per "
           "frame in the host column; enc MB: our encodings of the axes the sweep uses (VolPack row:\n"
           "its RLE of all 3 axes); axes: principal axis per frame, run-length; ratio: ours / VolPack "
-          "(target <= 0.5);\npipe, ratio: the sweep through render_frames (each frame enqueued "
-          "before the one ahead is waited for), ms a frame, and that / VolPack.")
+          "(target <= 0.5); paired: the median of\nthe repeats' own ratios (our sweep / VolPack's sweep "
+          "of the same repeat); best: our fastest sweep / VolPack's fastest;\npipe, ratio: the sweep "
+          "through render_frames (each frame enqueued before the one ahead is waited for), ms a "
+          "frame,\nand that / VolPack.")
 
 
 def _layout_words(name: str) -> str:
@@ -715,6 +738,8 @@ def markdown_summary(results) -> str:
                              _f(s.get("overhead_ms"), ".2f"),
                              "-" if vpk is None else f"{vpk['median_ms']:.2f}",
                              "-" if vpk is None else f"{s['ratio_to_volpack']:.2f}",
+                             "-" if vpk is None else (f"{s['paired_ratio_to_volpack']:.2f} / "
+                                                      f"{s['best_ratio_to_volpack']:.2f}"),
                              _f(s.get("pipelined_ms"), ".2f") + (
                                  "" if vpk is None
                                  else f" ({_f(s.get('pipelined_ratio_to_volpack'), '.2f')})")])
@@ -722,9 +747,12 @@ def markdown_summary(results) -> str:
     head = (f"Frame time, ours against VolPack 1.0 (`bench/frame_time.py`, commit {rec['git_commit']}, "
             f"{rec['date_utc']}; {results['environment'].get('device')}; output "
             f"{results['conditions']['output_dtype']}, "
-            f"{_layout_words(results['conditions'].get('output_layout', 'RGBA'))})\n\n")
+            f"{_layout_words(results['conditions'].get('output_layout', 'RGBA'))}; paired: the median "
+            f"of each repeat's own ratio, our sweep / VolPack's sweep run beside it; best: our "
+            f"fastest sweep / VolPack's fastest)\n\n")
     return (head + md_table(["case", "preset", "size", "view", "ours, ms (p10–p90)",
                              "composite / warp / host", "overhead", "VolPack, ms", "ours / VolPack",
+                             "paired / best",
                              "pipelined sweep, ms (/ VolPack)"],
                             rows)
             + "\nPreprocessing (fresh process; median of the repeats; seconds)\n\n"

@@ -208,6 +208,16 @@ def test_frame_time_renders_in_the_layout_asked_for(demo, monkeypatch, layout, g
         assert out.max() > 0
 
 
+def test_volpack_ratios_pair_each_repeat_and_compare_the_fastest():
+    # the third repeat ran in one of the VM's slow spells, on both sides
+    r = frame_time.volpack_ratios([2.2, 2.0, 4.4], [4.0, 5.0, 8.0])
+    assert r["ratio_to_volpack"] == pytest.approx(2.2 / 5.0)
+    assert r["paired_ratio_to_volpack"] == pytest.approx(0.55)  # of 0.55, 0.4, 0.55
+    assert r["best_ratio_to_volpack"] == pytest.approx(2.0 / 4.0)
+    with pytest.raises(ValueError, match="each repeat runs one of each"):
+        frame_time.volpack_ratios([2.0], [4.0, 4.0])
+
+
 def test_axes_runs():
     assert frame_time._axes_runs("zzzxxz") == "z3 x2 z1"
     assert frame_time._axes_runs("") == ""
