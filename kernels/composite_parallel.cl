@@ -1042,7 +1042,6 @@ __kernel void composite(
     /* Two voxel rows in turn, each padded by a group: a masked group's zeros past a row's
      * end (decode_stretch, clear_span) must not reach the other row, which is live. */
     const int band_rows = 2, row_stride = ni + 2 + PIXEL_GROUP;
-    int span_count[2];
 #endif
     /* A group may run three samples past a row's end: padding keeps that off the next
      * work-item's rows. */
@@ -1145,16 +1144,19 @@ __kernel void composite(
         int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + j_low + t_lo, ni);
 #endif
         /* Voxel row t is decoded, then band row t - 1 composited from rows t - 1 and t, then
-         * row t - 1 cleared: two scratch rows in turn (slot t & 1), which stay in the L1 cache
+         * row t - 1 cleared: two scratch rows in turn, which stay in the L1 cache
          * between their decoding and their use, where a band's 33 rows (68 KB of the CT
          * head's) did not. Decoding row t reads band row t - 1's opaque bits before that row
          * composites this slice, as when every row was decoded first: the same image. */
         const int b_lo = t_lo > 0 ? t_lo - 1 : 0, b_hi = t_hi < rows ? t_hi : rows;
+        /* the two rows, swapped after each (both are zeros at a slice's start) */
+        __global sample_t *d_row = dense, *d_last = dense + row_stride;
+        __global int2 *s_row = spans, *s_last = spans + span_stride;
+        __global uint *o_row = decoded_bits, *o_last = decoded_bits + occupied_words;
+        int n_last = 0;
         for (int t = t_lo; t <= t_hi; ++t) {
-            const int slot = t & 1;
-            if (t == t_hi) {
-                span_count[slot] = 0;  /* the row past the decoded ones reads as empty */
-            } else {
+            int n_row = 0;  /* the row past the decoded ones reads as empty */
+            if (t < t_hi) {
                 const int j = j_low + t;
                 /* with ZERO_FRAC_J, row t is not decoded for band row t, which it does not
                  * feed */
@@ -1168,33 +1170,31 @@ __kernel void composite(
                  * copy for the band's first and last rows, -2.2 %) */
 #define DECODE_ROW(has_a, has_b) \
                 decode_row(run_lengths, &cursor, ni, voxels, palette, normals, shade, \
-                           dense + slot * row_stride, spans + slot * span_stride, \
-                           decoded_bits + slot * occupied_words, \
+                           d_row, s_row, o_row, \
                            opaque_bits + (size_t)above_row * bit_words, (has_a), \
                            opaque_bits + (size_t)below_row * bit_words, (has_b), shift_i)
                 if (!FEEDS_J0)
-                    span_count[slot] = DECODE_ROW(1, 0);  /* t >= 1 */
+                    n_row = DECODE_ROW(1, 0);  /* t >= 1 */
                 else if (has_above && has_below)
-                    span_count[slot] = DECODE_ROW(1, 1);
+                    n_row = DECODE_ROW(1, 1);
                 else if (has_above)
-                    span_count[slot] = DECODE_ROW(1, 0);
+                    n_row = DECODE_ROW(1, 0);
                 else
-                    span_count[slot] = DECODE_ROW(0, 1);
+                    n_row = DECODE_ROW(0, 1);
 #undef DECODE_ROW
 #else
-                span_count[slot] = decode_source_row(stretches, values, magnitude, classes,
-                                                     shade, k, j, dense + slot * row_stride,
-                                                     spans + slot * span_stride,
-                                                     opaque_bits + (size_t)above_row * bit_words,
-                                                     has_above,
-                                                     opaque_bits + (size_t)below_row * bit_words,
-                                                     has_below, shift_i);
+                n_row = decode_source_row(stretches, values, magnitude, classes, shade, k, j,
+                                          d_row, s_row,
+                                          opaque_bits + (size_t)above_row * bit_words,
+                                          has_above,
+                                          opaque_bits + (size_t)below_row * bit_words,
+                                          has_below, shift_i);
 #endif
             }
 
             /* band row u takes voxel rows u (where FEEDS_J0; empty before t_lo) and t */
-            const int u = t - 1, other = slot ^ 1;
-            const int n0 = FEEDS_J0 && u >= t_lo ? span_count[other] : 0, n1 = span_count[slot];
+            const int u = t - 1;
+            const int n0 = FEEDS_J0 ? n_last : 0, n1 = n_row;  /* n_last is 0 before t_lo */
 #if SKIP_RUNS
             const int composite_u = u >= b_lo && u < b_hi && (n0 > 0 || n1 > 0);
 #else
@@ -1204,25 +1204,22 @@ __kernel void composite(
                 __global sample_t *row = image + (size_t)(y_first + u + 1) * pitch + 1;
                 __global int *links = skip + (size_t)(y_first + u) * (width + 1);
                 __global uint *bits = opaque_bits + (size_t)(y_first + u) * bit_words;
-                __global const sample_t *d0 = dense + other * row_stride;
-                __global const sample_t *d1 = dense + slot * row_stride;
+                __global const sample_t *d0 = d_last, *d1 = d_row;
 #if WALK_BITS
                 /* the pixels from the rows' first decoded voxel to one past the last one's
                  * reach */
-                __global const int2 *s0 = spans + other * span_stride;
-                __global const int2 *s1 = spans + slot * span_stride;
+                __global const int2 *s0 = s_last, *s1 = s_row;
                 int lo = n0 > 0 ? s0[0].x : ni, end = n0 > 0 ? s0[n0 - 1].y : 0;
                 lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
                 end = n1 > 0 && s1[n1 - 1].y > end ? s1[n1 - 1].y : end;
                 const int reached = composite_row_bits(
-                    lo, end + REACH_I, ni, d0, d1, w, decoded_bits + other * occupied_words,
-                    n0 > 0, decoded_bits + slot * occupied_words, n1 > 0, row, links, bits,
+                    lo, end + REACH_I, ni, d0, d1, w, o_last, n0 > 0, o_row, n1 > 0, row,
+                    links, bits,
                     shift_i, correction, max_ray_opacity);
 #elif SKIP_RUNS
                 /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
                  * a .. b - 1 + REACH_I. */
-                __global const int2 *s0 = spans + other * span_stride;
-                __global const int2 *s1 = spans + slot * span_stride;
+                __global const int2 *s0 = s_last, *s1 = s_row;
                 int p0 = 0, p1 = 0, reached = 0;
                 while (p0 < n0 || p1 < n1) {
                     const int2 v = next_union(s0, n0, &p0, s1, n1, &p1);
@@ -1246,19 +1243,20 @@ __kernel void composite(
             }
 
             /* Row u back to zeros where this slice decoded, for row t + 1. */
-            if (u >= t_lo) {
-                __global sample_t *d = dense + other * row_stride;
-                __global const int2 *sp = spans + other * span_stride;
-                const int count = span_count[other];
-                for (int n = 0; n < count; ++n)
-                    clear_span(d, sp[n].x, sp[n].y);
+            for (int n = 0; n < n_last; ++n)
+                clear_span(d_last, s_last[n].x, s_last[n].y);
 #if WALK_BITS
-                if (count > 0) {  /* the words of bits sp[0].x + 1 .. sp[last].y */
-                    __global uint *o = decoded_bits + other * occupied_words;
-                    for (int b = (sp[0].x + 1) >> 5; b <= sp[count - 1].y >> 5; ++b)
-                        o[b] = 0;
-                }
+            if (n_last > 0) {  /* the words of bits s_last[0].x + 1 .. s_last[last].y */
+                for (int b = (s_last[0].x + 1) >> 5; b <= s_last[n_last - 1].y >> 5; ++b)
+                    o_last[b] = 0;
+            }
 #endif
+            {
+                __global sample_t *d = d_last;
+                __global int2 *sp = s_last;
+                __global uint *o = o_last;
+                d_last = d_row, s_last = s_row, o_last = o_row, n_last = n_row;
+                d_row = d, s_row = sp, o_row = o;
             }
         }
     }
