@@ -346,9 +346,10 @@ static int next_open_from(__global int *links, __global const uint *bits, int x)
 }
 
 /* The voxels a row decoded, as bits for the bit walk: bit i + 1 for voxel i, as its dense
- * sample (bit 0, voxel -1, stays clear), OCCUPIED_WORDS(ni) words a scratch row (even, so
- * that the int2 spans after them stay aligned; the windows read one word past bit ni + 1). */
-#define OCCUPIED_WORDS(ni) (((ni) / 32 + 4) & ~1)
+ * sample (bit 0, voxel -1, stays clear), OCCUPIED_WORDS(ni) words a scratch row (the windows
+ * read one word past bit ni + 1; a multiple of eight, so that a row's words clear eight at a
+ * time, and even, so that the int2 spans after them stay aligned). */
+#define OCCUPIED_WORDS(ni) (((ni) / 32 + 4 + 7) & ~7)
 
 /* Set the bits of decoded voxels [a, b) (a < b). */
 static void set_occupied(__global uint *occupied, int a, int b)
@@ -1246,9 +1247,12 @@ __kernel void composite(
             for (int n = 0; n < n_last; ++n)
                 clear_span(d_last, s_last[n].x, s_last[n].y);
 #if WALK_BITS
-            if (n_last > 0) {  /* the words of bits s_last[0].x + 1 .. s_last[last].y */
-                for (int b = (s_last[0].x + 1) >> 5; b <= s_last[n_last - 1].y >> 5; ++b)
-                    o_last[b] = 0;
+            if (n_last > 0) {
+                /* the words of bits s_last[0].x + 1 .. s_last[last].y, eight a store (a word
+                 * a store reread its bound after each, which the store might have changed) */
+                const int last_word = s_last[n_last - 1].y >> 5;
+                for (int b = ((s_last[0].x + 1) >> 5) & ~7; b <= last_word; b += 8)
+                    STORE(int8, (int8)(0), o_last + b);
             }
 #endif
             {

@@ -116,8 +116,8 @@ def opaque_words(width: int) -> int:
 def occupied_words(ni: int) -> int:
     """32-bit words of decoded-voxel bits per scratch row of ``ni`` voxels (``OCCUPIED_WORDS``
     of ``kernels/composite_parallel.cl``: a bit per dense sample, a spare word, rounded up to
-    an even count)."""
-    return (ni // 32 + 4) & ~1
+    a multiple of eight, which the kernel clears eight at a time)."""
+    return (ni // 32 + 4 + 7) & ~7
 
 
 class Compositor:
