@@ -1145,10 +1145,10 @@ __kernel void composite(
         int2 cursor = seek_scanline(run_lengths, scan_offsets, k * nj + j_low + t_lo, ni);
 #endif
         /* Voxel row t is decoded, then band row t - 1 composited from rows t - 1 and t, then
-         * row t - 1 cleared: two scratch rows in turn, which stay in the L1 cache
-         * between their decoding and their use, where a band's 33 rows (68 KB of the CT
-         * head's) did not. Decoding row t reads band row t - 1's opaque bits before that row
-         * composites this slice, as when every row was decoded first: the same image. */
+         * row t - 1 cleared: two scratch rows in turn, which stay in the L1 cache between
+         * their decoding and their use, where a band's 33 rows (68 KB of the CT head's) did
+         * not. Decoding row t reads band row t - 1's opaque bits before that row composites
+         * this slice, as when every row was decoded first: the same image. */
         const int b_lo = t_lo > 0 ? t_lo - 1 : 0, b_hi = t_hi < rows ? t_hi : rows;
         /* the two rows, swapped after each (both are zeros at a slice's start) */
         __global sample_t *d_row = dense, *d_last = dense + row_stride;
@@ -1215,8 +1215,7 @@ __kernel void composite(
                 end = n1 > 0 && s1[n1 - 1].y > end ? s1[n1 - 1].y : end;
                 const int reached = composite_row_bits(
                     lo, end + REACH_I, ni, d0, d1, w, o_last, n0 > 0, o_row, n1 > 0, row,
-                    links, bits,
-                    shift_i, correction, max_ray_opacity);
+                    links, bits, shift_i, correction, max_ray_opacity);
 #elif SKIP_RUNS
                 /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
                  * a .. b - 1 + REACH_I. */
