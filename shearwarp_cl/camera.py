@@ -356,11 +356,22 @@ class Camera:
         width, height = validate_size(size)
         if self._look is not None:
             return self._look_at_matrix(shape, spacing, (width, height))
-        azimuth, elevation, roll = self._orbit[:3]
-        zoom = self._orbit[3]
-        fov, distance = self._lens
-        if fov > 0.0:
+        if self._lens[0] > 0.0:
             return self._orbit_perspective(shape, spacing, (width, height))
+        return np.array(self._orbit_rows(shape, spacing, width, height))
+
+    def matrix_rows(self, shape, spacing, size) -> list:
+        """:meth:`matrix` as its four rows, lists of floats: what a render loop factors every
+        frame (:func:`~shearwarp_cl.factor.factor_matrix`), made without NumPy for a parallel
+        orbit, the same numbers."""
+        if self._orbit is not None and self._lens[0] == 0.0:
+            width, height = validate_size(size)
+            return self._orbit_rows(shape, spacing, width, height)
+        return self.matrix(shape, spacing, size).tolist()
+
+    def _orbit_rows(self, shape, spacing, width, height) -> list:
+        """The rows of a parallel orbit's matrix."""
+        azimuth, elevation, roll, zoom = self._orbit
         # Plain floats, written out (every frame; see _rotation_rows): the comprehensions and
         # generators this took were most of its cost. The operations and their order are
         # those of the sums they replace, so the matrix is the same to the bit.
@@ -373,13 +384,13 @@ class Camera:
         # keep their angles through the matrix.
         scale = zoom * min(width, height) / diagonal
         cx, cy, cz = (nx - 1.0) / 2.0, (ny - 1.0) / 2.0, (nz - 1.0) / 2.0
-        values = []  # the rows one after the other: a flat list converts faster than nested
+        rows = []
         for row, target in zip(_rotation_rows(azimuth, elevation, roll),
                                ((width - 1) / 2.0, (height - 1) / 2.0, 0.0)):
             lx, ly, lz = scale * row[0] * hx, scale * row[1] * hy, scale * row[2] * hz
-            values += (lx, ly, lz, target - (lx * cx + ly * cy + lz * cz))
-        values += (0.0, 0.0, 0.0, 1.0)
-        return np.array(values).reshape(4, 4)
+            rows.append([lx, ly, lz, target - (lx * cx + ly * cy + lz * cz)])
+        rows.append([0.0, 0.0, 0.0, 1.0])
+        return rows
 
     def _orbit_perspective(self, shape, spacing, size) -> np.ndarray:
         width, height = size

@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -35,7 +36,8 @@ from .errors import InputError
 # depend on this per-frame stage); they are re-exported here, where the factorization uses them.
 from .volume import AXIS_NAMES, PERMUTATIONS, permuted_order
 
-__all__ = ["ViewFactorization", "factorize_view", "permuted_order", "PERMUTATIONS", "AXIS_NAMES",
+__all__ = ["ViewFactorization", "ParallelView", "factorize_view", "factor_matrix",
+           "as_factorization", "permuted_order", "PERMUTATIONS", "AXIS_NAMES",
            "is_perspective", "eye_position", "MAX_SHEAR", "MIN_SLICE_SCALE", "MINIFY_BELOW",
            "PRINCIPAL_AXIS_RULES", "UNIT_SLICE_DEPTH", "PERSPECTIVE_FILTERS", "minify_threshold",
            "validate_unit_depth"]
@@ -204,9 +206,22 @@ class ViewFactorization:
         1. Always false in perspective, whose slices are scaled."""
         if self.perspective:
             return (False, False)
-        (shear_i, shear_j), (offset_i, offset_j) = self.shear, self.offset
-        return (shear_i == 0.0 and offset_i == math.floor(offset_i),
-                shear_j == 0.0 and offset_j == math.floor(offset_j))
+        return _zero_fractions(self.shear, self.offset)
+
+    @classmethod
+    def from_parallel(cls, view: "ParallelView") -> "ViewFactorization":
+        """The full factorization of a parallel view given as plain numbers, its arrays made
+        from them."""
+        dx, dy, dz = view.direction
+        length = math.sqrt(dx * dx + dy * dy + dz * dz)
+        return cls(axis=view.axis, permutation=view.permutation, counts=view.counts,
+                   shear=view.shear, offset=view.offset, k_step=view.k_step,
+                   intermediate_size=view.intermediate_size,
+                   warp=np.array(view.warp, np.float64).reshape(2, 3),
+                   path_length=view.path_length,
+                   view_direction=np.array([dx / length, dy / length, dz / length]),
+                   normal_to_eye=np.array(view.normal_to_eye, np.float64).reshape(3, 3),
+                   matrix=np.array(view.rows, np.float64))
 
     def slice_translation(self, k) -> tuple[np.ndarray, np.ndarray]:
         """Intermediate-image position ``(t_i, t_j)`` of voxel (0, 0) of slice(s) ``k``."""
@@ -300,6 +315,51 @@ class ViewFactorization:
         return xy @ self.warp[:, :2].T + self.warp[:, 2]
 
 
+def _zero_fractions(shear, offset) -> tuple[bool, bool]:
+    """Whether a parallel view's slices all have a fraction of exactly zero along i and j."""
+    (shear_i, shear_j), (offset_i, offset_j) = shear, offset
+    return (shear_i == 0.0 and offset_i == math.floor(offset_i),
+            shear_j == 0.0 and offset_j == math.floor(offset_j))
+
+
+class ParallelView(NamedTuple):
+    """A parallel view's factorization as plain Python numbers: the fields of
+    :class:`ViewFactorization` a frame's kernels need, named as there, with the arrays as
+    row-major tuples (``warp`` six floats, ``normal_to_eye`` nine), the ray ``direction``
+    unnormalised and the matrix as its ``rows``. A render loop factors every frame this way
+    (:func:`factor_matrix`): the NumPy calls that make the arrays cost a frame more than its
+    arithmetic, several times so on the cold caches its host work starts with, before its
+    kernels can start. :meth:`ViewFactorization.from_parallel` makes the full object."""
+
+    axis: int
+    permutation: tuple
+    counts: tuple
+    shear: tuple
+    offset: tuple
+    k_step: int
+    intermediate_size: tuple
+    warp: tuple
+    path_length: float
+    direction: tuple
+    normal_to_eye: tuple
+    rows: list
+    perspective = False
+
+    @property
+    def k_first(self) -> int:
+        return 0 if self.k_step > 0 else self.counts[2] - 1
+
+    @property
+    def zero_fractions(self) -> tuple[bool, bool]:
+        """:attr:`ViewFactorization.zero_fractions`."""
+        return _zero_fractions(self.shear, self.offset)
+
+
+def as_factorization(view) -> ViewFactorization:
+    """``view`` as a :class:`ViewFactorization` (a :class:`ParallelView` made into one)."""
+    return ViewFactorization.from_parallel(view) if isinstance(view, ParallelView) else view
+
+
 def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
                    principal_rule="central", perspective_filter="auto",
                    unit_depth=UNIT_SLICE_DEPTH) -> ViewFactorization:
@@ -327,21 +387,47 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         Perspective only: where the slice of scale 1 lies, 0 (nearest the eye) to 1 (farthest)
         (:data:`UNIT_SLICE_DEPTH`).
     """
-    m = np.asarray(matrix, dtype=np.float64)
+    return as_factorization(factor_matrix(matrix, shape, spacing, axis, principal_rule,
+                                          perspective_filter, unit_depth))
+
+
+def factor_matrix(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None, principal_rule="central",
+                  perspective_filter="auto", unit_depth=UNIT_SLICE_DEPTH):
+    """:func:`factorize_view` as a render loop calls it: a parallel view as a
+    :class:`ParallelView` (plain numbers), a perspective one as its
+    :class:`ViewFactorization`. ``matrix``: a 4x4 array, or its rows as four lists of four
+    floats (:meth:`Camera.matrix_rows <shearwarp_cl.camera.Camera.matrix_rows>`)."""
+    rows = matrix
+    if not (type(rows) is list and len(rows) == 4
+            and len(rows[0]) == len(rows[1]) == len(rows[2]) == len(rows[3]) == 4):
+        m = np.asarray(matrix, dtype=np.float64)
+        if m.shape != (4, 4):
+            raise InputError("view matrix must be a finite 4x4 array")
+        rows = m.tolist()
+    r0, r1, r2, last = rows
     # finiteness over the floats themselves: np.isfinite(m).all() costs 5 us a frame
-    if m.shape != (4, 4) or not all(map(math.isfinite, m.ravel().tolist())):
+    try:
+        finite = all(map(math.isfinite, r0 + r1 + r2 + last))
+    except TypeError:
+        finite = False
+    if not finite:
         raise InputError("view matrix must be a finite 4x4 array")
-    last = m[3].tolist()
     if last[0] == last[1] == last[2] == 0.0 and last[3] not in (0.0, 1.0):
-        m = m / last[3]  # an affine matrix in other homogeneous units: still parallel
+        # an affine matrix in other homogeneous units: still parallel
+        rows = [[value / last[3] for value in row] for row in rows]
     if last[0] != 0.0 or last[1] != 0.0 or last[2] != 0.0:
-        return factorize_perspective(m, shape, spacing, axis=axis, principal_rule=principal_rule,
+        return factorize_perspective(np.array(rows), shape, spacing, axis=axis,
+                                     principal_rule=principal_rule,
                                      perspective_filter=perspective_filter, unit_depth=unit_depth)
-    # The parallel factorization runs every frame: plain floats on the 3x3 block (a dozen NumPy
-    # calls on tiny arrays cost more than the arithmetic, several times so on the cold caches
-    # a frame's host work starts with), written out without comprehensions or generators,
-    # which cost most of what remained (the same operations in the same order).
-    r0, r1, r2 = m.tolist()[:3]
+    return _factor_parallel(rows, shape, spacing, axis)
+
+
+def _factor_parallel(rows, shape, spacing, axis) -> ParallelView:
+    """The factorization of a parallel view matrix given as four row lists."""
+    # Every frame runs this: plain floats on the 3x3 block (a dozen NumPy calls on tiny arrays
+    # cost more than the arithmetic), written out without comprehensions or generators, which
+    # cost most of what remained (the same operations in the same order as with arrays).
+    r0, r1, r2 = rows[:3]
     linear = [r0[:3], r1[:3], r2[:3]]
     inverse = _inverse3(linear)
     if inverse is None:
@@ -379,36 +465,24 @@ def factorize_view(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None,
         raise InputError(f"intermediate image {width}x{height} is too large for this view")
 
     # Intermediate (x, y) is the ray through voxel (x - offset_i, y - offset_j) of slice k = 0.
-    warp = np.array([r0[column_i], r0[column_j],
-                     r0[3] - r0[column_i] * offset_i - r0[column_j] * offset_j,
-                     r1[column_i], r1[column_j],
-                     r1[3] - r1[column_i] * offset_i - r1[column_j] * offset_j]).reshape(2, 3)
+    warp = (r0[column_i], r0[column_j],
+            r0[3] - r0[column_i] * offset_i - r0[column_j] * offset_j,
+            r1[column_i], r1[column_j],
+            r1[3] - r1[column_i] * offset_i - r1[column_j] * offset_j)
 
     # Index-space gradients are world gradients times the spacing; they map to eye space
     # through the inverse transpose of the linear part.
     dz, dy, dx = spacing
     hx, hy, hz = float(dx), float(dy), float(dz)
     (i00, i01, i02), (i10, i11, i12), (i20, i21, i22) = inverse
-    normal_to_eye = np.array([i00 * hx, i10 * hy, i20 * hz,
-                              i01 * hx, i11 * hy, i21 * hz,
-                              i02 * hx, i12 * hy, i22 * hz]).reshape(3, 3)
-    length = math.sqrt(direction[0] * direction[0] + direction[1] * direction[1]
-                       + direction[2] * direction[2])
-    return ViewFactorization(
-        axis=axis,
-        permutation=perm,
-        counts=(ni, nj, nk),
-        shear=(float(shear_i), float(shear_j)),
-        offset=(float(offset_i), float(offset_j)),
-        k_step=1 if d[2] > 0 else -1,
-        intermediate_size=(int(width), int(height)),
-        warp=warp,
-        path_length=float(math.sqrt(1.0 + shear_i**2 + shear_j**2)),
-        view_direction=np.array([direction[0] / length, direction[1] / length,
-                                 direction[2] / length]),
-        normal_to_eye=normal_to_eye,
-        matrix=m,
-    )
+    normal_to_eye = (i00 * hx, i10 * hy, i20 * hz,
+                     i01 * hx, i11 * hy, i21 * hz,
+                     i02 * hx, i12 * hy, i22 * hz)
+    return ParallelView(
+        axis, perm, (ni, nj, nk), (float(shear_i), float(shear_j)),
+        (float(offset_i), float(offset_j)), 1 if d[2] > 0 else -1, (int(width), int(height)),
+        warp, float(math.sqrt(1.0 + shear_i**2 + shear_j**2)), tuple(direction), normal_to_eye,
+        rows)
 
 
 def _inverse3(a) -> list | None:

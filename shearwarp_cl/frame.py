@@ -13,6 +13,7 @@ device's to build: the record holds the few numbers they come from.)
 from __future__ import annotations
 
 import math
+import struct
 
 import numpy as np
 
@@ -39,6 +40,13 @@ assert FRAME_DTYPE.fields["translation64"][1] % 8 == 0
 #: 4-byte words; that one's first 8-byte word is _DOUBLE).
 _WORD = {name: FRAME_DTYPE.fields[name][1] // 4 for name in FRAME_DTYPE.names}
 _DOUBLE = FRAME_DTYPE.fields["translation64"][1] // 8
+#: The record as one struct (a parallel frame's whole record in one pack, where a NumPy
+#: assignment a field cost several microseconds each on a frame's cold caches).
+_PACKED = struct.Struct("<" + "".join(
+    "%d%s" % (np.prod(FRAME_DTYPE.fields[name][0].shape),
+              {"i4": "i", "f4": "f", "f8": "d"}[FRAME_DTYPE.fields[name][0].base.str[1:]])
+    for name in FRAME_DTYPE.names))
+assert _PACKED.size == FRAME_DTYPE.itemsize
 
 
 def dense_rows(view: ViewFactorization, rows: int) -> int:
@@ -106,16 +114,7 @@ class FrameRecords:
         <shearwarp_cl.composite.CompositeResult>`); ``tables``, the bits of the tables the
         frame's compositing kernel builds before it composites, where it builds them
         (:meth:`DeviceTables.prepare <shearwarp_cl.tables.DeviceTables.prepare>`)."""
-        import pyopencl as cl
-
-        side = self._turn
-        self._turn ^= 1
-        slices = view.counts[2] if view is not None and view.perspective else 0
-        record = self._records[side]
-        if record is None or record.slices != slices:
-            record = self._records[side] = _Record(self.runtime, slices, self.shared)
-        elif record.last_use is not None:
-            record.last_use.wait()  # the frame before last: long finished in a render loop
+        record = self._next(view.counts[2] if view is not None and view.perspective else 0)
         ints, floats = record.ints, record.floats
         if view is not None:
             ints[_WORD["ni"]:_WORD["k_step"] + 1] = (*view.counts, view.k_first, view.k_step)
@@ -158,7 +157,47 @@ class FrameRecords:
                 ints[_WORD["correction_row"]] = stencil[0]
                 at = _WORD["correction_weights"]
                 floats[at:at + 4] = stencil[1]
+        return self._written(record)
+
+    def write_parallel(self, view, *, max_ray_opacity: float, inverse_warp, out_size,
+                       extent_rows=0, tables=0):
+        """:meth:`write` for a parallel frame, every field at once: ``view`` a
+        :class:`~shearwarp_cl.factor.ParallelView` (or a parallel
+        :class:`~shearwarp_cl.factor.ViewFactorization`), ``inverse_warp`` the warp's inverse
+        as six floats, row-major (:func:`~shearwarp_cl.warp.affine_inverse_values`). The fields
+        of perspective views are zero."""
+        record = self._next(0)
+        normal_to_eye = view.normal_to_eye
+        if type(normal_to_eye) is not tuple:
+            normal_to_eye = np.asarray(normal_to_eye, np.float64).ravel().tolist()
+        stencil = correction_stencil(view.path_length)
+        row, weights = (-1, (0.0, 0.0, 0.0, 0.0)) if stencil is None else stencil
+        translation = (*view.shear, *view.offset)
+        _PACKED.pack_into(record.host, 0, *view.counts, view.k_first, view.k_step,
+                          *view.intermediate_size, *out_size, max_ray_opacity, view.path_length,
+                          *normal_to_eye, *inverse_warp, 0.0, 0.0, 1.0,  # inverse_q
+                          0.0, 0.0, 0.0, 0,  # eye_x, eye_y, inverse_d2, dense_rows
+                          extent_rows, row, tables, *weights, *translation, *translation)
+        return self._written(record)
+
+    def _next(self, slices: int) -> _Record:
+        """The record to write next, of room for ``slices`` perspective slices, once the
+        frame before last is done reading it."""
+        side = self._turn
+        self._turn ^= 1
+        record = self._records[side]
+        if record is None or record.slices != slices:
+            record = self._records[side] = _Record(self.runtime, slices, self.shared)
+        elif record.last_use is not None:
+            record.last_use.wait()  # the frame before last: long finished in a render loop
+        return record
+
+    def _written(self, record: _Record):
+        """Make ``record`` the current one, copied to the device where it is not shared;
+        its device handle."""
         if not self.shared:
+            import pyopencl as cl
+
             cl.enqueue_copy(self.runtime.queue, record.handle, record.host, is_blocking=False)
         self._current = record
         return record.handle

@@ -18,7 +18,8 @@ from .classify import (ClassifiedVolume, check_scene, classify_volume, require_p
 from .composite import Compositor, builds_tables
 from .device import get_runtime
 from .errors import InputError
-from .factor import UNIT_SLICE_DEPTH, factorize_view, minify_threshold, validate_unit_depth
+from .factor import (UNIT_SLICE_DEPTH, as_factorization, factor_matrix, factorize_view,
+                     minify_threshold, validate_unit_depth)
 from .memory import check_render
 from .raycast import RayCaster, validate_raycast_options
 from .resample import resampled_view, upsample_classified, upsampling_factors
@@ -30,8 +31,8 @@ from .tables import CORRECTION_TABLE, SHADE_TABLE, DeviceTables
 from .transfer import TransferFunction
 from .volume import Volume
 from .frame import FrameRecords
-from .warp import (Warper, check_out_array, inverse_warp, validate_background, validate_dtype,
-                   validate_mode)
+from .warp import (Warper, affine_inverse_values, check_out_array, inverse_warp,
+                   validate_background, validate_dtype, validate_mode)
 
 __all__ = ["Renderer", "METHODS", "CLASSIFICATIONS"]
 
@@ -173,6 +174,7 @@ class Renderer:
         self._source = None  # classification="octree": the raw volume and its answers
         self._device_volume = None  # the raw volume a transfer-function change left on the device
         self._records = FrameRecords(self.runtime)
+        self._last_view = None
         self.preprocessing: dict[str, float] = {}
         self.timings: Mapping[str, float] = {}
 
@@ -311,11 +313,22 @@ class Renderer:
         return camera.matrix(self.volume.shape, self.volume.spacing, size), size
 
     def factorize(self, camera: Camera, size):
-        """The view factorization this renderer would use for ``camera`` at ``size``."""
-        matrix, size = self._view_matrix(camera, size)
-        view = factorize_view(matrix, self.volume.shape, self.volume.spacing,
-                              perspective_filter=self.perspective_filter,
-                              unit_depth=self.perspective_unit_depth)
+        """``(view, size)``: the view factorization this renderer would use for ``camera`` at
+        ``size`` (a :class:`~shearwarp_cl.factor.ViewFactorization`) and the size checked."""
+        view, size = self._frame_view(camera, size)
+        return as_factorization(view), size
+
+    def _frame_view(self, camera: Camera, size):
+        """:meth:`factorize` as a frame needs it: a parallel view's factorization as plain
+        numbers (:class:`~shearwarp_cl.factor.ParallelView`)."""
+        if not isinstance(camera, Camera):
+            raise InputError(f"camera must be a shearwarp_cl.Camera, not {type(camera).__name__}; "
+                             "use Camera.orbit(...) or Camera.from_matrix(M)")
+        size = validate_size(size)
+        shape, spacing = self.volume.shape, self.volume.spacing
+        view = factor_matrix(camera.matrix_rows(shape, spacing, size), shape, spacing,
+                             perspective_filter=self.perspective_filter,
+                             unit_depth=self.perspective_unit_depth)
         if view.perspective and (self.slice_interpolation, self.intermediate_scale) != (1, 1) \
                 and self.method == "shear-warp":
             raise InputError("slice_interpolation and intermediate_scale are for parallel views; "
@@ -406,8 +419,7 @@ class Renderer:
             view = (None if is_perspective(matrix)
                     else factorize_view(matrix, self.volume.shape, self.volume.spacing))
         else:
-            view, size = self.factorize(camera, size)
-            matrix = view.matrix
+            view, size = self._frame_view(camera, size)
         values = validate_mode(mode, self.transfer_function.channels)
         if out is not None:
             check_out_array(out, size, dtype, values)
@@ -431,14 +443,22 @@ class Renderer:
         host_start = time.perf_counter()
         factors = self._factors(view.axis)
         if factors != (1, 1, 1):
+            view = as_factorization(view)
             view = resampled_view(view.matrix, view, *self._fine_grid[view.axis], factors)
-        warp = view.homography if view.perspective else view.warp
         tables = compositor.tables.prepare(view.normal_to_eye,
                                            None if view.perspective else view.path_length)
         # One record holds every number the frame's kernels need: no per-kernel arguments.
-        frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
-                                    inverse_warp=inverse_warp(warp), out_size=size,
-                                    extent_rows=compositor.extent_rows, tables=tables)
+        if view.perspective:
+            warp = view.homography
+            frame = self._records.write(view, max_ray_opacity=self.max_ray_opacity,
+                                        inverse_warp=inverse_warp(warp), out_size=size,
+                                        extent_rows=compositor.extent_rows, tables=tables)
+        else:
+            warp = view.warp
+            frame = self._records.write_parallel(
+                view, max_ray_opacity=self.max_ray_opacity,
+                inverse_warp=affine_inverse_values(warp), out_size=size,
+                extent_rows=compositor.extent_rows, tables=tables)
         result = compositor.composite(view, max_ray_opacity=self.max_ray_opacity, frame=frame,
                                       tables=tables)
         # the dtype itself, not its name: numpy computes dtype.name in Python (6 us)
@@ -466,8 +486,15 @@ class Renderer:
         if pending.finish is not None:
             pending.finish()
         self.timings = pending.timings()
-        self.last_view = pending.view
+        self._last_view = pending.view
         return pending.image
+
+    @property
+    def last_view(self):
+        """The last frame's view factorization (:meth:`factorize`); None before the first
+        frame and after a ray-cast perspective one."""
+        view = self._last_view = as_factorization(self._last_view)
+        return view
 
 
 class _PendingFrame:

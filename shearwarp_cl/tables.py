@@ -272,7 +272,9 @@ class DeviceTables:
 
         shade = self.shading is not None
         if shade and normal_to_eye is not None:
-            key = np.asarray(normal_to_eye, np.float64).tobytes()
+            # a parallel frame's nine floats as they are (ParallelView), an array's as theirs
+            key = (normal_to_eye if type(normal_to_eye) is tuple
+                   else tuple(np.asarray(normal_to_eye, np.float64).ravel().tolist()))
             shade = key != self._built_for
             self._built_for = key
         elif shade:

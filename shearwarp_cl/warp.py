@@ -60,12 +60,19 @@ def validate_mode(mode, channels: int) -> int:
 
 def inverse_affine(warp) -> np.ndarray:
     """The 2x3 inverse of a 2x3 affine map ``(x, y, 1) -> (u, v)``."""
-    (a, b, c), (d, e, f) = np.asarray(warp, dtype=np.float64).tolist()
+    return np.array(affine_inverse_values(warp)).reshape(2, 3)
+
+
+def affine_inverse_values(warp) -> tuple:
+    """:func:`inverse_affine` as six floats, row-major, of a 2x3 array or of its six values
+    in a tuple (a parallel frame's, :class:`~shearwarp_cl.factor.ParallelView`: no NumPy)."""
+    a, b, c, d, e, f = (warp if type(warp) is tuple
+                        else np.asarray(warp, dtype=np.float64).ravel().tolist())
     det = a * e - b * d  # closed form: np.linalg.inv costs more than the rest of a frame's host work
     if det == 0.0:
         raise InputError("the warp is singular: the view collapses the intermediate image")
     ia, ib, id_, ie = e / det, -b / det, -d / det, a / det
-    return np.array([[ia, ib, -(ia * c + ib * f)], [id_, ie, -(id_ * c + ie * f)]])
+    return (ia, ib, -(ia * c + ib * f), id_, ie, -(id_ * c + ie * f))
 
 
 def inverse_warp(warp) -> np.ndarray:
@@ -75,7 +82,7 @@ def inverse_warp(warp) -> np.ndarray:
     its last row is positive where ``q`` is."""
     warp = np.asarray(warp, dtype=np.float64)
     if warp.shape != (3, 3):
-        return inverse_affine(warp)
+        return inverse_affine(warp.reshape(2, 3))
     det = np.linalg.det(warp)
     if det == 0.0 or not np.isfinite(det):
         raise InputError("the warp is singular: the view collapses the intermediate image")

@@ -5,7 +5,9 @@ import numpy as np
 import pytest
 
 from shearwarp_cl import Camera
-from shearwarp_cl.factor import PERMUTATIONS, factorize_view, permuted_order
+from shearwarp_cl.errors import InputError
+from shearwarp_cl.factor import (PERMUTATIONS, ParallelView, ViewFactorization, factor_matrix,
+                                 factorize_view, permuted_order)
 
 SHAPE = (17, 23, 29)  # (nz, ny, nx): all different, so a wrong permutation shows
 SPACING = (1.3, 0.9, 1.1)
@@ -143,3 +145,47 @@ def test_zero_fractions_say_which_slice_fractions_are_all_zero(angles):
         assert any(view.zero_fractions)
     elif angles == (31, 22):
         assert view.zero_fractions == (False, False)
+
+
+@pytest.mark.parametrize("camera", random_views(12, seed=3) + principal_views()
+                         + [Camera.orbit(30, 20, fov=40),
+                            Camera.look_at((300.0, 40.0, 90.0), (0.0, 0.0, 0.0)),
+                            Camera.look_at((300.0, 40.0, 90.0), (0.0, 0.0, 0.0), fov=30)],
+                         ids=lambda c: repr(c)[:60])
+def test_a_frame_factors_the_same_numbers_without_numpy(camera):
+    """A render loop factors matrix rows into plain numbers (Camera.matrix_rows, factor_matrix):
+    the same numbers, to the bit, as the matrix's full factorization."""
+    rows = camera.matrix_rows(SHAPE, SPACING, SIZE)
+    matrix = camera.matrix(SHAPE, SPACING, SIZE)
+    assert rows == matrix.tolist()
+    view = factorize_view(matrix, SHAPE, SPACING)
+    lean = factor_matrix(rows, SHAPE, SPACING)
+    if view.perspective:
+        assert lean.perspective and lean.counts == view.counts
+        return
+    assert isinstance(lean, ParallelView) and not lean.perspective
+    for name in ("axis", "permutation", "counts", "shear", "offset", "k_step", "k_first",
+                 "intermediate_size", "path_length", "zero_fractions"):
+        assert getattr(lean, name) == getattr(view, name), name
+    np.testing.assert_array_equal(np.reshape(lean.warp, (2, 3)), view.warp)
+    np.testing.assert_array_equal(np.reshape(lean.normal_to_eye, (3, 3)), view.normal_to_eye)
+    full = ViewFactorization.from_parallel(lean)
+    for name in ("warp", "view_direction", "normal_to_eye", "matrix"):
+        np.testing.assert_array_equal(getattr(full, name), getattr(view, name), err_msg=name)
+        assert getattr(full, name).dtype == np.float64
+
+
+def test_matrix_rows_of_other_numbers_factor_as_the_array():
+    """Rows of ints, or a homogeneous scale other than 1, factor as the float64 array does."""
+    m = [[2, 0, 0, 5], [0, 3, 0, 1], [0, 0, 1, 0], [0, 0, 0, 1]]
+    full = ViewFactorization.from_parallel(factor_matrix(m, SHAPE, SPACING))
+    view = factorize_view(np.array(m, np.float64), SHAPE, SPACING)
+    assert full.matrix.dtype == full.warp.dtype == np.float64
+    np.testing.assert_array_equal(full.warp, view.warp)
+    scaled = (np.array(m, np.float64) * 4.0).tolist()
+    assert factor_matrix(scaled, SHAPE, SPACING) == factor_matrix(m, SHAPE, SPACING)._replace(
+        rows=factor_matrix(scaled, SHAPE, SPACING).rows)
+    for bad in ([[1.0, 0.0, 0.0, float("nan")]] + m[1:], [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
+                m[:3] + [[0, 0, 0, "1"]]):
+        with pytest.raises(InputError, match="finite 4x4"):
+            factor_matrix(bad, SHAPE, SPACING)

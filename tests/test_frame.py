@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 
 from shearwarp_cl import Camera
-from shearwarp_cl.factor import factorize_view
-from shearwarp_cl.frame import FrameRecords, dense_rows
+from shearwarp_cl.factor import factor_matrix, factorize_view
+from shearwarp_cl.frame import FRAME_DTYPE, FrameRecords, dense_rows
 from shearwarp_cl.tables import correction_stencil
-from shearwarp_cl.warp import inverse_warp
+from shearwarp_cl.warp import affine_inverse_values, inverse_warp
 
 SHAPE = (40, 52, 64)
 SPACING = (1.5, 1.0, 0.8)
@@ -73,3 +73,26 @@ def test_record_leaves_other_path_lengths_to_the_host(runtime, path):
     records.write(normal_to_eye=np.eye(3), path_length=1.5)
     records.write(normal_to_eye=np.eye(3), path_length=path)  # the first record again
     assert records._current.header[0]["correction_row"] == -1
+
+
+@pytest.mark.parametrize("camera", [Camera.orbit(31, 22), Camera.orbit(-120, -50),
+                                    Camera.orbit(90, 0)], ids=["parallel", "below", "axis"])
+def test_parallel_record_in_one_pack_is_the_record_field_by_field(runtime, camera):
+    """write_parallel (a frame's hot path: one struct pack of plain numbers) fills every field
+    a parallel frame's kernels read as write does from the full factorization."""
+    rows = camera.matrix_rows(SHAPE, SPACING, (300, 200))
+    lean = factor_matrix(rows, SHAPE, SPACING)
+    view = factorize_view(camera.matrix(SHAPE, SPACING, (300, 200)), SHAPE, SPACING)
+    by_field, packed = FrameRecords(runtime), FrameRecords(runtime)
+    by_field.write(view, max_ray_opacity=0.9, inverse_warp=inverse_warp(view.warp),
+                   out_size=(300, 200), extent_rows=8, tables=3)
+    packed.write_parallel(lean, max_ray_opacity=0.9, inverse_warp=affine_inverse_values(lean.warp),
+                          out_size=(300, 200), extent_rows=8, tables=3)
+    a, b = by_field._current.header[0], packed._current.header[0]
+    for name in FRAME_DTYPE.names:
+        if name not in ("eye_x", "eye_y", "inverse_d2", "dense_rows"):  # perspective's
+            np.testing.assert_array_equal(a[name], b[name], err_msg=name)
+    # a full factorization goes the same way
+    packed.write_parallel(view, max_ray_opacity=0.9, inverse_warp=affine_inverse_values(view.warp),
+                          out_size=(300, 200), extent_rows=8, tables=3)
+    assert packed._current.header.tobytes() == b.tobytes()

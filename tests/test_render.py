@@ -309,3 +309,20 @@ def test_palette_encoding_composites_at_any_precision(demo, runtime):
     unorm = Renderer(demo, RGB, shading=None, voxel_precision="unorm8").encoding(view.axis)
     with pytest.raises(InputError, match="palette8 encoding"):
         Compositor(runtime, unorm, voxel_precision="palette8")
+
+
+def test_last_view_is_the_frames_full_factorization(demo):
+    """A frame factors its parallel view as plain numbers; last_view is still the full
+    factorization, the one factorize gives, and None before any frame."""
+    from shearwarp_cl.factor import ViewFactorization
+
+    renderer = Renderer(demo, preset("ct-bone"))
+    assert renderer.last_view is None
+    camera = Camera.orbit(30, 20)
+    renderer.render(camera, (48, 40))
+    view, size = renderer.factorize(camera, (48, 40))
+    assert isinstance(renderer.last_view, ViewFactorization) and size == (48, 40)
+    assert renderer.last_view is renderer.last_view  # made once
+    for name in ("warp", "normal_to_eye", "view_direction", "matrix"):
+        np.testing.assert_array_equal(getattr(renderer.last_view, name), getattr(view, name))
+    assert renderer.last_view.intermediate_size == view.intermediate_size
