@@ -237,6 +237,9 @@ class Compositor:
         self._buffers: dict = {}
         self._sizes: dict = {}  # name -> bytes of self._buffers[name]
         self._bound: dict = {}  # id(kernel) -> the frame buffers bound to it
+        # (band_rows, row_samples, width, height, buffers): the frame buffers last sized, which
+        # fit any frame of those scratch rows no wider or taller
+        self._fit = None
         self._records = None  # frame records of its own, when the caller passes none
 
     def _bind_source(self, source_buffers):
@@ -317,9 +320,26 @@ class Compositor:
         ``kernel``; ``band_rows`` voxel rows of ``row_samples`` scratch samples for each of the
         launch's ``items`` work-items (with the band queue, any work-item may take a band).
         Returns the image and the extents."""
+        fit = self._fit
+        if (fit is not None and band_rows == fit[0] and row_samples == fit[1]
+                and width <= fit[2] and height <= fit[3]):
+            # every size below grows with the width and the height (items with the height)
+            buffers = fit[4]
+        else:
+            buffers = self._sized_buffers(width, height, band_rows, row_samples, items)
+            self._fit = (band_rows, row_samples, width, height, buffers)
+        if self._bound.get(id(kernel)) != buffers:
+            for offset, buffer in enumerate(buffers[:4]):
+                kernel.set_arg(_ARG_IMAGE + offset, buffer)
+            kernel.set_arg(_ARG_EXTENTS, buffers[4])
+            self._bound[id(kernel)] = buffers
+        return buffers[0], buffers[4]
+
+    def _sized_buffers(self, width, height, band_rows, row_samples, items) -> tuple:
+        """The frame buffers of :meth:`_frame_buffers`, each grown to the frame's size."""
         pixel_bytes = 4 * (self.channels + 1)
         ni = self.ni
-        buffers = (
+        return (
             self._buffer("image", (width + 2) * (height + 2) * pixel_bytes, "the intermediate image"),
             # the links, then each row's opaque pixels as bits (kernels' OPAQUE_WORDS)
             self._buffer("skip", ((width + 1) + opaque_words(width)) * height * 4,
@@ -332,12 +352,6 @@ class Compositor:
                          "the compositing scratch runs"),
             self._buffer("extents", -(-height // self.extent_rows) * 8, "the row extents"),
         )
-        if self._bound.get(id(kernel)) != buffers:
-            for offset, buffer in enumerate(buffers[:4]):
-                kernel.set_arg(_ARG_IMAGE + offset, buffer)
-            kernel.set_arg(_ARG_EXTENTS, buffers[4])
-            self._bound[id(kernel)] = buffers
-        return buffers[0], buffers[4]
 
     def composite(self, view: ViewFactorization, *, max_ray_opacity: float,
                   frame=None, tables=None) -> CompositeResult:

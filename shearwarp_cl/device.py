@@ -303,8 +303,7 @@ class Runtime:
         """
         if not self.is_cpu:
             return None
-        return {"composite": (1,), "warp": (1,), "raycast": (8, 1), "preprocess": (8,),
-                "tables": (64,)}.get(stage)
+        return _CPU_LOCAL_SIZES.get(stage)
 
     @staticmethod
     def launch_size(global_size, local_size) -> tuple:
@@ -360,6 +359,11 @@ class Runtime:
             raise DeviceError(f"{what} needs {nbytes / 2**20:.0f} MiB in one buffer but "
                               f"{self.description} allows {limit / 2**20:.0f} MiB; raise "
                               "min_voxel_opacity, crop the volume or use a larger device")
+
+
+#: Runtime.local_size's work-groups on CPUs, by stage (a constant: asked twice a frame).
+_CPU_LOCAL_SIZES = {"composite": (1,), "warp": (1,), "raycast": (8, 1), "preprocess": (8,),
+                    "tables": (64,)}
 
 
 def get_runtime(device=None) -> Runtime:

@@ -326,3 +326,17 @@ def test_last_view_is_the_frames_full_factorization(demo):
     for name in ("warp", "normal_to_eye", "view_direction", "matrix"):
         np.testing.assert_array_equal(getattr(renderer.last_view, name), getattr(view, name))
     assert renderer.last_view.intermediate_size == view.intermediate_size
+
+
+def test_frames_of_other_sizes_in_turn_render_as_alone(demo):
+    """One renderer's frames of intermediate images wider, then narrower and taller, then
+    smaller still, and of another image size (its frame buffers kept, grown, bound anew)
+    give each the image a fresh renderer gives it."""
+    tf = preset("ct-bone")
+    renderer = Renderer(demo, tf)
+    frames = [(Camera.orbit(2, 2), (24, 20)), (Camera.orbit(30, 20), (48, 40)),
+              (Camera.orbit(5, 40), (48, 40)), (Camera.orbit(2, 2), (48, 40)),
+              (Camera.orbit(44, 10), (96, 64)), (Camera.orbit(30, 20), (48, 40))]
+    for camera, size in frames:
+        image = renderer.render(camera, size, dtype="uint8")
+        np.testing.assert_array_equal(image, Renderer(demo, tf).render(camera, size, dtype="uint8"))
