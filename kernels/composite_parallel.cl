@@ -732,13 +732,14 @@ static int composite_span(int first, int last, int ni, __global const sample_t *
 
 #if WALK_BITS
 /* Bit l: whether pixel base + l (voxel-index terms) of a band row needs compositing -- one of
- * its taps decoded (`has` rows of `occupied`) and the pixel open -- for pixels below `end`. */
-static uint pixels_to_composite(__global const uint *occupied0, int has0,
-                                __global const uint *occupied1, int has1,
+ * its taps decoded (in the rows' `occupied` bits: row j0's only where FEEDS_J0) and the pixel
+ * open -- for pixels below `end`. A row that decoded nothing has no bits set (each row's are
+ * cleared after its use), so its bits need no test of its span count. */
+static uint pixels_to_composite(__global const uint *occupied0, __global const uint *occupied1,
                                 __global const uint *bits, int base, int shift_i, int end)
 {
-    const ulong taps = (has0 ? bits_window(occupied0, base) : 0ul)
-                     | (has1 ? bits_window(occupied1, base) : 0ul);
+    const ulong taps = (FEEDS_J0 ? bits_window(occupied0, base) : 0ul)
+                     | bits_window(occupied1, base);
     /* pixel i reads the samples of bits i (its left voxel) and i + 1 (its right) */
     const uint needed = REACH_I ? (uint)(taps | (taps >> 1)) : (uint)(taps >> 1);
     const uint todo = needed & ~bits_from(bits, base + shift_i);
@@ -754,21 +755,19 @@ static uint pixels_to_composite(__global const uint *occupied0, int has0,
  * when none was). */
 static int composite_row_bits(int first, int end, int ni, __global const sample_t *d0,
                               __global const sample_t *d1, float4 w,
-                              __global const uint *occupied0, int has0,
-                              __global const uint *occupied1, int has1,
+                              __global const uint *occupied0, __global const uint *occupied1,
                               __global sample_t *row, __global int *links, __global uint *bits,
                               int shift_i, __global const float *correction,
                               float max_ray_opacity)
 {
     int base = first, reached = first;
-    uint todo = pixels_to_composite(occupied0, has0, occupied1, has1, bits, base, shift_i, end);
+    uint todo = pixels_to_composite(occupied0, occupied1, bits, base, shift_i, end);
     for (;;) {
         if (todo == 0) {
             base += 32;
             if (base >= end)
                 return reached;
-            todo = pixels_to_composite(occupied0, has0, occupied1, has1, bits, base, shift_i,
-                                       end);
+            todo = pixels_to_composite(occupied0, occupied1, bits, base, shift_i, end);
             continue;
         }
         const int l = LOWEST_BIT(todo);
@@ -782,8 +781,7 @@ static int composite_row_bits(int first, int end, int ni, __global const sample_
                 base = i + 4;
                 if (base >= end)
                     return reached;
-                todo = pixels_to_composite(occupied0, has0, occupied1, has1, bits, base,
-                                           shift_i, end);
+                todo = pixels_to_composite(occupied0, occupied1, bits, base, shift_i, end);
             }
         } else {  /* the row's last three pixels, one at a time */
             composite_pixel(i, d0, d1, w, row + x, links, bits, x, correction,
@@ -1214,7 +1212,7 @@ __kernel void composite(
                 lo = n1 > 0 && s1[0].x < lo ? s1[0].x : lo;
                 end = n1 > 0 && s1[n1 - 1].y > end ? s1[n1 - 1].y : end;
                 const int reached = composite_row_bits(
-                    lo, end + REACH_I, ni, d0, d1, w, o_last, n0 > 0, o_row, n1 > 0, row,
+                    lo, end + REACH_I, ni, d0, d1, w, o_last, o_row, row,
                     links, bits, shift_i, correction, max_ray_opacity);
 #elif SKIP_RUNS
                 /* Walk the union of both rows' decoded runs; a run [a, b) reaches pixels
