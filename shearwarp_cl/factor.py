@@ -206,7 +206,9 @@ class ViewFactorization:
         1. Always false in perspective, whose slices are scaled."""
         if self.perspective:
             return (False, False)
-        return _zero_fractions(self.shear, self.offset)
+        (shear_i, shear_j), (offset_i, offset_j) = self.shear, self.offset
+        return (shear_i == 0.0 and offset_i == math.floor(offset_i),
+                shear_j == 0.0 and offset_j == math.floor(offset_j))
 
     @classmethod
     def from_parallel(cls, view: "ParallelView") -> "ViewFactorization":
@@ -315,13 +317,6 @@ class ViewFactorization:
         return xy @ self.warp[:, :2].T + self.warp[:, 2]
 
 
-def _zero_fractions(shear, offset) -> tuple[bool, bool]:
-    """Whether a parallel view's slices all have a fraction of exactly zero along i and j."""
-    (shear_i, shear_j), (offset_i, offset_j) = shear, offset
-    return (shear_i == 0.0 and offset_i == math.floor(offset_i),
-            shear_j == 0.0 and offset_j == math.floor(offset_j))
-
-
 class ParallelView(NamedTuple):
     """A parallel view's factorization as plain Python numbers: the fields of
     :class:`ViewFactorization` a frame's kernels need, named as there, with the arrays as
@@ -344,15 +339,9 @@ class ParallelView(NamedTuple):
     normal_to_eye: tuple
     rows: list
     perspective = False
-
-    @property
-    def k_first(self) -> int:
-        return 0 if self.k_step > 0 else self.counts[2] - 1
-
-    @property
-    def zero_fractions(self) -> tuple[bool, bool]:
-        """:attr:`ViewFactorization.zero_fractions`."""
-        return _zero_fractions(self.shear, self.offset)
+    # ViewFactorization's own, which read only fields of the same names
+    k_first = ViewFactorization.k_first
+    zero_fractions = ViewFactorization.zero_fractions
 
 
 def as_factorization(view) -> ViewFactorization:
@@ -398,8 +387,12 @@ def factor_matrix(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None, principal_r
     :class:`ViewFactorization`. ``matrix``: a 4x4 array, or its rows as four lists of four
     floats (:meth:`Camera.matrix_rows <shearwarp_cl.camera.Camera.matrix_rows>`)."""
     rows = matrix
-    if not (type(rows) is list and len(rows) == 4
-            and len(rows[0]) == len(rows[1]) == len(rows[2]) == len(rows[3]) == 4):
+    try:  # four lists of four, as Camera.matrix_rows makes them; anything else through NumPy
+        four_rows = (type(rows) is list and len(rows) == 4
+                     and len(rows[0]) == len(rows[1]) == len(rows[2]) == len(rows[3]) == 4)
+    except TypeError:
+        four_rows = False
+    if not four_rows:
         m = np.asarray(matrix, dtype=np.float64)
         if m.shape != (4, 4):
             raise InputError("view matrix must be a finite 4x4 array")

@@ -304,12 +304,17 @@ class Renderer:
         self.preprocessing.update(self._source.timings)
         return compositor
 
-    def _view_matrix(self, camera: Camera, size):
-        """``(matrix, size)``: the voxel-index-to-image matrix of ``camera`` at ``size``."""
+    @staticmethod
+    def _checked_size(camera, size) -> tuple:
+        """``size`` as ``(W, H)``, once ``camera`` is known to be a Camera."""
         if not isinstance(camera, Camera):
             raise InputError(f"camera must be a shearwarp_cl.Camera, not {type(camera).__name__}; "
                              "use Camera.orbit(...) or Camera.from_matrix(M)")
-        size = validate_size(size)
+        return validate_size(size)
+
+    def _view_matrix(self, camera: Camera, size):
+        """``(matrix, size)``: the voxel-index-to-image matrix of ``camera`` at ``size``."""
+        size = self._checked_size(camera, size)
         return camera.matrix(self.volume.shape, self.volume.spacing, size), size
 
     def factorize(self, camera: Camera, size):
@@ -321,10 +326,7 @@ class Renderer:
     def _frame_view(self, camera: Camera, size):
         """:meth:`factorize` as a frame needs it: a parallel view's factorization as plain
         numbers (:class:`~shearwarp_cl.factor.ParallelView`)."""
-        if not isinstance(camera, Camera):
-            raise InputError(f"camera must be a shearwarp_cl.Camera, not {type(camera).__name__}; "
-                             "use Camera.orbit(...) or Camera.from_matrix(M)")
-        size = validate_size(size)
+        size = self._checked_size(camera, size)
         shape, spacing = self.volume.shape, self.volume.spacing
         view = factor_matrix(camera.matrix_rows(shape, spacing, size), shape, spacing,
                              perspective_filter=self.perspective_filter,

@@ -186,6 +186,6 @@ def test_matrix_rows_of_other_numbers_factor_as_the_array():
     assert factor_matrix(scaled, SHAPE, SPACING) == factor_matrix(m, SHAPE, SPACING)._replace(
         rows=factor_matrix(scaled, SHAPE, SPACING).rows)
     for bad in ([[1.0, 0.0, 0.0, float("nan")]] + m[1:], [[1, 0, 0], [0, 1, 0], [0, 0, 1]],
-                m[:3] + [[0, 0, 0, "1"]]):
+                m[:3] + [[0, 0, 0, "1"]], [1.0, 0.0, 0.0, 1.0]):
         with pytest.raises(InputError, match="finite 4x4"):
             factor_matrix(bad, SHAPE, SPACING)
