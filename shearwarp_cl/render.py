@@ -176,7 +176,8 @@ class Renderer:
         self._records = FrameRecords(self.runtime)
         self._last_view = None
         self.preprocessing: dict[str, float] = {}
-        self.timings: Mapping[str, float] = {}
+        self._timings: Mapping[str, float] = {}
+        self._timings_of = None  # the last frame's (timings maker, end time), until looked at
 
     @property
     def voxel_precision(self) -> str:
@@ -439,7 +440,7 @@ class Renderer:
                                            background_premultiplied=True, out=out)
             timings = {"raycast_ms": self._raycaster.timings["raycast_ms"],
                        "frame_ms": (time.perf_counter() - start) * 1e3}
-            return _PendingFrame(image, None, view, lambda: timings)
+            return _PendingFrame(image, None, view, lambda end: timings)
         prepare_start = time.perf_counter()
         compositor = self._compositor(view.axis)  # builds the encoding on first use
         host_start = time.perf_counter()
@@ -474,8 +475,8 @@ class Renderer:
         self._records.used(warp_event)
         preprocessing_ms = (host_start - prepare_start) * 1e3
 
-        def timings():
-            frame_ms = (time.perf_counter() - start) * 1e3
+        def timings(end):
+            frame_ms = (end - start) * 1e3
             # The frame's own cost, without any preprocessing it triggered.
             return FrameTimings(result.event, result.tables_event, warp_event, frame_ms,
                                 frame_ms - preprocessing_ms, axis="xyz"[view.axis],
@@ -487,9 +488,19 @@ class Renderer:
         """Wait for a frame :meth:`_submit` enqueued; its image, its timings set."""
         if pending.finish is not None:
             pending.finish()
-        self.timings = pending.timings()
+        # The frame ends here. Its timings are made when first looked at: made here, on the
+        # caches the kernels emptied, they kept render 9.5 us past the frame's end (now 3.3).
+        self._timings_of, self._timings = (pending.timings, time.perf_counter()), None
         self._last_view = pending.view
         return pending.image
+
+    @property
+    def timings(self) -> Mapping[str, float]:
+        """The last frame's timings (:meth:`render`); empty before the first frame."""
+        if self._timings is None:
+            make, end = self._timings_of
+            self._timings = make(end)
+        return self._timings
 
     @property
     def last_view(self):
@@ -501,7 +512,8 @@ class Renderer:
 
 class _PendingFrame:
     """A frame enqueued: its image (complete once ``finish()`` has returned), its view, and
-    ``timings()``, which gives its timings when called after ``finish``."""
+    ``timings(end)``, which gives its timings for a frame finished at ``end``
+    (``time.perf_counter()``)."""
 
     __slots__ = ("image", "finish", "view", "timings")
 

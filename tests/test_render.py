@@ -27,15 +27,19 @@ def test_builds_only_what_the_scene_needs(demo):
 
 def test_timings_are_reported(demo):
     """Each frame's timings are this frame's, in milliseconds: the kernels' profiling events
-    and the host's share fit inside the frame's wall clock, which fits inside the caller's."""
+    and the host's share fit inside the frame's wall clock, which fits inside the caller's,
+    however long after the frame the caller looks (the timings are made when looked at)."""
     import time
 
     renderer = Renderer(demo, GRAY)
+    assert dict(renderer.timings) == {}
     for view in ((30, 20), (35, 20)):  # the first frame builds, the second only renders
         start = time.perf_counter()
         renderer.render(Camera.orbit(*view), (64, 48))
         wall_ms = (time.perf_counter() - start) * 1e3
+        time.sleep(0.05)
         t = renderer.timings
+        assert renderer.timings is t
         assert all(t[key] > 0 for key in ("composite_ms", "warp_ms", "host_ms"))
         # the warp waits for the compositing: their events do not overlap
         assert t["composite_ms"] + t["warp_ms"] <= t["frame_ms"] <= wall_ms
