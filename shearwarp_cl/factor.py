@@ -394,17 +394,16 @@ def factor_matrix(matrix, shape, spacing=(1.0, 1.0, 1.0), axis=None, principal_r
         four_rows = False
     if not four_rows:
         m = np.asarray(matrix, dtype=np.float64)
-        if m.shape != (4, 4):
-            raise InputError("view matrix must be a finite 4x4 array")
-        rows = m.tolist()
-    r0, r1, r2, last = rows
+        rows = m.tolist() if m.shape == (4, 4) else None
     # finiteness over the floats themselves: np.isfinite(m).all() costs 5 us a frame
     try:
-        finite = all(map(math.isfinite, r0 + r1 + r2 + last))
+        finite = rows is not None and all(map(math.isfinite,
+                                              rows[0] + rows[1] + rows[2] + rows[3]))
     except TypeError:
         finite = False
     if not finite:
         raise InputError("view matrix must be a finite 4x4 array")
+    last = rows[3]
     if last[0] == last[1] == last[2] == 0.0 and last[3] not in (0.0, 1.0):
         # an affine matrix in other homogeneous units: still parallel
         rows = [[value / last[3] for value in row] for row in rows]
